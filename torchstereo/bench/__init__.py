@@ -1,0 +1,6 @@
+"""Benchmarks: ``python -m torchstereo.bench {volumes,render,stats,e2e}``.
+
+Each benchmark prints its own rates next to a baseline (raw ``torch.randn`` rate, float64
+GEMM rate) measured in the same process, so that ratios survive a noisy shared machine.
+Reported numbers are medians over repeats.
+"""

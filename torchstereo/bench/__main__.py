@@ -1,0 +1,28 @@
+"""``python -m torchstereo.bench NAME [options]``: run one benchmark (or ``all``)."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+BENCHMARKS = ("volumes", "render", "stats", "e2e")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        print("benchmarks:", ", ".join(BENCHMARKS + ("all",)))
+        return 0
+    name, rest = argv[0], argv[1:]
+    names = BENCHMARKS if name == "all" else (name.replace("-", "_"),)
+    for bench in names:
+        if bench not in BENCHMARKS:
+            print(f"unknown benchmark {name!r}; choose from {', '.join(BENCHMARKS)} or all")
+            return 2
+        importlib.import_module(f"torchstereo.bench.{bench}").main(rest)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
