@@ -1,0 +1,145 @@
+"""Channelizer: images ``Tensor[B, views, H, W]`` → channel outputs ``Tensor[B, n_outputs]``.
+
+A channelized Hotelling observer (CHO) sees ``v = Uᵀ L`` instead of the data vector L
+(Eq. 21: ``L = Lˡ ⊕ Lʳ``, the views one after the other, each row by row). With the channel
+matrix ``U`` (pixels × channels) the channelized moments are ``Δ_v = UᵀΔ`` and
+``K_v = UᵀKU``, and the channelized Hotelling SNR² is ``ΔᵀU(UᵀKU)⁻¹UᵀΔ``; the estimators of
+``torchstereo.stats`` apply to ``v`` with p = number of channel outputs.
+
+Two layouts:
+
+- per-view channels ``Tensor[n, H, W]``: the same 2D channels applied to every view, outputs
+  concatenated view by view (``[v⁰₀ … v⁰ₙ₋₁, v¹₀ …]``): the stereo CHO, and the first stage
+  of the multi-slice CHOs when the views are slices; ``n_outputs = views · n``;
+- whole-stack channels ``Tensor[n, views, H, W]``: each channel spans all views (3D channels
+  of the vCHO, or a channel restricted to one slice for the ssCHO); ``n_outputs = n``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from ..display._checks import check_images
+
+
+class Channelizer(nn.Module):
+    """Apply a fixed channel set to rendered images.
+
+    Args:
+        channels: ``Tensor[n, H, W]`` (per-view) or ``Tensor[n, views, H, W]`` (whole-stack).
+            Stored as float64; outputs are float64.
+
+    Example:
+        >>> import torch
+        >>> from torchstereo.channels import Channelizer, laguerre_gauss_2d
+        >>> cho = Channelizer(channels=laguerre_gauss_2d(4, 10.0, 32))
+        >>> cho(torch.randn(8, 2, 32, 32)).shape  # stereo CHO: 4 channels per view
+        torch.Size([8, 8])
+    """
+
+    def __init__(self, *, channels: Tensor) -> None:
+        super().__init__()
+        if not isinstance(channels, Tensor) or channels.ndim not in (3, 4):
+            shape = tuple(channels.shape) if isinstance(channels, Tensor) else type(channels)
+            raise ValueError(
+                "channels must be a Tensor[n, H, W] (per view) or Tensor[n, views, H, W]; "
+                f"got {shape}"
+            )
+        if channels.shape[0] < 1 or not bool(torch.isfinite(channels).all()):
+            raise ValueError("channels must hold at least one channel and only finite values")
+        self.register_buffer("channels", channels.detach().to(torch.float64).contiguous())
+
+    @property
+    def per_view(self) -> bool:
+        """True for per-view 2D channels ``[n, H, W]``."""
+        return self.channels.ndim == 3
+
+    @property
+    def n_channels(self) -> int:
+        """Number of channels ``n`` (per view for per-view channels)."""
+        return int(self.channels.shape[0])
+
+    def n_outputs(self, views: int) -> int:
+        """Length of the channel-output vector for images with ``views`` views."""
+        return self.n_channels * views if self.per_view else self.n_channels
+
+    def _check_shape(self, v: int, h: int, w: int) -> None:
+        want = tuple(self.channels.shape[1:])
+        got = (h, w) if self.per_view else (v, h, w)
+        if got != want:
+            layout = "(H, W)" if self.per_view else "(views, H, W)"
+            raise ValueError(f"images have {layout} = {got} but the channels expect {want}")
+
+    def forward(self, images: Tensor) -> Tensor:
+        """Channel outputs ``Tensor[B, n_outputs]`` (float64) of ``images[B, views, H, W]``."""
+        b, v, h, w = check_images(images)
+        self._check_shape(v, h, w)
+        x = images.to(torch.float64)
+        u = self.channels.to(x.device)
+        if self.per_view:
+            return torch.einsum("bvhw,nhw->bvn", x, u).reshape(b, v * self.n_channels)
+        return torch.einsum("bvhw,nvhw->bn", x, u)
+
+    def matrix(self, image_shape: Sequence[int]) -> Tensor:
+        """Dense float64 channel matrix ``U [views·H·W, n_outputs]`` with ``v = Uᵀ vec(L)``."""
+        v, h, w = (int(s) for s in image_shape)
+        self._check_shape(v, h, w)
+        if not self.per_view:
+            return self.channels.reshape(self.n_channels, -1).T.contiguous()
+        p = h * w
+        flat = self.channels.reshape(self.n_channels, p).T
+        out = torch.zeros(v * p, v * self.n_channels, dtype=torch.float64)
+        for k in range(v):
+            out[k * p : (k + 1) * p, k * self.n_channels : (k + 1) * self.n_channels] = flat
+        return out
+
+    def moments(
+        self, delta: Tensor, covariance: Tensor, image_shape: Sequence[int] | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Channelized moments ``(UᵀΔ [n_out], UᵀKU [n_out, n_out])``, float64.
+
+        Args:
+            delta: mean difference, ``Tensor[views, H, W]`` or flat ``Tensor[p]``.
+            covariance: ``Tensor[p, p]``, dense or sparse COO (e.g. a renderer's ``A K Aᵀ``).
+            image_shape: ``(views, H, W)``; required when ``delta`` is flat.
+        """
+        if image_shape is None:
+            if delta.ndim != 3:
+                raise ValueError("image_shape (views, H, W) is required when delta is flat")
+            image_shape = tuple(delta.shape)
+        u = self.matrix(image_shape)
+        p = u.shape[0]
+        d = delta.reshape(-1).to(torch.float64)
+        if d.numel() != p:
+            raise ValueError(f"delta has {d.numel()} entries but image_shape gives p = {p}")
+        if tuple(covariance.shape) != (p, p):
+            raise ValueError(f"covariance must be [{p}, {p}]; got {tuple(covariance.shape)}")
+        cov = covariance.to(torch.float64)
+        ku = torch.sparse.mm(cov, u) if cov.is_sparse else cov @ u
+        kv = u.T @ ku
+        return u.T @ d, 0.5 * (kv + kv.T)
+
+    def extra_repr(self) -> str:
+        layout = "per_view" if self.per_view else "whole_stack"
+        return f"channels={tuple(self.channels.shape)}, layout={layout}"
+
+
+def pinv_solve(covariance: Tensor, rhs: Tensor, *, rtol: float = 1e-4) -> Tensor:
+    """``K⁺ rhs`` by eigen-decomposition, eigenvalues below ``rtol·λmax`` dropped (float64)."""
+    k = covariance.to(torch.float64)
+    evals, evecs = torch.linalg.eigh(0.5 * (k + k.T))
+    keep = evals > rtol * evals.max().clamp(min=0)
+    inv = torch.where(keep, 1.0 / evals.where(keep, torch.ones_like(evals)), 0.0)
+    b = rhs.to(torch.float64)
+    coef = evecs.T @ b
+    coef = inv * coef if b.ndim == 1 else inv[:, None] * coef
+    return evecs @ coef
+
+
+def hotelling_snr2(delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> float:
+    """``ΔᵀK⁺Δ`` (Eq. 4 squared) with the pseudo-inverse of :func:`pinv_solve`."""
+    d = delta.reshape(-1).to(torch.float64)
+    return float(d @ pinv_solve(covariance, d, rtol=rtol))
