@@ -1,1 +1,74 @@
-"""torchstereo.stats"""
+"""torchstereo.stats: from rendered images to the figure of merit (paper Sections 2.2 and 2.5).
+
+- :mod:`.moments`: streaming float64 mean/covariance with exact Chan merges (Eq. 24),
+  checkpointable and mergeable over Lightning Fabric ranks.
+- :mod:`.hotelling`: ``Δᵀ K⁺ Δ`` with an eigendecomposition pseudo-inverse (Eq. 4).
+- :mod:`.estimators`: theoretical, known-difference and unknown-means SNR estimators (Eq. 22–23).
+- :mod:`.intervals`: γ, exact χ² and noncentral-F intervals, AUC and M-AFC percent correct.
+- :mod:`.kprime`: the stationary covariance view K′ (Eq. 25–27).
+
+Example:
+    >>> import torch
+    >>> from torchstereo.stats import CovarianceAccumulator, snr_unknown_means
+    >>> g = torch.Generator().manual_seed(0)
+    >>> absent, present = CovarianceAccumulator(4), CovarianceAccumulator(4)
+    >>> _ = absent.update(torch.randn(500, 4, generator=g))
+    >>> _ = present.update(torch.randn(500, 4, generator=g) + 0.5)
+    >>> r = snr_unknown_means(absent, present)
+    >>> r.ci_low < r.snr < r.ci_high, r.rank
+    (True, 4)
+"""
+
+from .estimators import (
+    ESTIMATORS,
+    SNRResult,
+    min_images,
+    snr_known_difference,
+    snr_theoretical,
+    snr_unknown_means,
+)
+from .hotelling import HotellingForm, hotelling_form, hotelling_form_reference
+from .intervals import (
+    auc_from_snr,
+    chi2_interval,
+    chi2_interval_rootfind,
+    gamma2,
+    gamma_unbiased,
+    mafc_percent_correct,
+    ncf_interval,
+)
+from .kprime import kprime, kprime_reference, kprime_stereo
+from .moments import (
+    DEFAULT_MAX_BYTES,
+    CovarianceAccumulator,
+    Moments,
+    batch_moments,
+    merge_moments,
+)
+
+__all__ = [
+    "CovarianceAccumulator",
+    "DEFAULT_MAX_BYTES",
+    "ESTIMATORS",
+    "HotellingForm",
+    "Moments",
+    "SNRResult",
+    "auc_from_snr",
+    "batch_moments",
+    "chi2_interval",
+    "chi2_interval_rootfind",
+    "gamma2",
+    "gamma_unbiased",
+    "hotelling_form",
+    "hotelling_form_reference",
+    "kprime",
+    "kprime_reference",
+    "kprime_stereo",
+    "mafc_percent_correct",
+    "merge_moments",
+    "min_images",
+    "ncf_interval",
+    "snr_known_difference",
+    "snr_theoretical",
+    "snr_unknown_means",
+]

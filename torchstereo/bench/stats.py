@@ -1,0 +1,108 @@
+"""``python -m torchstereo.bench stats``: covariance accumulation and SNR timing.
+
+Prints, next to the float64 GEMM rate measured in the same process:
+
+- accumulation of ``--images`` float32 images of ``--pixels`` values (paper: 60,000 × 2048,
+  display-shifted N(128, 32)) in batches of ``--batch``: seconds, images/s and the rate of useful
+  floating-point work counted as a symmetric rank-b update, b·p·(p + 1) FLOP per batch (half of
+  a full GEMM's 2·b·p², which is also shown as "GEMM-equivalent"); target ≥ 70% of the GEMM rate;
+- the time of a complete estimate (eigendecomposition, template, exact interval) at p = ``--pixels``
+  for ``snr_unknown_means`` and ``snr_known_difference``; target < 2 s;
+- the time of K′ for the stacked stereo pair.
+
+LAPACK's eigen-solvers are far slower when the cores are oversubscribed (threads waiting at
+barriers); on a shared machine compare ``--threads 1``.
+
+All times are medians over ``--repeats`` runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+from torchstereo.bench._common import gemm_flops, header, median_seconds
+from torchstereo.stats import (
+    CovarianceAccumulator,
+    kprime_stereo,
+    snr_known_difference,
+    snr_unknown_means,
+)
+
+
+def _accumulate(x: torch.Tensor, images: int, p: int) -> CovarianceAccumulator:
+    acc = CovarianceAccumulator(p)
+    done = 0
+    while done < images:
+        take = min(x.shape[0], images - done)
+        acc.update(x[:take])
+        done += take
+    return acc
+
+
+def main(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(prog="python -m torchstereo.bench stats", description=__doc__)
+    parser.add_argument("--images", type=int, default=60_000)
+    parser.add_argument("--pixels", type=int, default=2048, help="p = 2 views × 32 × 32 by default")
+    parser.add_argument("--batch", type=int, default=4096)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
+    args = parser.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    p, images, batch = args.pixels, args.images, args.batch
+    side = int(round((p // 2) ** 0.5))
+
+    header("stats")
+    g = torch.Generator().manual_seed(0)
+    x = (128.0 + 32.0 * torch.randn(batch, p, generator=g)).to(torch.float32)
+    # the baseline is measured right before each accumulation, so that every ratio compares
+    # two measurements taken under the same load
+    gemms, times = [], []
+    for _ in range(args.repeats):
+        gemms.append(gemm_flops(repeats=3))
+        start = time.perf_counter()
+        _accumulate(x, images, p)
+        times.append(time.perf_counter() - start)
+    useful = [images * p * (p + 1) / t for t in times]
+    gemm, seconds = statistics.median(gemms), statistics.median(times)
+    useful_median = images * p * (p + 1) / seconds
+    ratio = statistics.median(u / g for u, g in zip(useful, gemms, strict=True))
+    print(f"float64 GEMM (2048 × 4096 · 4096 × 2048): {gemm / 1e9:8.1f} GFLOP/s  [baseline]")
+    print(
+        f"accumulate {images} × {p} float32 (batches of {batch}): {seconds:7.2f} s, "
+        f"{images / seconds:9.0f} images/s"
+    )
+    print(
+        f"  symmetric-update rate b·p·(p+1)/t: {useful_median / 1e9:8.1f} GFLOP/s, "
+        f"{ratio:5.1%} of the GEMM rate (median of paired ratios; target >= 70%)"
+    )
+    print(f"  GEMM-equivalent rate 2·b·p²/t: {2 * images * p * p / seconds / 1e9:.1f} GFLOP/s")
+
+    # two classes of distinct images for the estimators
+    y = (128.0 + 32.0 * torch.randn(batch, p, generator=g)).to(torch.float32)
+    delta = torch.zeros(p, dtype=torch.float64)
+    delta[p // 4] = 3.0
+    absent = CovarianceAccumulator(p).update(x)
+    present = CovarianceAccumulator(p).update(y + delta.float())
+    covariance = absent.covariance
+    seconds = median_seconds(lambda: torch.linalg.eigh(covariance), repeats=args.repeats)
+    print(f"torch.linalg.eigh at p = {p}: {seconds:6.2f} s  [baseline]")
+    for name, fn in (
+        ("snr_unknown_means", lambda: snr_unknown_means(absent, present)),
+        ("snr_known_difference (pooled)", lambda: snr_known_difference(delta, absent, present)),
+    ):
+        seconds = median_seconds(fn, repeats=args.repeats)
+        r = fn()
+        print(
+            f"{name} at p = {p} (N = {absent.n + present.n}): {seconds:6.2f} s (target < 2 s); "
+            f"SNR {r.snr:.3f} [{r.ci_low:.3f}, {r.ci_high:.3f}], rank {r.rank}"
+        )
+    if 2 * side * side == p:
+        seconds = median_seconds(
+            lambda: kprime_stereo(covariance, side, side), repeats=args.repeats
+        )
+        print(f"kprime_stereo {side}×{side} × 2 views: {seconds:6.3f} s")

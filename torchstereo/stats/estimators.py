@@ -1,0 +1,267 @@
+"""Hotelling SNR estimators with exact intervals (paper Section 2.2, Eq. 4, 22–23).
+
+Three situations (DESIGN statistics §1–3; N = m + n, m signal-absent and n signal-present
+images; r = effective rank of the covariance used, which replaces p everywhere):
+
+``snr_theoretical``
+    K and Δ known (Ideal2D_T): ``SNR = sqrt(Δᵀ K⁺ Δ)``; nothing is estimated.
+``snr_known_difference``
+    Δ known, covariance estimated with k degrees of freedom, ``k·S ~ Wishart(k)``: from the
+    signal-absent images alone (k = m − 1), or pooled over both classes about the adjusted
+    means ṽ₁ = (Σv₁ + Σv₂ − nΔ)/N, ṽ₂ = ṽ₁ + Δ (k = N − 1; Wunderlich & Noo 2013). Writing
+    e = Δ̂ − Δ for the error of the observed mean difference, the pooled scatter is
+    ``M₁ + M₂ + (mn/N)·e eᵀ`` (the Chan cross term of the shifted samples). With T = Δᵀ S⁺ Δ:
+    ``k·SNR²/T ~ χ²(k − r + 1)``, so the unbiased ``SNR = γ(k, r)·sqrt(T)`` (Eq. 22),
+    the unbiased ``SNR² = (k − r − 1)/k · T`` and the exact χ² interval.
+``snr_unknown_means``
+    Δ = Δ̂ estimated too (Stereo_V with MIP; Wunderlich, Noo, Gallas & Heilbrun 2015):
+    S = (M₁ + M₂)/(N − 2), ``E[T] = (N − 2)/(N − r − 3)·(SNR² + rN/(mn))``, so
+    ``SNR²_u = (N − r − 3)/(N − 2)·T − rN/(mn)`` (may be negative; ``snr = sqrt(max(SNR²_u, 0))``),
+    and the exact interval from the noncentral F.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from .hotelling import as_vector, hotelling_form
+from .intervals import auc_from_snr, chi2_interval, gamma_unbiased, ncf_interval
+from .moments import CovarianceAccumulator
+
+__all__ = [
+    "ESTIMATORS",
+    "SNRResult",
+    "snr_theoretical",
+    "snr_known_difference",
+    "snr_unknown_means",
+    "min_images",
+]
+
+ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SNRResult:
+    """One Hotelling SNR estimate with its exact interval (the ``/snr`` group of results.h5).
+
+    ``snr`` is the point estimate (unbiased where an unbiased estimator exists), ``snr_biased``
+    is sqrt(T) (Eq. 4 on the estimate), ``snr2_unbiased`` the unbiased estimate of SNR² (NaN when
+    it does not exist), ``ci_low``/``ci_high`` the exact interval at ``level``, ``auc*`` the same
+    mapped through Φ(·/√2), ``gamma`` the Eq. 22 constant (``None`` unless Δ is known and K
+    estimated), ``rank`` the effective rank r, ``p`` the data length, ``n_absent``/``n_present`` the
+    image counts used and ``estimator`` one of :data:`ESTIMATORS`. ``delta`` is the Δ used and
+    ``template`` the Hotelling template K⁺Δ, both float64 ``(p,)``.
+    """
+
+    snr: float
+    snr_biased: float
+    snr2_unbiased: float
+    ci_low: float
+    ci_high: float
+    level: float
+    auc: float
+    auc_ci_low: float
+    auc_ci_high: float
+    gamma: float | None
+    rank: int
+    p: int
+    n_absent: int
+    n_present: int
+    estimator: str
+    delta: Tensor = field(repr=False)
+    template: Tensor = field(repr=False)
+
+    def attrs(self) -> dict:
+        """The scalar fields as a dict for HDF5 attributes (``gamma`` left out when ``None``)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, Tensor) or value is None:
+                continue
+            out[f.name] = value
+        return out
+
+
+def _result(
+    *, t, snr, snr2_unbiased, ci, level, gamma, rank, delta, template, m, n, estimator
+) -> SNRResult:
+    return SNRResult(
+        snr=float(snr),
+        snr_biased=math.sqrt(t),
+        snr2_unbiased=float(snr2_unbiased),
+        ci_low=float(ci[0]),
+        ci_high=float(ci[1]),
+        level=float(level),
+        auc=auc_from_snr(float(snr)),
+        auc_ci_low=auc_from_snr(float(ci[0])),
+        auc_ci_high=auc_from_snr(float(ci[1])),
+        gamma=gamma,
+        rank=int(rank),
+        p=int(delta.numel()),
+        n_absent=int(m),
+        n_present=int(n),
+        estimator=estimator,
+        delta=delta,
+        template=template,
+    )
+
+
+def _check_accumulator(acc, name: str, p: int | None = None) -> CovarianceAccumulator:
+    if not isinstance(acc, CovarianceAccumulator):
+        raise ValueError(f"{name} must be a CovarianceAccumulator; got {type(acc).__name__}")
+    if p is not None and acc.p != p:
+        raise ValueError(
+            f"{name} has p = {acc.p}, expected p = {p} (the length of delta / the other class)"
+        )
+    return acc
+
+
+def _check_level(level: float) -> float:
+    level = float(level)
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1); got {level}")
+    return level
+
+
+def snr_theoretical(delta, covariance, rtol: float = 1e-4) -> SNRResult:
+    """Hotelling SNR with K and Δ known (Ideal2D_T): ``sqrt(Δᵀ K⁺ Δ)`` (Eq. 4).
+
+    ``delta (p,)``, ``covariance (p, p)`` (rank-deficient allowed: pseudo-inverse with relative
+    tolerance ``rtol``). Nothing is estimated, so the interval is the point itself (``level`` = 1),
+    ``snr = snr_biased``, ``snr2_unbiased = T``, ``gamma = None``, ``n_absent = n_present = 0``.
+
+    Example:
+        >>> r = snr_theoretical(torch.tensor([3.0, 4.0]), torch.eye(2))
+        >>> r.snr, r.rank, r.ci_low, r.ci_high
+        (5.0, 2, 5.0, 5.0)
+    """
+    delta = as_vector(delta)
+    form = hotelling_form(delta, covariance, rtol=rtol)
+    snr = math.sqrt(form.t)
+    return _result(
+        t=form.t, snr=snr, snr2_unbiased=form.t, ci=(snr, snr), level=1.0, gamma=None,
+        rank=form.rank, delta=delta, template=form.template, m=0, n=0, estimator="theoretical",
+    )  # fmt: skip
+
+
+def snr_known_difference(
+    delta, absent: CovarianceAccumulator, present: CovarianceAccumulator | None = None,
+    level: float = 0.95, rtol: float = 1e-4,
+) -> SNRResult:  # fmt: skip
+    """Unbiased SNR ``γ(k, r)·sqrt(Δᵀ S⁺ Δ)`` (Eq. 22) and exact χ² interval for a known Δ.
+
+    ``delta (p,)`` is the known mean difference (signal). The covariance S comes from ``absent``
+    alone (k = m − 1) or, when ``present`` is given, from both classes pooled about the adjusted
+    means (k = N − 1). Requires ``k − r > 0``, i.e. at least r + 2 images in the covariance
+    (:func:`min_images`); ``snr2_unbiased = (k − r − 1)/k·T`` is NaN in the one case k = r + 1
+    where no unbiased estimate of SNR² exists.
+    """
+    level = _check_level(level)
+    delta = as_vector(delta)
+    p = delta.numel()
+    absent = _check_accumulator(absent, "absent", p)
+    m = absent.n
+    if present is None:
+        if m < 3:
+            raise ValueError(f"known_difference needs at least 3 signal-absent images; got {m}")
+        count, n, covariance = m, 0, absent.covariance
+    else:
+        present = _check_accumulator(present, "present", p)
+        n = present.n
+        if m < 1 or n < 1 or m + n < 3:
+            raise ValueError(
+                "pooled known_difference needs m, n >= 1 and N = m + n >= 3 images; "
+                f"got m = {m}, n = {n}"
+            )
+        count = m + n
+        error = (present.mean - absent.mean) - delta
+        covariance = absent.scatter.add_(present.scatter)
+        covariance.add_(torch.outer(error, error), alpha=m * n / count).div_(count - 1)
+    k = count - 1
+    form = hotelling_form(delta, covariance, rtol=rtol)
+    r = form.rank
+    if k - r <= 0:
+        raise ValueError(
+            f"known_difference needs k - r > 0: at least rank + 2 = {r + 2} images in the "
+            f"covariance estimate (at most p + 2 = {p + 2} for full-rank data); got {count} "
+            f"({'signal-absent' if present is None else 'both classes'}), "
+            f"whose estimate has rank {r}"
+        )
+    gamma = gamma_unbiased(k, r)
+    snr2 = (k - r - 1) / k * form.t if k - r - 1 > 0 else math.nan
+    return _result(
+        t=form.t, snr=gamma * math.sqrt(form.t), snr2_unbiased=snr2,
+        ci=chi2_interval(form.t, k, r, level), level=level, gamma=gamma, rank=r, delta=delta,
+        template=form.template, m=m, n=n, estimator="known_difference",
+    )  # fmt: skip
+
+
+def snr_unknown_means(
+    absent: CovarianceAccumulator, present: CovarianceAccumulator, level: float = 0.95,
+    rtol: float = 1e-4,
+) -> SNRResult:  # fmt: skip
+    """Unbiased SNR² and exact noncentral-F interval when Δ is the observed mean difference.
+
+    ``Δ̂ = present.mean − absent.mean``, ``S = (M_absent + M_present)/(N − 2)``, ``T = Δ̂ᵀ S⁺ Δ̂``;
+    ``snr2_unbiased = (N − r − 3)/(N − 2)·T − rN/(mn)``, ``snr = sqrt(max(snr2_unbiased, 0))``,
+    interval by inverting ``ncf.cdf`` in λ. Requires m, n >= 1 and ``N >= r + 4``.
+    """
+    level = _check_level(level)
+    absent = _check_accumulator(absent, "absent")
+    present = _check_accumulator(present, "present", absent.p)
+    m, n = absent.n, present.n
+    total = m + n
+    if m < 1 or n < 1 or total < 5:
+        raise ValueError(
+            "unknown_means needs m, n >= 1 and N = m + n >= rank + 4 >= 5 images; "
+            f"got m = {m}, n = {n}"
+        )
+    delta = present.mean - absent.mean
+    covariance = absent.scatter.add_(present.scatter).div_(total - 2)
+    form = hotelling_form(delta, covariance, rtol=rtol)
+    r = form.rank
+    if total - r - 3 <= 0:
+        raise ValueError(
+            f"unknown_means needs N - r - 3 > 0: at least rank + 4 = {r + 4} images in all "
+            f"(at most p + 4 = {absent.p + 4} for full-rank data); got N = {total} "
+            f"(m = {m}, n = {n}), whose covariance estimate has rank {r}"
+        )
+    snr2 = (total - r - 3) / (total - 2) * form.t - r * total / (m * n)
+    return _result(
+        t=form.t, snr=math.sqrt(max(snr2, 0.0)), snr2_unbiased=snr2,
+        ci=ncf_interval(form.t, m, n, r, level), level=level, gamma=None, rank=r, delta=delta,
+        template=form.template, m=m, n=n, estimator="unknown_means",
+    )  # fmt: skip
+
+
+def min_images(estimator: str, rank: int) -> int:
+    """Smallest number of images in the covariance estimate for an estimate of rank ``rank``.
+
+    - ``"theoretical"``: 0 (K is given).
+    - ``"known_difference"`` (covariance from the signal-absent images alone): ``rank + 2``
+      signal-absent images m (k = m − 1 > r).
+    - ``"known_difference_pooled"`` (both classes about the adjusted means): ``rank + 2`` images
+      in all, N = m + n (k = N − 1 > r), with m, n >= 1.
+    - ``"unknown_means"``: ``rank + 4`` images in all, N = m + n (N − r − 3 > 0), with m, n >= 1;
+      an even split needs ``ceil((rank + 4)/2)`` per class.
+
+    With the known-difference counts, ``snr2_unbiased`` is finite from one image more on. The
+    rank is not known before the data are seen; the number of pixels p bounds it, so
+    ``min_images(name, p)`` is the safe check of a configuration.
+    """
+    needs = {
+        "theoretical": 0,
+        "known_difference": rank + 2,
+        "known_difference_pooled": rank + 2,
+        "unknown_means": rank + 4,
+    }
+    if estimator not in needs:
+        raise ValueError(f"estimator must be one of {tuple(needs)}; got {estimator!r}")
+    if isinstance(rank, bool) or not isinstance(rank, int) or rank < 1:
+        raise ValueError(f"rank must be an integer >= 1; got {rank!r}")
+    return needs[estimator]

@@ -1,0 +1,193 @@
+"""Bias constants, exact confidence intervals and figures of merit derived from the SNR.
+
+Sources (DESIGN statistics §2–4): Wunderlich & Noo, IEEE TNS 60:182 (2013) for a known mean
+difference; Wunderlich, Noo, Gallas & Heilbrun, IEEE TMI 34:1101 (2015) for unknown means.
+Gamma functions never appear directly (they overflow at the paper's N = 60,000): ratios go
+through ``scipy.special.poch`` (Γ(a + 1/2)/Γ(a)) or ``betaln``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from scipy import integrate, optimize, special, stats
+
+__all__ = [
+    "gamma_unbiased",
+    "gamma2",
+    "chi2_interval",
+    "chi2_interval_rootfind",
+    "ncf_interval",
+    "auc_from_snr",
+    "mafc_percent_correct",
+]
+
+
+def _check_level(level: float) -> float:
+    level = float(level)
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1); got {level}")
+    return level
+
+
+def gamma_unbiased(k: int, r: int) -> float:
+    """``γ(k, r) = sqrt(2/k)·Γ((k − r + 1)/2)/Γ((k − r)/2)``: E[γ·sqrt(T)] = SNR.
+
+    For ``k·S ~ Wishart_r(k, K)`` and ``T = Δᵀ S⁺ Δ``, ``k·SNR²/T ~ χ²(k − r + 1)``; γ is the
+    reciprocal of E[sqrt(T)]/SNR. Requires ``k − r > 0``.
+    """
+    if r < 1 or k - r <= 0:
+        raise ValueError(f"gamma needs rank r >= 1 and k - r > 0; got k = {k}, r = {r}")
+    # Γ(a + 1/2)/Γ(a) as the Pochhammer symbol (a)_{1/2}: accurate to round-off even at
+    # a = 30,000, where a difference of gammaln values would lose five digits
+    return math.sqrt(2.0 / k) * float(special.poch((k - r) / 2, 0.5))
+
+
+def gamma2(n_images: int, p: int) -> float:
+    """The paper's Eq. 23 exactly as printed: ``γ₂ = sqrt(2π/(N − 1)) / B((N − p − 1)/2, 1/2)``.
+
+    ``N = n_images`` and ``p`` the number of pixels. Since ``B(a, 1/2) = sqrt(π)Γ(a)/Γ(a + 1/2)``
+    this equals :func:`gamma_unbiased` ``(N − 1, p)``. The printed value 0.9653 (p = 2048) is
+    reproduced by ``n_images = 30000`` — the images of *one* class, which is what a covariance
+    from the signal-absent images alone uses (k = 30,000 − 1) — whereas the text's
+    N = N_H1 + N_H2 = 60,000 gives 0.9828. Requires ``N − p − 1 > 0``.
+
+    Example:
+        >>> round(gamma2(30000, 2048), 4), round(gamma2(60000, 2048), 4)
+        (0.9653, 0.9828)
+    """
+    if p < 1 or n_images - p - 1 <= 0:
+        raise ValueError(
+            f"gamma2 needs p >= 1 and n_images - p - 1 > 0 (n_images >= {p + 2}); "
+            f"got n_images = {n_images}, p = {p}"
+        )
+    log = 0.5 * math.log(2.0 * math.pi / (n_images - 1)) - special.betaln(
+        (n_images - p - 1) / 2, 0.5
+    )
+    return math.exp(log)
+
+
+def chi2_interval(t: float, k: int, r: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact interval for a known mean difference: ``sqrt(T/k · χ²_ppf(α/2, 1 − α/2; k − r + 1))``.
+
+    Pivot: ``k·SNR²/T ~ χ²(k − r + 1)`` (α = 1 − level).
+    """
+    level = _check_level(level)
+    if k - r <= 0:
+        raise ValueError(f"chi2 interval needs k - r > 0; got k = {k}, r = {r}")
+    alpha = 1.0 - level
+    q = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], k - r + 1)
+    low, high = np.sqrt(t / k * q)
+    return float(low), float(high)
+
+
+def chi2_interval_rootfind(t: float, k: int, r: int, level: float = 0.95) -> tuple[float, float]:
+    """The same interval by test inversion (slow reference for :func:`chi2_interval`).
+
+    For a true SNR s, ``P(T_s ≥ t) = chi2.cdf(k s²/t, k − r + 1)`` increases with s; the limits
+    solve ``P = α/2`` (lower) and ``P = 1 − α/2`` (upper) with ``brentq``.
+    """
+    level = _check_level(level)
+    if k - r <= 0:
+        raise ValueError(f"chi2 interval needs k - r > 0; got k = {k}, r = {r}")
+    if t <= 0:
+        return 0.0, 0.0
+    alpha = 1.0 - level
+    nu = k - r + 1
+
+    def solve(target: float) -> float:
+        f = lambda s: stats.chi2.cdf(k * s * s / t, nu) - target  # noqa: E731
+        hi = math.sqrt(t)
+        while f(hi) < 0:
+            hi *= 2.0
+        return optimize.brentq(f, 0.0, hi, xtol=1e-14 * hi, rtol=1e-15, maxiter=500)
+
+    return solve(alpha / 2), solve(1 - alpha / 2)
+
+
+def ncf_interval(
+    t: float, n_absent: int, n_present: int, r: int, level: float = 0.95
+) -> tuple[float, float]:
+    """Exact interval for unknown means by inverting the noncentral F in λ (DESIGN statistics §3).
+
+    ``x = T·(N − r − 1)·m·n / (r·(N − 2)·N) ~ F(r, N − r − 1; λ)`` with ``λ = (mn/N)·SNR²``. With
+    ``F(λ) = ncf.cdf(x, r, N − r − 1, λ)`` (decreasing in λ) the limits solve ``F(λ_L) = 1 − α/2``
+    and ``F(λ_U) = α/2`` (λ = 0 when F(0) is already below the target); ``SNR = sqrt(λ·N/(mn))``.
+    Requires ``m, n >= 1`` and ``N − r − 1 > 0``.
+    """
+    level = _check_level(level)
+    m, n = int(n_absent), int(n_present)
+    total = m + n
+    if m < 1 or n < 1 or r < 1 or total - r - 1 <= 0:
+        raise ValueError(
+            f"ncf interval needs m, n >= 1, r >= 1 and N - r - 1 > 0; got m = {m}, n = {n}, r = {r}"
+        )
+    alpha = 1.0 - level
+    d1, d2 = r, total - r - 1
+    x = t * d2 * m * n / (r * (total - 2) * total)
+    scale = total / (m * n)
+    # where F(λ) falls from 1 to 0: λ ≈ x·d1·(d2 − 2)/d2 − d1 (E[F] = d2(d1 + λ)/(d1(d2 − 2)))
+    # give or take the spread of the numerator χ²(d1, λ) and of the denominator χ²(d2)/d2
+    centre = max(0.0, x * d1 * (d2 - 2) / d2 - d1)
+    spread = math.sqrt(2.0 * (d1 + 2.0 * centre)) + x * d1 * math.sqrt(2.0 / d2) + 1.0
+
+    def cdf(lam: float) -> float:
+        """``scipy.stats.ncf.cdf(x, d1, d2, lam)`` (its ufunc, without the overhead).
+
+        Boost's series returns NaN in parts of the far tails (value below ~1e-150 or within
+        that of 1); there the side of the transition decides the value.
+        """
+        value = float(special.ncfdtr(d1, d2, lam, x))
+        if math.isnan(value):
+            return 0.0 if lam > centre else 1.0
+        return value
+
+    f0 = cdf(0.0)
+
+    def solve(target: float) -> float:
+        if f0 <= target:
+            return 0.0
+        low, step = centre, spread
+        while low > 0.0 and cdf(low) <= target:
+            low, step = max(0.0, low - step), 2.0 * step
+        high, step = centre + spread, spread
+        while cdf(high) > target:
+            high, step = high + step, 2.0 * step
+        return optimize.brentq(
+            lambda lam: cdf(lam) - target, low, high, xtol=1e-12 * high, rtol=1e-14
+        )
+
+    return math.sqrt(solve(1 - alpha / 2) * scale), math.sqrt(solve(alpha / 2) * scale)
+
+
+def auc_from_snr(snr):
+    """Area under the ROC curve (= 2AFC percent correct) of a Gaussian test statistic: Φ(SNR/√2).
+
+    Accepts a float (returns a float), an array (returns an array) or a tensor (returns a tensor).
+    """
+    if isinstance(snr, torch.Tensor):
+        return torch.special.ndtr(snr / math.sqrt(2.0))
+    value = special.ndtr(np.asarray(snr, dtype=np.float64) / math.sqrt(2.0))
+    return float(value) if np.ndim(value) == 0 else value
+
+
+def mafc_percent_correct(snr: float, m: int) -> float:
+    """M-alternative forced-choice proportion correct ``∫ φ(t − SNR)·Φ(t)^(M − 1) dt`` (0 … 1).
+
+    The signal alternative's statistic is N(SNR, 1) and the M − 1 others N(0, 1), independent;
+    the observer picks the largest. ``m = 2`` gives :func:`auc_from_snr`; SNR = 0 gives 1/M.
+    """
+    if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 2:
+        raise ValueError(f"m must be an integer >= 2; got {m!r}")
+    snr = float(snr)
+    if not math.isfinite(snr):
+        raise ValueError(f"snr must be finite; got {snr}")
+
+    def integrand(u: float) -> float:  # t = SNR + u, u ~ N(0, 1)
+        return math.exp(stats.norm.logpdf(u) + (m - 1) * special.log_ndtr(u + snr))
+
+    # φ(u) < 1e-55 beyond |u| = 16, far below the requested accuracy
+    value, _ = integrate.quad(integrand, -16.0, 16.0, epsabs=1e-13, epsrel=1e-12, limit=200)
+    return float(min(1.0, value))

@@ -1,0 +1,379 @@
+"""Streaming first and second moments of flattened images (paper Eq. 24, Section 2.5).
+
+The covariance of the observer's data vector L (p pixels, left view then right view) is
+
+    K_L = M / (n − 1),   M = Σᵢ (Lⁱ − L̄)(Lⁱ − L̄)ᵀ                     (Eq. 24)
+
+accumulated batch by batch with the Chan–Golub–LeVeque pairwise update: a batch X (b × p,
+upcast to float64) contributes its own mean x̄_b and centred scatter C_b = (X − x̄_b)ᵀ(X − x̄_b),
+and two summaries (n_a, μ_a, M_a), (n_b, μ_b, M_b) merge as
+
+    δ = μ_b − μ_a,  n = n_a + n_b,  μ = μ_a + δ·n_b/n,  M = M_a + M_b + δδᵀ·n_a·n_b/n.
+
+Raw sums (E[xxᵀ] − E[x]E[x]ᵀ) are never formed: with the paper's display shift N(128, 32)
+they would lose about eight significant digits to cancellation.
+
+The numerics are pure functions (:func:`batch_moments`, :func:`merge_moments` as the readable
+reference; :func:`chan_update_` and :func:`merge_scatter_` as the fast in-place kernels);
+:class:`CovarianceAccumulator` only holds the state.
+
+Memory. The state is p² + p float64 numbers, 8·p·(p + 1) bytes, plus a chunk workspace of
+(chunk_rows + 1)·p float64 during an update:
+
+    p (pixels)        state         example
+    2,048             33.6 MB       32×32 stereo pair (the paper)
+    8,192             537 MB        64×64 stereo pair
+    32,768            8.6 GB        128×128 stereo pair
+    131,072           137 GB        256×256 stereo pair (needs channels)
+
+The constructor refuses, before allocating, when this exceeds ``max_bytes``.
+:meth:`CovarianceAccumulator.sync` gathers the scatter in row blocks, so it needs about one
+more state's worth of memory per process, not one per rank.
+
+Fast path. The scatter of a chunk is a symmetric rank-b product; only the upper block
+triangle is computed (row panels ``M[i, i:] += Z[:, i]ᵀ Z[:, i:]``, about 5/8 of a full GEMM for
+four blocks), and the Chan cross term δδᵀ·n_a n_b/n is folded into the same GEMM as one extra
+row √(n_a n_b/n)·δ appended to the centred chunk. The stored matrix therefore holds valid values
+in its upper triangle only; :meth:`CovarianceAccumulator.scatter` mirrors it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "DEFAULT_MAX_BYTES",
+    "Moments",
+    "batch_moments",
+    "merge_moments",
+    "chan_update_",
+    "merge_scatter_",
+    "symmetric_from_upper",
+    "CovarianceAccumulator",
+]
+
+DEFAULT_MAX_BYTES = 2**31
+"""Default memory budget of one accumulator (2 GiB: p up to about 16,000)."""
+
+_PANEL = 512  # column-block width of the upper-triangular panel GEMMs (measured: 256–512 best)
+_SYNC_ROWS_FLOATS = 2**22  # float64 elements per rank in one gathered row block of the scatter
+
+
+class Moments(NamedTuple):
+    """Summary of n samples: count, float64 mean ``(p,)`` and centred scatter ``(p, p)``."""
+
+    n: int
+    mean: Tensor
+    scatter: Tensor
+
+
+def _check_batch(x: Tensor, p: int | None = None) -> Tensor:
+    if not isinstance(x, Tensor):
+        raise ValueError(f"x must be a torch.Tensor of shape (b, p); got {type(x).__name__}")
+    if x.dim() != 2:
+        raise ValueError(
+            f"x must have shape (b, p) (one flattened image per row); got {tuple(x.shape)}"
+        )
+    if p is not None and x.shape[1] != p:
+        raise ValueError(f"x must have shape (b, {p}); got {tuple(x.shape)}")
+    if x.is_complex():
+        raise ValueError(f"x must be real; got dtype {x.dtype}")
+    return x
+
+
+def batch_moments(x: Tensor) -> Moments:
+    """Mean and centred scatter of one batch ``x`` of shape ``(b, p)``, in float64 (reference).
+
+    Two-pass and obviously correct: ``C_b = (X − x̄_b)ᵀ(X − x̄_b)``. Use it to check the fast
+    kernel; it allocates a full float64 copy of the batch.
+
+    Example:
+        >>> m = batch_moments(torch.tensor([[1.0, 2.0], [3.0, 6.0]]))
+        >>> m.n, m.mean.tolist(), m.scatter.tolist()
+        (2, [2.0, 4.0], [[2.0, 4.0], [4.0, 8.0]])
+    """
+    x = _check_batch(x).to(torch.float64)
+    mean = x.mean(dim=0) if x.shape[0] else x.new_zeros(x.shape[1])
+    xc = x - mean
+    return Moments(int(x.shape[0]), mean, xc.T @ xc)
+
+
+def merge_moments(a: Moments, b: Moments) -> Moments:
+    """Chan merge of two summaries (DESIGN statistics §5), returning a new :class:`Moments`.
+
+    ``δ = μ_b − μ_a``, ``n = n_a + n_b``, ``μ = μ_a + δ·n_b/n``, ``M = M_a + M_b + δδᵀ·n_a n_b/n``.
+    """
+    n = a.n + b.n
+    if n == 0:
+        return Moments(0, a.mean.clone(), a.scatter + b.scatter)
+    delta = b.mean - a.mean
+    mean = a.mean + delta * (b.n / n)
+    scatter = a.scatter + b.scatter + torch.outer(delta, delta) * (a.n * b.n / n)
+    return Moments(n, mean, scatter)
+
+
+def _panels(p: int) -> list[tuple[int, int]]:
+    edges = list(range(0, p, _PANEL)) + [p]
+    if len(edges) > 2 and edges[-1] - edges[-2] < _PANEL // 4:
+        edges.pop(-2)  # no sliver panel at the end
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def _upper_rank_update_(scatter: Tensor, z: Tensor) -> None:
+    """``triu(scatter) += triu(zᵀz)`` by upper row-panel GEMMs (lower panels left untouched)."""
+    for start, stop in _panels(z.shape[1]):
+        scatter[start:stop, start:].addmm_(z[:, start:stop].T, z[:, start:])
+
+
+def chan_update_(
+    scatter: Tensor, n: int, mean: Tensor, x: Tensor, *, chunk_rows: int = 2048
+) -> tuple[int, Tensor]:
+    """Fold the batch ``x`` ``(b, p)`` into ``(n, mean, scatter)``; ``scatter`` is updated in place.
+
+    Only the upper triangle (diagonal included) of ``scatter`` is read and written; ``mean`` and
+    ``scatter`` are float64 on the same device. The batch is processed in float64 chunks of at most
+    ``chunk_rows`` rows, all centred on the batch mean x̄_b (so the chunks add up to exactly the
+    batch's centred scatter C_b); the Chan cross term √(n·b/(n + b))·(x̄_b − μ) rides along as one
+    extra row of the first chunk. Returns the new ``(n, mean)``.
+
+    Raises ``ValueError`` if ``x`` contains NaN or ±inf (detected from the float64 batch sum, before
+    any GEMM).
+    """
+    b = int(x.shape[0])
+    if b == 0:
+        return n, mean
+    device = scatter.device
+    batch_mean = x.sum(dim=0, dtype=torch.float64).to(device) / b
+    if not bool(torch.isfinite(batch_mean).all()):
+        raise ValueError("x contains NaN or infinite values (or overflows float64 when summed)")
+    total = n + b
+    delta = batch_mean - mean
+    weight = n * b / total
+    for first in range(0, b, chunk_rows):
+        rows = x[first : first + chunk_rows]
+        extra = 1 if first == 0 and n > 0 else 0
+        z = torch.empty(rows.shape[0] + extra, x.shape[1], dtype=torch.float64, device=device)
+        z[: rows.shape[0]].copy_(rows)
+        z[: rows.shape[0]].sub_(batch_mean)
+        if extra:
+            torch.mul(delta, math.sqrt(weight), out=z[-1])
+        _upper_rank_update_(scatter, z)
+    return total, mean + delta * (b / total)
+
+
+def merge_scatter_(
+    scatter_a: Tensor, scatter_b: Tensor, delta: Tensor, weight: float, *, row_offset: int = 0
+) -> None:
+    """In place ``scatter_a += scatter_b + weight·δ[rows]δᵀ`` for a block of rows.
+
+    ``scatter_a`` and ``scatter_b`` are the rows ``row_offset : row_offset + len`` of p × p
+    scatters and ``delta`` is the full ``(p,)`` mean difference. Every element sees the same three
+    IEEE operations whatever the row blocking, so a blocked merge (as in
+    :meth:`CovarianceAccumulator.sync`) is bitwise equal to a whole-matrix one.
+    """
+    scatter_a.add_(scatter_b)
+    step = max(1, _SYNC_ROWS_FLOATS // delta.numel())  # bounds the outer-product temporary
+    for first in range(0, scatter_a.shape[0], step):
+        left = delta[row_offset + first : row_offset + first + step] * weight
+        scatter_a[first : first + step].add_(left[:, None] * delta[None, :])
+
+
+def _merge_means(
+    n_a: int, mean_a: Tensor, n_b: int, mean_b: Tensor
+) -> tuple[int, Tensor, Tensor, float]:
+    """``(n, μ, δ, n_a n_b/n)`` of the Chan merge; μ = μ_a when both counts are zero."""
+    n = n_a + n_b
+    delta = mean_b - mean_a
+    if n == 0:
+        return 0, mean_a.clone(), delta, 0.0
+    return n, mean_a + delta * (n_b / n), delta, n_a * n_b / n
+
+
+def symmetric_from_upper(m: Tensor) -> Tensor:
+    """The symmetric matrix whose upper triangle (diagonal included) is that of ``m``."""
+    # a broadcast comparison, not torch.triu: triu costs milliseconds even on tiny matrices
+    # when the cores are oversubscribed
+    index = torch.arange(m.shape[0], device=m.device)
+    return torch.where(index[:, None] <= index[None, :], m, m.T)
+
+
+class CovarianceAccumulator:
+    """Streaming float64 mean and covariance of flattened images (Eq. 24), exact to merge.
+
+    Args:
+        p: length of the data vector (pixels of all views, e.g. 2 × 32 × 32 = 2048).
+        max_bytes: memory budget; the constructor raises ``ValueError`` before allocating when
+            the state plus one chunk workspace (:meth:`bytes_needed`) exceed it.
+        chunk_rows: rows of a batch upcast to float64 at a time (memory/cache trade-off).
+        device: where the float64 state lives (default CPU); batches are moved there chunk by chunk.
+
+    Shapes: ``update(x)`` takes ``x`` of shape ``(b, p)`` in any real dtype; ``mean`` is ``(p,)``,
+    ``scatter`` and ``covariance`` are ``(p, p)``, all float64.
+
+    Example:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> acc = CovarianceAccumulator(3)
+        >>> for _ in range(4):
+        ...     _ = acc.update(128 + torch.randn(250, 3, generator=g))
+        >>> acc.n, acc.covariance.shape
+        (1000, torch.Size([3, 3]))
+    """
+
+    def __init__(
+        self,
+        p: int,
+        *,
+        max_bytes: int = DEFAULT_MAX_BYTES,
+        chunk_rows: int = 2048,
+        device: torch.device | str | None = None,
+    ) -> None:
+        if isinstance(p, bool) or not isinstance(p, int) or p < 1:
+            raise ValueError(f"p must be an integer >= 1; got {p!r}")
+        if isinstance(chunk_rows, bool) or not isinstance(chunk_rows, int) or chunk_rows < 1:
+            raise ValueError(f"chunk_rows must be an integer >= 1; got {chunk_rows!r}")
+        if not isinstance(max_bytes, int) or max_bytes < 1:
+            raise ValueError(f"max_bytes must be a positive integer; got {max_bytes!r}")
+        needed = self.bytes_needed(p, chunk_rows=chunk_rows)
+        if needed > max_bytes:
+            raise ValueError(
+                f"CovarianceAccumulator(p={p}) needs {needed / 2**20:.1f} MiB "
+                f"(8·p·(p + 1) bytes of float64 state plus a {chunk_rows}-row chunk), over "
+                f"max_bytes={max_bytes} ({max_bytes / 2**20:.1f} MiB); raise max_bytes or reduce p"
+            )
+        self.p = p
+        self.max_bytes = max_bytes
+        self.chunk_rows = chunk_rows
+        self.device = torch.device("cpu") if device is None else torch.device(device)
+        self._n = 0
+        self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)
+        self._m = torch.zeros(p, p, dtype=torch.float64, device=self.device)  # upper triangle valid
+
+    @staticmethod
+    def bytes_needed(p: int, *, chunk_rows: int = 2048) -> int:
+        """Bytes of float64 state (p² + p) plus one update chunk ((chunk_rows + 1)·p)."""
+        return 8 * (p * p + p) + 8 * (chunk_rows + 1) * p
+
+    # --- state -------------------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Number of images accumulated."""
+        return self._n
+
+    @property
+    def mean(self) -> Tensor:
+        """Sample mean, float64 ``(p,)``."""
+        return self._mean.clone()
+
+    @property
+    def scatter(self) -> Tensor:
+        """Centred scatter ``M = Σ (x − x̄)(x − x̄)ᵀ``, float64 ``(p, p)``, exactly symmetric."""
+        return symmetric_from_upper(self._m)
+
+    @property
+    def covariance(self) -> Tensor:
+        """Unbiased sample covariance ``M / (n − 1)`` (Eq. 24), float64 ``(p, p)``."""
+        if self._n < 2:
+            raise ValueError(f"covariance needs at least 2 images; this accumulator has {self._n}")
+        return self.scatter.div_(self._n - 1)
+
+    def update(self, x: Tensor) -> CovarianceAccumulator:
+        """Add a batch ``x`` of shape ``(b, p)`` (one flattened image per row); returns ``self``."""
+        _check_batch(x, self.p)
+        self._n, self._mean = chan_update_(
+            self._m, self._n, self._mean, x, chunk_rows=self.chunk_rows
+        )
+        return self
+
+    def merge(self, other: CovarianceAccumulator) -> CovarianceAccumulator:
+        """Fold ``other`` into ``self`` by the exact Chan merge; returns ``self``."""
+        if not isinstance(other, CovarianceAccumulator):
+            raise ValueError(f"other must be a CovarianceAccumulator; got {type(other).__name__}")
+        if other.p != self.p:
+            raise ValueError(f"cannot merge accumulators of different p: {self.p} and {other.p}")
+        other_m = other._m.to(self.device)
+        n, mean, delta, weight = _merge_means(
+            self._n, self._mean, other._n, other._mean.to(self.device)
+        )
+        merge_scatter_(self._m, other_m, delta, weight)
+        self._n, self._mean = n, mean
+        return self
+
+    def clone(self) -> CovarianceAccumulator:
+        """An independent copy."""
+        out = CovarianceAccumulator(
+            self.p, max_bytes=self.max_bytes, chunk_rows=self.chunk_rows, device=self.device
+        )
+        out._n, out._mean, out._m = self._n, self._mean.clone(), self._m.clone()
+        return out
+
+    def state_dict(self) -> dict:
+        """``{"p", "n", "mean", "scatter"}`` with the full symmetric scatter (for checkpoints)."""
+        return {"p": self.p, "n": self._n, "mean": self._mean.clone(), "scatter": self.scatter}
+
+    def load_state_dict(self, state: dict) -> CovarianceAccumulator:
+        """Restore a :meth:`state_dict` (shapes and values checked); returns ``self``."""
+        missing = {"p", "n", "mean", "scatter"} - set(state)
+        if missing:
+            raise ValueError(f"state is missing keys {sorted(missing)}")
+        p, n = int(state["p"]), int(state["n"])
+        mean, scatter = torch.as_tensor(state["mean"]), torch.as_tensor(state["scatter"])
+        if p != self.p:
+            raise ValueError(f"state has p = {p}, this accumulator p = {self.p}")
+        if n < 0:
+            raise ValueError(f"state has n = {n}; must be >= 0")
+        if mean.shape != (p,) or scatter.shape != (p, p):
+            raise ValueError(
+                f"state mean/scatter must have shapes ({p},) and ({p}, {p}); "
+                f"got {tuple(mean.shape)} and {tuple(scatter.shape)}"
+            )
+        if not (bool(torch.isfinite(mean).all()) and bool(torch.isfinite(scatter).all())):
+            raise ValueError("state mean/scatter contain NaN or infinite values")
+        self._n = n
+        self._mean = mean.to(device=self.device, dtype=torch.float64).clone()
+        self._m = scatter.to(device=self.device, dtype=torch.float64).clone()
+        return self
+
+    # --- distributed -------------------------------------------------------------------------
+    def sync(self, fabric) -> CovarianceAccumulator:
+        """Exact merge of this accumulator over all Lightning Fabric ranks, in rank order.
+
+        Collective: every rank must call it. Counts and means are gathered first; the scatter is
+        gathered in row blocks (about 2²² float64 values per rank at a time) and merged in rank
+        order 0, 1, …, W − 1 with the Chan cross terms, so every rank returns the same new
+        accumulator, bitwise equal to ``acc₀.clone().merge(acc₁).merge(acc₂)…`` computed in one
+        process. ``self`` is left unchanged. Works with the gloo backend on CPU (the state travels
+        on ``fabric.device`` and comes back to ``self.device``).
+        """
+        world = int(fabric.world_size)
+        out = self.clone()
+        if world == 1:
+            return out
+        counts = fabric.all_gather(torch.tensor([self._n], dtype=torch.int64)).reshape(world)
+        means = fabric.all_gather(self._mean).reshape(world, self.p).to(self.device)
+        ps = fabric.all_gather(torch.tensor([self.p], dtype=torch.int64)).reshape(world)
+        if bool((ps != self.p).any()):
+            raise ValueError(f"ranks hold accumulators of different p: {ps.tolist()}")
+        n, mean = int(counts[0]), means[0].clone()
+        deltas, weights = [], []
+        for rank in range(1, world):
+            n, mean, delta, weight = _merge_means(n, mean, int(counts[rank]), means[rank])
+            deltas.append(delta)
+            weights.append(weight)
+        rows = max(1, _SYNC_ROWS_FLOATS // self.p)
+        for first in range(0, self.p, rows):
+            block = fabric.all_gather(self._m[first : first + rows].contiguous()).to(self.device)
+            acc = block[0].clone()
+            for rank in range(1, world):
+                merge_scatter_(
+                    acc, block[rank], deltas[rank - 1], weights[rank - 1], row_offset=first
+                )
+            out._m[first : first + rows] = acc
+        out._n, out._mean = n, mean
+        return out
+
+    def __repr__(self) -> str:
+        return f"CovarianceAccumulator(p={self.p}, n={self._n}, device={self.device})"
