@@ -1,1 +1,46 @@
-"""torchstereo.render"""
+"""torchstereo.render: the visualization operator S (Eq. 8–16) of Zafar, Yesha & Badano (2014).
+
+- :class:`Rig`: the software cameras (Ω1 pixel ratio, Ω2 cameras, Ω3 stereo angle β, Ω4 axis)
+  and their rays, orthographic (Eq. 13) or perspective (Eq. 12);
+- :class:`Renderer`: an ``nn.Module`` rendering ``(B, D, H, W)`` volumes to
+  ``(B, views, H′, W′)`` images with MIP (Eq. 14), MinIP, line sums, absorption (Eq. 15–16),
+  one slice or all slices; ``backend="plan"`` (exact voxel traversal or sampled, precomputed
+  once per rig) or ``"grid_sample"``; ``matrix()`` and ``adjoint()`` for
+  the linear methods;
+- :func:`traverse`: the exact ordered ray–voxel traversal ("voxels as boxes").
+"""
+
+from torchstereo.render.plan import RayPlan, build_depth_plan, build_plan, sample_parameters
+from torchstereo.render.reference import render_reference
+from torchstereo.render.renderer import (
+    BACKENDS,
+    BACKGROUND,
+    LINEAR_METHODS,
+    METHODS,
+    Renderer,
+    ray_weights,
+    sample_opacity,
+)
+from torchstereo.render.rig import PROJECTIONS, Rig, rotation_matrix
+from torchstereo.render.traversal import ray_box, traverse, traverse_reference
+
+__all__ = [
+    "BACKENDS",
+    "BACKGROUND",
+    "LINEAR_METHODS",
+    "METHODS",
+    "PROJECTIONS",
+    "RayPlan",
+    "Renderer",
+    "Rig",
+    "build_depth_plan",
+    "build_plan",
+    "ray_box",
+    "ray_weights",
+    "render_reference",
+    "rotation_matrix",
+    "sample_opacity",
+    "sample_parameters",
+    "traverse",
+    "traverse_reference",
+]

@@ -1,0 +1,122 @@
+"""``python -m torchstereo.bench render``: views per second of S for every method × backend ×
+interpolation, with each one's pixel error against the exact traversal.
+
+Defaults: 32³ white-noise volumes → 32² views, β = 30°, batches of 256, median of 5 repeats.
+Rates are printed next to the raw ``torch.randn`` rate and, per method, as a ratio
+(``× grid_tri``) to the trilinear ``grid_sample`` path with 2 samples per voxel (1 for
+``slice``/``volume``) measured in the same process, with repeats interleaved across
+configurations, so the ratios survive a noisy shared machine. Errors are the maximum and mean
+absolute pixel differences from the exact traversal (``plan``/``exact``) on 16 volumes.
+``--device cuda`` runs the same on a GPU (timings synchronised).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+
+import torch
+
+from torchstereo.bench._common import header, median_seconds, randn_rate
+from torchstereo.render import METHODS, Renderer, Rig
+
+# (backend, interpolation, samples per voxel); slice/volume read one point per pixel, so k = 1.
+CONFIGS = (
+    ("plan", "exact", 1),
+    ("plan", "nearest", 1),
+    ("plan", "nearest", 2),
+    ("plan", "trilinear", 1),
+    ("plan", "trilinear", 2),
+    ("grid_sample", "nearest", 1),
+    ("grid_sample", "nearest", 2),
+    ("grid_sample", "trilinear", 1),
+    ("grid_sample", "trilinear", 2),
+)
+BASELINE = ("grid_sample", "trilinear", 2)
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m torchstereo.bench render", description=__doc__)
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    p.add_argument("--size", type=int, default=32, help="cube edge in voxels (default 32)")
+    p.add_argument("--beta", type=float, default=30.0, help="stereo angle in degrees")
+    p.add_argument("--batch", type=int, default=256, help="volumes per call (default 256)")
+    p.add_argument("--repeats", type=int, default=5, help="timed repeats (median reported)")
+    p.add_argument("--alpha", type=float, default=0.1, help="opacity of absorption")
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (CPU)")
+    p.add_argument("--axis", type=float, nargs=3, default=(0.0, 1.0, 0.0), help="Ω4 (x y z)")
+    p.add_argument("--projection", default="orthographic", choices=("orthographic", "perspective"))
+    return p.parse_args(argv)
+
+
+def main(argv: list[str]) -> None:
+    args = _parse(argv)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        print("CUDA requested but torch.cuda.is_available() is False: nothing measured.")
+        return
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    header(f"render: {args.size}³ → views, β = {args.beta:g}°, batch {args.batch}, {device}")
+    print(f"baseline torch.randn: {randn_rate(args.size**3, args.batch):,.0f} volumes/s (CPU)")
+    gen = torch.Generator().manual_seed(0)
+    volumes = torch.randn(args.batch, args.size, args.size, args.size, generator=gen).to(device)
+    check = volumes[:16]
+    rig = Rig(
+        n_cameras=2, beta=args.beta, axis=args.axis, projection=args.projection, size=args.size
+    )
+    print(rig)
+
+    def call(r: Renderer) -> None:
+        r(volumes)
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    summary = {}
+    print(
+        f"{'method':<11}{'backend':<12}{'interp':<10}{'k':>2}{'views/s':>12}"
+        f"{'× grid_tri':>12}{'max err':>10}{'mean err':>10}"
+    )
+    for method in args.methods:
+        configs = [c for c in CONFIGS if method not in ("slice", "volume") or c[2] == 1]
+        renderers = [
+            Renderer(
+                rig=rig,
+                method=method,
+                alpha=args.alpha,
+                backend=backend,
+                interpolation=interpolation,
+                samples_per_voxel=k,
+            ).to(device)
+            for backend, interpolation, k in configs
+        ]
+        exact = renderers[0](check)
+        # Repeats are interleaved across configurations, so that a change of load on a shared
+        # machine hits all of them alike; each rate is the median over repeats.
+        times: list[list[float]] = [[] for _ in renderers]
+        for r in renderers:
+            call(r)
+        for _ in range(args.repeats):
+            for r, ts in zip(renderers, times, strict=True):
+                ts.append(median_seconds(lambda r=r: call(r), repeats=1, warmup=0))
+        rows = []
+        for (backend, interpolation, k), r, ts in zip(configs, renderers, times, strict=True):
+            err = (r(check) - exact).abs()
+            views = args.batch * r.output_shape(rig.volume_shape)[0]
+            rate = views / statistics.median(ts)
+            rows.append((backend, interpolation, k, rate, float(err.max()), float(err.mean())))
+        base = {(b, i, k): rate for b, i, k, rate, _, _ in rows}
+        ref_rate = base.get(BASELINE) or base[("grid_sample", "trilinear", 1)]
+        for backend, interpolation, k, rate, emax, emean in rows:
+            print(
+                f"{method:<11}{backend:<12}{interpolation:<10}{k:>2}{rate:>12,.0f}"
+                f"{rate / ref_rate:>11.1f}×{emax:>10.2e}{emean:>10.2e}"
+            )
+        summary[method] = (base[("plan", "exact", 1)], ref_rate)
+    if "mip" in summary:
+        plan, grid = summary["mip"]
+        print(
+            f"plan MIP: {plan:,.0f} views/s (target ≥ 20,000 on 2 CPU cores), "
+            f"{plan / grid:.1f}× trilinear grid_sample with 2 samples/voxel (target ≥ 10×)"
+        )

@@ -1,0 +1,78 @@
+"""Slow, obviously correct exact renderer: one pixel at a time, in plain Python.
+
+It follows the definitions of :mod:`torchstereo.render.renderer` literally for the exact
+("voxels as boxes") interpolation, walking each ray with the Amanatides–Woo stepping of
+:func:`~torchstereo.render.traversal.traverse_reference`. Only for tests on small volumes; the
+reference of the sampled renderers is the ``grid_sample`` backend.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from torchstereo.render.rig import Rig
+from torchstereo.render.traversal import traverse_reference
+
+
+def render_reference(
+    volume: Tensor,
+    rig: Rig,
+    *,
+    method: str = "mip",
+    alpha: float = 1.0,
+    slice_index: int | None = None,
+    normalize: bool = False,
+) -> Tensor:
+    """Render one ``(D, H, W)`` volume exactly: float64 ``(views, H′, W′)``."""
+    if volume.ndim != 3 or tuple(volume.shape) != rig.volume_shape:
+        raise ValueError(
+            f"volume must have shape (D, H, W) = {rig.volume_shape}, got {tuple(volume.shape)}"
+        )
+    d, h, w = rig.volume_shape
+    hp, wp = rig.image_shape
+    flat = volume.to(torch.float64).reshape(-1).tolist()
+    if method in ("slice", "volume"):
+        ks = [d // 2 if slice_index is None else slice_index] if method == "slice" else range(d)
+        depths = torch.tensor([k + 0.5 - d / 2.0 for k in ks], dtype=torch.float64)
+        points = rig.depth_points(depths)  # (C, K, H', W', 3)
+        out = torch.zeros(rig.n_cameras * len(depths), hp, wp, dtype=torch.float64)
+        for c in range(rig.n_cameras):
+            for k in range(len(depths)):
+                for j in range(hp):
+                    for i in range(wp):
+                        x, y, z = (float(a) for a in points[c, k, j, i])
+                        px, py, pz = x + w / 2.0, y + h / 2.0, z + d / 2.0
+                        if 0 <= px < w and 0 <= py < h and 0 <= pz < d:
+                            cell = (math.floor(pz) * h + math.floor(py)) * w + math.floor(px)
+                            out[c * len(depths) + k, j, i] = flat[cell]
+        return out
+    origins, directions = rig.rays()
+    out = torch.zeros(rig.n_cameras, hp, wp, dtype=torch.float64)
+    for c in range(rig.n_cameras):
+        for j in range(hp):
+            for i in range(wp):
+                hits = traverse_reference(
+                    tuple(origins[c, j, i].tolist()), tuple(directions[c, j, i].tolist()), (d, h, w)
+                )
+                if not hits:
+                    continue
+                values = [flat[cell] for cell, _ in hits]
+                if method == "mip":
+                    out[c, j, i] = max(values)
+                elif method == "minip":
+                    out[c, j, i] = min(values)
+                elif method == "sum":
+                    chords = [chord for _, chord in hits]
+                    out[c, j, i] = sum(v * ell for v, ell in zip(values, chords, strict=True))
+                elif method == "absorption":
+                    color, transmittance = 0.0, 1.0
+                    for v in values:
+                        color += transmittance * alpha * v
+                        transmittance *= 1.0 - alpha
+                    out[c, j, i] = color / (1.0 - transmittance) if normalize else color
+                else:
+                    raise ValueError(f"unknown method {method!r}")
+    return out

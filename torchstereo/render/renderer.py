@@ -1,0 +1,658 @@
+"""The visualization operator S (Eq. 8–16): voxel cubes g → the images g′ each camera sees.
+
+``S(g){R0{x, w}, Ω}``: the rig (:class:`~torchstereo.render.rig.Rig`) fixes Ω and the rays w
+(Eq. 12–13); the method fixes the rendering algorithm x, i.e. the reduction along each ray:
+
+- ``"mip"``, Eq. (14): x = max over the samples on the ray; ``"minip"``: the minimum;
+- ``"sum"``: the line integral Σ ℓᵢ cᵢ (chord lengths ℓᵢ for the exact traversal, 1/k for k
+  samples per voxel), the X-ray transform of "voxels as boxes";
+- ``"absorption"``, Eq. (15)–(16), front-to-back emission–absorption with constant opacity α.
+  The printed ψ(xᵢ, xᵢ₊₁) = Color(xᵢ)·α + Color(xᵢ₊₁)·(1 − α) is ambiguous (applied literally
+  as a running blend it weighs the farthest voxels most for small α); implemented is the usual
+  front-to-back recursion
+  C₀ = 0, τ₀ = 1, Cᵢ₊₁ = Cᵢ + τᵢ·a·cᵢ, τᵢ₊₁ = τᵢ·(1 − a), that is
+
+      C = Σᵢ cᵢ · a · (1 − a)^i,     i = 0 for the sample nearest the camera,
+
+  over a background of 0 behind the volume. For the exact traversal a = α per voxel hit
+  (DESIGN.md); for sampled rays a = 1 − (1 − α)^(1/k) per sample, so that the opacity per voxel
+  length stays α. α = 1 shows only the first voxel hit (Ideal2D, Stereo_2D). As α → 0,
+  C/α → Σᵢ cᵢ (the sampled form tends to the line integral). With ``normalize=True`` C is
+  divided by the accumulated opacity Σᵢ a(1 − a)^i = 1 − (1 − a)^n, a weighted mean along the
+  ray that tends to the plain mean of the samples as α → 0 and is unchanged at α = 1;
+- ``"slice"``: the image of one slice (``slice_index``, the middle one D // 2 by default), as
+  ssCHO / Ideal2D: each pixel reads the point of its ray at camera depth z = k + 0.5 − D/2, so
+  at β = 0 and Ω1 = 1 it is ``volume[:, k]``; views = cameras;
+- ``"volume"``: all D slices that way (Ideal3D); views = cameras × D (D for one camera).
+
+Samples outside the cube never contribute; a pixel whose ray misses the cube (or whose slice
+point is outside it) is :data:`BACKGROUND` = 0, the mean of the data-unit white noise.
+All methods but MIP/MinIP are linear in g with weights fixed by the rig: ``matrix()`` returns
+the sparse A with S(g) = A·g, so a known covariance maps to A K Aᵀ, and ``adjoint()`` is Aᵀ.
+
+Backends (same interface, same sample positions):
+
+- ``"plan"``: what every ray reads is precomputed once per rig
+  (:mod:`torchstereo.render.plan`): the exact Amanatides–Woo traversal (``interpolation="exact"``,
+  its default) or sampled positions with nearest/trilinear weights. A batch is then a gather
+  plus a reduction (``index_select`` + ``amax``) or a weighted gather-sum (``embedding_bag``).
+  With Ω4 = y and orthographic rays the plan is one (z, x) table shared by all rows; cameras with
+  equal rotations (β = 0) are rendered once and copied.
+- ``"grid_sample"``: the reference design: resample the volume on each ray's samples with
+  :func:`torch.nn.functional.grid_sample` (``"nearest"`` or ``"trilinear"``, its default;
+  border padding inside the cube, samples outside masked) and reduce along the ray.
+
+Example:
+    >>> import torch
+    >>> rig = Rig(n_cameras=2, beta=0.0, size=8)
+    >>> g = torch.randn(3, 8, 8, 8, generator=torch.Generator().manual_seed(0))
+    >>> bool(torch.equal(Renderer(rig=rig)(g)[:, 0], g.amax(dim=1)))
+    True
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from torchstereo.render.plan import (
+    INTERPOLATIONS,
+    RayPlan,
+    build_depth_plan,
+    build_plan,
+    inside,
+    sample_parameters,
+    unique_rotations,
+    voxel_coordinates,
+)
+from torchstereo.render.rig import Rig, as_int
+
+METHODS = ("mip", "minip", "sum", "absorption", "slice", "volume")
+LINEAR_METHODS = ("sum", "absorption", "slice", "volume")
+BACKENDS = ("plan", "grid_sample")
+
+#: Value of a pixel whose ray never enters the cube.
+BACKGROUND = 0.0
+
+# Working-set budgets per chunk of the batch (bytes), measured on CPU (32³, β = 30°): small to
+# stay in cache, larger where the voxel-major table's rows (one value per volume) must be long.
+_CPU_CHUNK_BYTES = {
+    "gather": 3 << 20,
+    "bag": 2 << 20,
+    "rays_bag": 8 << 20,
+    "rays_interp": 32 << 20,
+    "grid_sample": 8 << 20,
+}
+_CUDA_CHUNK_BYTES = 1 << 30
+
+
+def sample_opacity(alpha: float, samples_per_voxel: int) -> float:
+    """Per-sample opacity a = 1 − (1 − α)^(1/k) that keeps the opacity α per voxel length."""
+    return 1.0 - (1.0 - alpha) ** (1.0 / samples_per_voxel)
+
+
+def ray_weights(
+    method: str,
+    valid: Tensor,
+    order: Tensor,
+    length: Tensor,
+    *,
+    opacity: float,
+    normalize: bool = False,
+) -> Tensor:
+    """Weights of the linear reductions along each ray, float64 ``(R, L)``.
+
+    ``sum``: the path length of each sample. ``absorption`` (Eq. 15–16): a·(1 − a)^i for the
+    sample of order i (0 nearest the camera); with ``normalize``, divided by their sum.
+    ``slice``/``volume``: 1. Invalid samples (outside the cube) get 0.
+    """
+    zero = torch.zeros_like(length)
+    if method == "sum":
+        return torch.where(valid, length, zero)
+    if method == "absorption":
+        w = torch.where(valid, opacity * (1.0 - opacity) ** order.to(torch.float64), zero)
+        if normalize:
+            total = w.sum(dim=1, keepdim=True)
+            w = torch.where(total > 0, w / torch.where(total > 0, total, 1.0), zero)
+        return w
+    return torch.where(valid, torch.ones_like(length), zero)
+
+
+def coalesce_rows(index: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
+    """Merge repeated indices within each row, summing their weights, and drop zero weights.
+
+    ``index``/``weight``: ``(R, K)``. Returns ``(R, K′)`` with each row's distinct indices in
+    increasing order, padded with index 0 and weight 0; K′ = max distinct per row (≥ 1).
+    """
+    n_rows = index.shape[0]
+    n_cols = int(index.max()) + 1 if index.numel() else 1
+    rows = torch.arange(n_rows)[:, None].expand_as(index)
+    keep = weight != 0
+    a = torch.sparse_coo_tensor(
+        torch.stack([rows[keep], index[keep]]),
+        weight[keep],
+        (n_rows, n_cols),
+        check_invariants=True,
+    ).coalesce()
+    r, c = a.indices()
+    v = a.values()
+    counts = torch.bincount(r, minlength=n_rows)
+    width = max(1, int(counts.max()) if counts.numel() else 1)
+    start = torch.cumsum(counts, 0) - counts
+    pos = torch.arange(r.numel()) - start[r]
+    out_index = torch.zeros(n_rows, width, dtype=torch.long)
+    out_weight = torch.zeros(n_rows, width, dtype=weight.dtype)
+    out_index[r, pos] = c
+    out_weight[r, pos] = v
+    return out_index, out_weight
+
+
+class Renderer(nn.Module):
+    """S: ``(B, D, H, W)`` volumes → ``(B, views, H′, W′)`` images (see the module docstring).
+
+    Args:
+        rig: the cameras (Ω1–Ω4, projection).
+        method: one of :data:`METHODS`.
+        alpha: constant opacity α in (0, 1] of ``"absorption"``.
+        backend: ``"plan"`` (default) or ``"grid_sample"``.
+        interpolation: ``"exact"`` (voxel traversal; ``plan`` only, its default), ``"nearest"``
+            or ``"trilinear"`` (the ``grid_sample`` default). For ``slice``/``volume``,
+            ``"exact"`` reads the voxel containing the point, like ``"nearest"``.
+        samples_per_voxel: k ≥ 1 samples per unit length along sampled rays (unused by
+            ``"exact"`` and by ``slice``/``volume``).
+        slice_index: slice of ``"slice"``, in [0, D); default D // 2.
+        normalize: ``"absorption"`` only: divide by the accumulated opacity.
+        chunk_bytes: working-set budget per chunk of the batch; default small on CPU (cache),
+            large on CUDA.
+    """
+
+    def __init__(
+        self,
+        *,
+        rig: Rig,
+        method: str = "mip",
+        alpha: float = 1.0,
+        backend: str = "plan",
+        interpolation: str | None = None,
+        samples_per_voxel: int = 1,
+        slice_index: int | None = None,
+        normalize: bool = False,
+        chunk_bytes: int | None = None,
+    ) -> None:
+        super().__init__()
+        if not isinstance(rig, Rig):
+            raise ValueError(f"rig must be a torchstereo.render.Rig, got {type(rig).__name__}")
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if interpolation is None:
+            interpolation = "exact" if backend == "plan" else "trilinear"
+        if interpolation not in INTERPOLATIONS:
+            raise ValueError(
+                f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}"
+            )
+        if backend == "grid_sample" and interpolation == "exact":
+            raise ValueError(
+                "interpolation='exact' (voxel traversal) needs backend='plan'; "
+                "grid_sample takes 'nearest' or 'trilinear'"
+            )
+        try:
+            alpha = float(alpha)
+        except (TypeError, ValueError):
+            raise ValueError(f"alpha must be in (0, 1], got {alpha!r}") from None
+        if not (math.isfinite(alpha) and 0.0 < alpha <= 1.0):
+            raise ValueError(f"alpha must be in (0, 1], got {alpha!r}")
+        if as_int(samples_per_voxel) is None or as_int(samples_per_voxel) < 1:
+            raise ValueError(f"samples_per_voxel must be an int >= 1, got {samples_per_voxel!r}")
+        samples_per_voxel = as_int(samples_per_voxel)
+        depth = rig.volume_shape[0]
+        if slice_index is not None:
+            if method != "slice":
+                raise ValueError(
+                    f"slice_index applies only to method='slice', got method={method!r}"
+                )
+            if as_int(slice_index) is None or not 0 <= as_int(slice_index) < depth:
+                raise ValueError(f"slice_index must be an int in [0, {depth}), got {slice_index!r}")
+            slice_index = as_int(slice_index)
+        if normalize and method != "absorption":
+            raise ValueError(f"normalize applies only to method='absorption', got {method!r}")
+        if chunk_bytes is not None:
+            if as_int(chunk_bytes) is None or as_int(chunk_bytes) < 1:
+                raise ValueError(f"chunk_bytes must be a positive int, got {chunk_bytes!r}")
+            chunk_bytes = as_int(chunk_bytes)
+
+        self.rig = rig
+        self.method = method
+        self.alpha = alpha
+        self.backend = backend
+        self.interpolation = interpolation
+        self.samples_per_voxel = samples_per_voxel
+        if method == "slice" and slice_index is None:
+            slice_index = depth // 2
+        self.slice_index = slice_index
+        self.normalize = bool(normalize)
+        self.chunk_bytes = chunk_bytes
+        self._sampled = interpolation != "exact" and method not in ("slice", "volume")
+        self._opacity = sample_opacity(alpha, samples_per_voxel) if self._sampled else alpha
+        _, camera_map = unique_rotations(rig)
+        self.register_buffer("_camera_map", camera_map, persistent=False)
+        self._n_unique = int(camera_map.max()) + 1
+        self._depth_indices: Tensor | None = None
+        if method == "slice":
+            self._depth_indices = torch.tensor([slice_index])
+        elif method == "volume":
+            self._depth_indices = torch.arange(depth)
+        self._plan: RayPlan | None = None
+        self._cast_cache: dict[tuple, Tensor] = {}
+        if backend == "plan":
+            self._setup_plan()
+        else:
+            self._setup_grid()
+
+    # ------------------------------------------------------------------ construction
+    @property
+    def is_linear(self) -> bool:
+        """True for the methods with a matrix (all but MIP and MinIP)."""
+        return self.method in LINEAR_METHODS
+
+    @property
+    def views_per_camera(self) -> int:
+        """Images per camera: D for ``"volume"`` (one per slice), else 1."""
+        return self.rig.volume_shape[0] if self.method == "volume" else 1
+
+    def output_shape(self, volume_shape: tuple[int, int, int]) -> tuple[int, int, int]:
+        """``(views, H′, W′)`` for volumes of shape ``(D, H, W)`` (must be the rig's)."""
+        if tuple(volume_shape) != self.rig.volume_shape:
+            raise ValueError(
+                f"volume_shape must be the rig's (D, H, W) = {self.rig.volume_shape}, "
+                f"got {tuple(volume_shape)}"
+            )
+        return (self.rig.n_cameras * self.views_per_camera, *self.rig.image_shape)
+
+    def ray_plan(self) -> RayPlan:
+        """The float64 CPU plan of this renderer (built on first use for ``grid_sample``)."""
+        if self._plan is None:
+            if self._depth_indices is not None:
+                self._plan = build_depth_plan(
+                    self.rig, self._depth_indices, interpolation=self.interpolation
+                )
+            else:
+                self._plan = build_plan(
+                    self.rig,
+                    interpolation=self.interpolation,
+                    samples_per_voxel=self.samples_per_voxel,
+                )
+        return self._plan
+
+    def _plan_weights(self, plan: RayPlan) -> Tensor:
+        """Linear weights per tap, float64 ``(R, L, T)``: reduction × interpolation."""
+        width = plan.length.shape[1]
+        order = torch.arange(width).expand_as(plan.length)
+        valid = order < plan.count[:, None]
+        w = ray_weights(
+            self.method,
+            valid,
+            order,
+            plan.length,
+            opacity=self._opacity,
+            normalize=self.normalize,
+        )
+        return w[..., None] * plan.weight
+
+    def _setup_plan(self) -> None:
+        plan = self.ray_plan()
+        n_rays, width, taps = plan.index.shape
+        self._shape = (n_rays, width, taps)
+        if self.is_linear:
+            # One weight per distinct voxel of each ray: the row of A (trilinear samples share
+            # corners, so this is several times shorter than samples × taps).
+            source = plan.index.reshape(n_rays, width * taps)
+            index, w = coalesce_rows(source, self._plan_weights(plan).reshape(n_rays, -1))
+            self._shape = (n_rays, 1, index.shape[1])
+            self.register_buffer("_index", index, False)
+            self.register_buffer("_tap_weight", w, False)
+        elif taps == 1:
+            self.register_buffer("_index", plan.index.reshape(-1), False)
+            self.register_buffer("_tap_weight", None, False)
+        else:
+            self.register_buffer("_index", plan.index.reshape(n_rays * width, taps), False)
+            w = plan.weight.reshape(n_rays * width, taps)
+            self.register_buffer("_tap_weight", w, False)
+        self._rows = plan.mode == "rows"
+        self._row_select = False
+        self._row_resample = False
+        if self._rows:
+            hp = self.rig.image_shape[0]
+            identity = (
+                plan.row_index.shape[1] == 1
+                and torch.equal(plan.row_index[:, 0], torch.arange(hp))
+                and hp == self.rig.volume_shape[1]
+            )
+            self._row_select = plan.row_index.shape[1] == 1 and not identity
+            self._row_resample = plan.row_index.shape[1] > 1
+            self.register_buffer("_row_index", plan.row_index.reshape(-1), False)
+            self.register_buffer("_row_weight", plan.row_weight, False)
+        valid = plan.pixel_valid()
+        self._all_valid = bool(valid.all())
+        self.register_buffer("_pixel_valid", valid, False)
+
+    def _setup_grid(self) -> None:
+        rig = self.rig
+        rotations, _ = unique_rotations(rig)
+        if self._depth_indices is not None:
+            depths = self._depth_indices.to(torch.float64) + 0.5 - rig.volume_shape[0] / 2.0
+            q = rig.camera_depth_points(depths)  # (K, H', W', 3) camera frame
+            points = torch.einsum("uab,khwb->ukhwa", rotations, q)
+        else:
+            t = sample_parameters(rig, self.samples_per_voxel)
+            o_cam, w_cam = rig.camera_origins(), rig.camera_directions()
+            q = o_cam[None] + t[:, None, None, None] * w_cam[None]  # (S, H', W', 3)
+            points = torch.einsum("uab,shwb->ushwa", rotations, q)
+        n_unique, n_samples = points.shape[:2]
+        valid = inside(voxel_coordinates(points, rig.volume_shape), rig.volume_shape)
+        d, h, w = rig.volume_shape
+        scale = torch.tensor([2.0 / w, 2.0 / h, 2.0 / d], dtype=torch.float64)
+        grid = (points * scale).reshape(1, n_unique * n_samples, *rig.image_shape, 3)
+        self.register_buffer("_grid", grid, False)
+        self.register_buffer("_sample_valid", valid, False)
+        self._n_samples = n_samples
+        if self.is_linear and self._depth_indices is None:
+            order = torch.cumsum(valid.to(torch.long), dim=1) - 1
+            length = torch.full(valid.shape, 1.0 / self.samples_per_voxel, dtype=torch.float64)
+            wts = ray_weights(
+                self.method,
+                valid.permute(0, 2, 3, 1).reshape(-1, n_samples),
+                order.permute(0, 2, 3, 1).reshape(-1, n_samples),
+                length.permute(0, 2, 3, 1).reshape(-1, n_samples),
+                opacity=self._opacity,
+                normalize=self.normalize,
+            )
+            wts = wts.view(n_unique, *rig.image_shape, n_samples).permute(0, 3, 1, 2)
+            self.register_buffer("_sample_weight", wts.contiguous(), False)
+        else:
+            self.register_buffer("_sample_weight", None, False)
+        pixel_valid = valid.any(dim=1) if self._depth_indices is None else valid
+        self._all_valid = bool(pixel_valid.all())
+        self.register_buffer("_pixel_valid", pixel_valid, False)
+
+    def extra_repr(self) -> str:
+        return (
+            f"rig={self.rig}, method={self.method!r}, alpha={self.alpha:g}, "
+            f"backend={self.backend!r}, interpolation={self.interpolation!r}, "
+            f"samples_per_voxel={self.samples_per_voxel}, slice_index={self.slice_index}"
+        )
+
+    # ------------------------------------------------------------------ rendering
+    def _cast(self, name: str, dtype: torch.dtype) -> Tensor:
+        """Buffer ``name`` (kept in float64) in the data dtype, converted once per device."""
+        t = getattr(self, name)
+        if t.dtype == dtype:
+            return t
+        key = (name, dtype, t.device, t.data_ptr())
+        if key not in self._cast_cache:
+            self._cast_cache = {k: v for k, v in self._cast_cache.items() if k[0] != name}
+            self._cast_cache[key] = t.to(dtype)
+        return self._cast_cache[key]
+
+    def _grid_for(self, dtype: torch.dtype) -> Tensor:
+        """The sampling grid in ``dtype``. For ``"nearest"`` it is nudged by ε = 16·eps·max(D,
+        H, W) voxels towards +x, +y, +z: ``grid_sample`` rounds half to even, and the nudge makes
+        points lying exactly on a voxel face (pixel ratios such as 0.5 or 1.5) read the voxel on
+        the positive side, as the plan's half-open voxels do."""
+        key = ("_grid", dtype, self._grid.device, self._grid.data_ptr())
+        if key not in self._cast_cache:
+            grid = self._grid
+            if self.interpolation == "nearest":
+                d, h, w = self.rig.volume_shape
+                eps = 16.0 * torch.finfo(dtype).eps * max(d, h, w)
+                step = torch.tensor([2.0 / w, 2.0 / h, 2.0 / d], dtype=grid.dtype)
+                grid = grid + eps * step.to(grid.device)
+            self._cast_cache = {k: v for k, v in self._cast_cache.items() if k[0] != "_grid"}
+            self._cast_cache[key] = grid.to(dtype)
+        return self._cast_cache[key]
+
+    def _check(self, volumes: Tensor) -> Tensor:
+        if not isinstance(volumes, Tensor):
+            raise ValueError(f"volumes must be a torch.Tensor, got {type(volumes).__name__}")
+        if volumes.ndim != 4 or tuple(volumes.shape[1:]) != self.rig.volume_shape:
+            raise ValueError(
+                "volumes must have shape (B, D, H, W) with (D, H, W) = "
+                f"{self.rig.volume_shape}, got {tuple(volumes.shape)}"
+            )
+        if volumes.device != self._pixel_valid.device:
+            raise ValueError(
+                f"volumes are on {volumes.device} but the renderer is on "
+                f"{self._pixel_valid.device}: call renderer.to(device)"
+            )
+        if not volumes.is_floating_point():
+            volumes = volumes.to(torch.float32)
+        return volumes.contiguous()
+
+    def _path(self) -> str:
+        """Which gather the plan backend uses (see :meth:`_render_plan`)."""
+        if self._depth_indices is not None:
+            return "points"
+        pick = not self.is_linear and self._tap_weight is None
+        if not self._rows:
+            return "rays_pick" if pick else "rays"
+        return "rows_pick" if pick else "rows_bag"
+
+    def _chunk(self, batch: int, device: torch.device) -> int:
+        """Volumes per chunk: the working set of one chunk stays within the budget (cache-sized
+        on CPU, where the gathers are memory-bound; large on CUDA)."""
+        rig = self.rig
+        d, h, w = rig.volume_shape
+        hp, wp = rig.image_shape
+        if self.backend == "grid_sample":
+            key, per_volume = "grid_sample", 8 * self._grid.shape[1] * hp * wp
+        else:
+            n_rays, width, taps = self._shape
+            path = self._path()
+            if path == "points":
+                key, per_volume = "bag", 4 * d * h * w + 4 * n_rays * taps
+            elif path == "rays_pick":
+                key, per_volume = "gather", 4 * (d * h * w + n_rays * width)
+            elif path == "rays":
+                # The voxel-major table has rows of c values: a wider chunk gathers longer rows.
+                key = "rays_bag" if self.is_linear else "rays_interp"
+                per_volume = 4 * d * h * w + 4 * n_rays * (1 if self.is_linear else width)
+            elif path == "rows_pick":
+                key, per_volume = "gather", 4 * hp * (d * w + n_rays * width)
+            else:
+                # Table copy and output rows; the expanded bag index and weights of the chunk
+                # (cached) stream through once, and count only against the large CUDA budget.
+                key = "bag" if self.is_linear else "gather"
+                bags = n_rays if self.is_linear else n_rays * width
+                per_volume = 4 * hp * (d * w + bags)
+                if device.type == "cuda":
+                    per_volume += 12 * bags * self._index.shape[1]
+        if self.chunk_bytes is not None:
+            budget = self.chunk_bytes
+        elif device.type == "cuda":
+            budget = _CUDA_CHUNK_BYTES
+        else:
+            budget = _CPU_CHUNK_BYTES[key]
+        return int(min(batch, max(1, budget // max(per_volume, 1))))
+
+    def _reduce_along(self, samples: Tensor, dim: int) -> Tensor:
+        return samples.amax(dim=dim) if self.method == "mip" else samples.amin(dim=dim)
+
+    def _expanded(self, n_volumes: int, stride: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        """Bag indices and weights of ``n_volumes`` volumes stacked in one table of ``stride``
+        rows each (volume b's rows start at b·stride); cached per chunk size."""
+        weight = self._cast("_tap_weight", dtype)
+        key = ("_expanded", n_volumes, dtype, weight.device, weight.data_ptr())
+        if key not in self._cast_cache:
+            bags, taps = self._index.shape
+            offset = torch.arange(n_volumes, device=self._index.device) * stride
+            index = (self._index[None] + offset.view(-1, 1, 1)).reshape(n_volumes * bags, taps)
+            weights = weight.expand(n_volumes, bags, taps).reshape(n_volumes * bags, taps)
+            if len([k for k in self._cast_cache if k[0] == "_expanded"]) >= 2:
+                self._cast_cache = {
+                    k: v for k, v in self._cast_cache.items() if k[0] != "_expanded"
+                }
+            self._cast_cache[key] = (index, weights.contiguous())
+        return self._cast_cache[key]
+
+    def _render_plan(self, xb: Tensor) -> Tensor:
+        """One chunk ``(c, D, H, W)`` → ``(c, views, H′, W′)`` with the precomputed plan.
+
+        - ``rows_pick`` (MIP/MinIP, one tap per sample, Ω4 = y): per volume, the rows of H′
+          values at each (z, x) are gathered by ``index_select`` and reduced with ``amax``;
+        - ``rows_bag`` (linear methods or trilinear MIP/MinIP, Ω4 = y): ``embedding_bag`` over a
+          table of (volume, z, x) rows of H′ values, with weights (linear: reduction ×
+          interpolation per ray; otherwise interpolation per sample, then ``amax``);
+        - ``rays`` (any other rig): the same over whole 3D rays, with a voxel-major table;
+        - ``points`` (``slice``/``volume``): one gathered point per pixel.
+        """
+        c, d, h, w = xb.shape
+        hp, wp = self.rig.image_shape
+        views = self._n_unique * self.views_per_camera
+        n_rays, width, taps = self._shape
+        path = self._path()
+        if path == "points":
+            x = xb.reshape(c, d * h * w)
+            if taps == 1:
+                return x.index_select(1, self._index.reshape(-1)).view(c, views, hp, wp)
+            samples = x.index_select(1, self._index.reshape(-1)).view(c, n_rays, taps)
+            weight = self._cast("_tap_weight", x.dtype)
+            return (samples * weight).sum(dim=-1).view(c, views, hp, wp)
+        if path == "rays_pick":
+            samples = xb.reshape(c, d * h * w).index_select(1, self._index)
+            return self._reduce_along(samples.view(c, n_rays, width), dim=2).view(c, views, hp, wp)
+        if path == "rays":
+            x = xb.reshape(c, d * h * w).t().contiguous()  # (M, c): voxel-major
+            weight = self._cast("_tap_weight", x.dtype)
+            y = F.embedding_bag(self._index, x, per_sample_weights=weight, mode="sum")
+            if not self.is_linear:
+                y = self._reduce_along(y.view(n_rays, width, c), dim=1)
+            return y.t().reshape(c, views, hp, wp)
+        if self._row_select:
+            xb = xb.index_select(2, self._row_index)
+        elif self._row_resample:
+            ty = self._row_weight.shape[1]
+            xb = xb.index_select(2, self._row_index).view(c, d, hp, ty, w)
+            xb = (xb * self._cast("_row_weight", xb.dtype).view(1, 1, hp, ty, 1)).sum(dim=3)
+        # Per volume, a table of (z, x) rows holding the H′ image-row values of that column.
+        x = xb.transpose(2, 3).reshape(c, d * w, hp)
+        if path == "rows_pick":
+            samples = x.index_select(1, self._index).view(c, n_rays, width, hp)
+            y = self._reduce_along(samples, dim=2)
+        else:
+            index, weight = self._expanded(c, d * w, x.dtype)
+            y = F.embedding_bag(index, x.view(c * d * w, hp), per_sample_weights=weight, mode="sum")
+            if not self.is_linear:
+                y = self._reduce_along(y.view(c, n_rays, width, hp), dim=2)
+        return y.view(c, views, wp, hp).transpose(2, 3)
+
+    def _render_grid(self, xb: Tensor) -> Tensor:
+        c = xb.shape[0]
+        hp, wp = self.rig.image_shape
+        mode = "nearest" if self.interpolation == "nearest" else "bilinear"
+        s = F.grid_sample(
+            xb.unsqueeze(0),
+            self._grid_for(xb.dtype),
+            mode=mode,
+            padding_mode="border",
+            align_corners=False,
+        )
+        if self._depth_indices is not None:
+            return s.view(c, -1, hp, wp)
+        s = s.view(c, self._n_unique, self._n_samples, hp, wp)
+        if self.is_linear:
+            return (s * self._cast("_sample_weight", s.dtype)).sum(dim=2)
+        fill = -math.inf if self.method == "mip" else math.inf
+        s = s.masked_fill(~self._sample_valid, fill)
+        return s.amax(dim=2) if self.method == "mip" else s.amin(dim=2)
+
+    def forward(self, volumes: Tensor) -> Tensor:
+        """Render ``(B, D, H, W)`` volumes to ``(B, views, H′, W′)`` images (input dtype,
+        float32 for non-float input)."""
+        x = self._check(volumes)
+        batch = x.shape[0]
+        hp, wp = self.rig.image_shape
+        per_camera = self.views_per_camera
+        out = x.new_empty(batch, self._n_unique * per_camera, hp, wp)
+        step = self._chunk(batch, x.device)
+        render = self._render_plan if self.backend == "plan" else self._render_grid
+        for b0 in range(0, batch, step):
+            out[b0 : b0 + step] = render(x[b0 : b0 + step])
+        if not self._all_valid:
+            mask = self._pixel_valid.reshape(1, -1, hp, wp)
+            out = out.masked_fill(~mask, BACKGROUND)
+        if self._n_unique < self.rig.n_cameras:
+            out = out.view(batch, self._n_unique, per_camera, hp, wp)
+            out = out.index_select(1, self._camera_map).reshape(batch, -1, hp, wp)
+        return out
+
+    # ------------------------------------------------------------------ linear operator
+    def matrix(self) -> Tensor:
+        """The sparse matrix A of a linear renderer, float64 COO ``(views·H′·W′, D·H·W)``.
+
+        Rows: view-major, then image row, then column (the order of ``forward(...).flatten(1)``);
+        columns: flat voxel index in raveled (z, y, x) order. ``renderer(g).flatten(1)`` equals
+        ``(A @ g.flatten(1).T).T`` up to float rounding. For ``grid_sample`` it is the matrix of
+        the same samples and weights built by the plan (exactly its operator, up to rounding).
+        """
+        if not self.is_linear:
+            raise ValueError(
+                f"method={self.method!r} is not linear: matrix() exists for {LINEAR_METHODS}"
+            )
+        plan = self.ray_plan()
+        d, h, w = self.rig.volume_shape
+        hp, wp = self.rig.image_shape
+        values = self._plan_weights(plan)  # (R, L, T)
+        index = plan.index
+        per_camera = self.views_per_camera
+        n_unique = self._n_unique
+        if plan.mode == "rows":
+            # Ray (u, i) of the (z, x) plane, read at y-rows row_index[j] by image row j:
+            # (U, 1, W', L·T, 1) with (1, H', 1, 1, Ty) → (U, H', W', L·T, Ty).
+            row_w = plan.row_weight * plan.row_valid[:, None].to(torch.float64)
+            values = values.reshape(n_unique, 1, wp, -1, 1) * row_w.view(1, hp, 1, 1, -1)
+            z, x = index // w, index % w
+            zx = (z * (h * w) + x).reshape(n_unique, 1, wp, -1, 1)
+            cols = zx + (plan.row_index * w).view(1, hp, 1, 1, -1)
+        else:
+            cols = index
+        values = values.reshape(n_unique * per_camera, hp * wp, -1)
+        cols = cols.reshape(n_unique * per_camera, hp * wp, -1)
+        # Expand unique views to cameras: camera c uses unique view camera_map[c].
+        view_of = (
+            self._camera_map.cpu()[:, None] * per_camera + torch.arange(per_camera)[None, :]
+        ).reshape(-1)
+        values = values[view_of]
+        cols = cols[view_of]
+        n_views = values.shape[0]
+        rows = torch.arange(n_views * hp * wp).view(n_views, hp * wp, 1).expand_as(cols)
+        keep = values != 0
+        matrix = torch.sparse_coo_tensor(
+            torch.stack([rows[keep], cols[keep]]),
+            values[keep],
+            (n_views * hp * wp, d * h * w),
+            dtype=torch.float64,
+            check_invariants=True,
+        )
+        return matrix.coalesce()
+
+    def adjoint(self, images: Tensor) -> Tensor:
+        """Aᵀ of a linear renderer: ``(B, views, H′, W′)`` images → ``(B, D, H, W)`` volumes.
+
+        Uses :meth:`matrix` (built once, kept on the images' device, float64 like it), so that
+        ⟨S g, y⟩ = ⟨g, Sᵀ y⟩ checks the fast forward paths against the explicit matrix.
+        """
+        expected = self.output_shape(self.rig.volume_shape)
+        if not isinstance(images, Tensor) or images.ndim != 4 or images.shape[1:] != expected:
+            got = tuple(images.shape) if isinstance(images, Tensor) else type(images).__name__
+            shape = ", ".join(map(str, expected))
+            raise ValueError(f"images must have shape (B, {shape}), got {got}")
+        key = ("_matrix", images.device)
+        if key not in self._cast_cache:
+            self._cast_cache[key] = self.matrix().to(images.device)
+        flat = images.reshape(images.shape[0], -1).to(torch.float64)
+        out = torch.sparse.mm(self._cast_cache[key].t(), flat.t()).t()
+        return out.reshape(images.shape[0], *self.rig.volume_shape).to(images.dtype)
