@@ -1,0 +1,134 @@
+"""Boundary checks shared by the backgrounds and signals: sizes, real parameters, indices, seeds.
+
+Every check raises ``ValueError`` naming the parameter and the allowed range before any work
+is done, so that a bad configuration fails at construction and not deep inside a batch.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+UINT64_LIMIT = 2**64
+
+
+def as_size(size: int | Sequence[int], *, ndim: int = 3, name: str = "size") -> tuple[int, ...]:
+    """``size`` as a tuple of ``ndim`` positive ints: an int means a cube (square for 2D)."""
+    axes = "(D, H, W)" if ndim == 3 else "(H, W)"
+    if isinstance(size, numbers.Integral) and not isinstance(size, bool):
+        dims = (int(size),) * ndim
+    elif isinstance(size, Sequence) and not isinstance(size, str):
+        if len(size) != ndim or not all(
+            isinstance(s, numbers.Integral) and not isinstance(s, bool) for s in size
+        ):
+            raise ValueError(
+                f"{name} must be a positive int or a {axes} tuple of ints, got {size!r}"
+            )
+        dims = tuple(int(s) for s in size)
+    else:
+        raise ValueError(f"{name} must be a positive int or a {axes} tuple of ints, got {size!r}")
+    if any(s < 1 for s in dims):
+        raise ValueError(f"{name} must be positive (>= 1 voxel per axis), got {size!r}")
+    return dims
+
+
+def as_real(
+    name: str,
+    value: float,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    below: float | None = None,
+) -> float:
+    """``value`` as a finite float; optionally > 0, >= 0 and/or < ``below``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise ValueError(f"{name} must be a real number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if positive and not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    if nonnegative and not value >= 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    if below is not None and not value < below:
+        raise ValueError(f"{name} must be < {below}, got {value!r}")
+    return value
+
+
+def as_center(
+    center: Sequence[float] | None, dims: tuple[int, ...], *, name: str = "center"
+) -> tuple[float, ...]:
+    """A signal centre in voxel-index units, one finite coordinate per axis; ``None``: the middle.
+
+    Index units: voxel ``k`` along an axis of ``n`` voxels has its centre at ``k``, so the cube
+    centre is ``(n - 1) / 2``, which lies between two voxels when ``n`` is even.
+    """
+    if center is None:
+        return tuple((n - 1) / 2 for n in dims)
+    if isinstance(center, (str, bytes)) or not isinstance(center, Sequence | torch.Tensor):
+        raise ValueError(f"{name} must be None or {len(dims)} coordinates, got {center!r}")
+    if len(center) != len(dims):
+        raise ValueError(f"{name} must have {len(dims)} coordinates (one per axis), got {center!r}")
+    return tuple(as_real(f"{name}[{k}]", float(c)) for k, c in enumerate(center))
+
+
+def as_indices(indices, *, name: str = "indices") -> torch.Tensor:
+    """``indices`` (1-D integer tensor, array, sequence or range) as a CPU int64 tensor.
+
+    Floating-point and boolean inputs are refused rather than silently truncated; every index
+    must be a non-negative int below 2**63.
+    """
+    if isinstance(indices, range):
+        if len(indices) and min(indices[0], indices[-1]) < 0:
+            raise ValueError(f"{name} must be non-negative, got {indices!r}")
+        return torch.arange(indices.start, indices.stop, indices.step, dtype=torch.int64)
+    if isinstance(indices, torch.Tensor):
+        tensor = indices.detach().cpu()
+    elif isinstance(indices, np.ndarray):
+        if indices.dtype.kind not in "iu":
+            raise ValueError(f"{name} must have an integer dtype, got {indices.dtype}")
+        if indices.dtype == np.uint64 and indices.size and indices.max() >= 2**63:
+            raise ValueError(f"{name} must be < 2**63")
+        tensor = torch.from_numpy(indices.astype(np.int64))
+    elif isinstance(indices, Sequence) and not isinstance(indices, (str, bytes)):
+        if not all(isinstance(i, numbers.Integral) and not isinstance(i, bool) for i in indices):
+            raise ValueError(f"{name} must contain only ints, got {list(indices)[:8]!r}")
+        if any(not 0 <= int(i) < 2**63 for i in indices):
+            raise ValueError(f"{name} must be non-negative ints below 2**63")
+        tensor = torch.tensor([int(i) for i in indices], dtype=torch.int64)
+    else:
+        raise ValueError(f"{name} must be a 1-D integer tensor, sequence or range, got {indices!r}")
+    if tensor.dtype == torch.bool or tensor.dtype.is_floating_point or tensor.dtype.is_complex:
+        raise ValueError(f"{name} must have an integer dtype, got {tensor.dtype}")
+    if tensor.dim() != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {tuple(tensor.shape)}")
+    tensor = tensor.to(torch.int64)
+    if tensor.numel() and int(tensor.min()) < 0:
+        raise ValueError(f"{name} must be non-negative, got minimum {int(tensor.min())}")
+    return tensor
+
+
+def as_uint64(name: str, value: int) -> int:
+    """A seed-like non-negative Python int below 2**64."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be a non-negative int, got {value!r}")
+    value = int(value)
+    if not 0 <= value < UINT64_LIMIT:
+        raise ValueError(f"{name} must be in [0, 2**64), got {value}")
+    return value
+
+
+def as_voxels(voxels, shape: tuple[int, int, int], *, name: str = "voxels") -> torch.Tensor:
+    """Flat voxel indices (raveled (z, y, x) order) as a CPU int64 tensor, range-checked."""
+    tensor = as_indices(voxels, name=name)
+    numel = shape[0] * shape[1] * shape[2]
+    if tensor.numel() and int(tensor.max()) >= numel:
+        raise ValueError(
+            f"{name} must be flat indices in [0, {numel}) for a volume of shape {shape}, "
+            f"got maximum {int(tensor.max())}"
+        )
+    return tensor

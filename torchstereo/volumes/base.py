@@ -1,0 +1,125 @@
+"""The background interface: reproducible batches of voxel volumes and their known moments."""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+
+import torch
+
+from torchstereo.volumes._checks import as_indices, as_uint64, as_voxels
+from torchstereo.volumes._parallel import volume_threads
+from torchstereo.volumes.random import volume_generators
+
+__all__ = ["Background"]
+
+
+class Background(abc.ABC):
+    """A random background ``b``: volumes ``(D, H, W)`` in data units, float32.
+
+    Subclasses implement :meth:`_sample` (given one generator per volume) and the moments.
+    ``sample(indices, seed, stream=s)`` returns volume ``i`` as a function of
+    ``(seed, s, i)`` only; see :mod:`torchstereo.volumes.random` for how the streams are built
+    and why the signal-absent (stream 0) and signal-present (stream 1) classes are independent.
+    On the CPU a call splits its volumes between ``torch.get_num_threads()`` threads, with
+    PyTorch's intra-op threads set to 1 for its duration (:mod:`torchstereo.volumes._parallel`).
+    """
+
+    #: True where :meth:`covariance` is known in closed form.
+    has_analytic_covariance: bool = False
+
+    def __init__(self, shape: tuple[int, int, int]):
+        self._shape = tuple(int(s) for s in shape)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Volume shape ``(D, H, W)`` = ``(z, y, x)``."""
+        return self._shape
+
+    @property
+    def numel(self) -> int:
+        """Voxels per volume, ``D·H·W``."""
+        depth, height, width = self._shape
+        return depth * height * width
+
+    def sample(
+        self,
+        indices: torch.Tensor | Sequence[int] | range,
+        seed: int,
+        *,
+        stream: int = 0,
+        device: torch.device | str | None = None,
+        out: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Volumes ``indices`` of class ``stream`` under ``seed``: float32 ``(B, D, H, W)``.
+
+        Args:
+            indices: 1-D non-negative integer indices (tensor, array, sequence or range);
+                duplicates give identical volumes.
+            seed: run seed in ``[0, 2**64)``.
+            stream: class stream in ``[0, 2**64)``: 0 signal-absent, 1 signal-present.
+            device: where the volumes are returned (random numbers are always drawn on the
+                CPU, so the result does not depend on the device beyond round-off).
+            out: optional contiguous float32 ``(B, D, H, W)`` tensor on ``device`` to write
+                into and return. Reusing one buffer per class avoids touching fresh memory on
+                every batch (first-touch page faults cost about as much as white noise).
+        """
+        index = as_indices(indices)
+        seed = as_uint64("seed", seed)
+        stream = as_uint64("stream", stream)
+        if out is not None and device is None:
+            device = out.device
+        device = torch.device("cpu") if device is None else torch.device(device)
+        expected = (index.numel(), *self._shape)
+        if out is None:
+            out = torch.empty(expected, dtype=torch.float32, device=device)
+        elif (
+            tuple(out.shape) != expected
+            or out.dtype != torch.float32
+            or not out.is_contiguous()
+            or out.device.type != device.type
+        ):
+            raise ValueError(
+                f"out must be a contiguous float32 tensor of shape {expected} on {device}, "
+                f"got {out.dtype} {tuple(out.shape)} on {out.device}"
+            )
+        if index.numel() == 0:
+            return out
+        generators = volume_generators(seed, stream, index)
+        with volume_threads():
+            return self._sample(generators, out)
+
+    @abc.abstractmethod
+    def _sample(self, generators: list[torch.Generator], out: torch.Tensor) -> torch.Tensor:
+        """Fill ``out`` (float32 ``(B, D, H, W)``) with one volume per generator; return it."""
+
+    @abc.abstractmethod
+    def mean_value(self) -> float:
+        """Ensemble mean of a voxel, in data units."""
+
+    def covariance(self, voxels: torch.Tensor | Sequence[int]) -> torch.Tensor:
+        """Analytic covariance between voxels (flat indices, raveled (z, y, x) order).
+
+        Returns:
+            float64 ``(n, n)`` on the CPU.
+
+        Raises:
+            ValueError: if the covariance is not known in closed form, or ``voxels`` is not a
+                1-D tensor of flat indices in ``[0, D·H·W)``.
+        """
+        if not self.has_analytic_covariance:
+            raise ValueError(
+                f"{type(self).__name__} has no analytic covariance "
+                "(has_analytic_covariance is False); estimate it from samples"
+            )
+        return self._covariance(as_voxels(voxels, self._shape))
+
+    def _covariance(self, voxels: torch.Tensor) -> torch.Tensor:
+        raise ValueError(f"{type(self).__name__} has no analytic covariance")
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{k}={v!r}" for k, v in self._config().items())
+        return f"{type(self).__name__}({fields})"
+
+    def _config(self) -> dict:
+        return {"size": self._shape}

@@ -1,0 +1,365 @@
+"""Clustered lumpy background (Bochud, Abbey & Eckstein 1999) extended to 3D."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.integrate
+import scipy.special
+import torch
+
+from torchstereo.volumes._checks import as_real, as_size, as_voxels
+from torchstereo.volumes._grid import axis_centres, cube_bounds, voxel_centres
+from torchstereo.volumes._parallel import parallel_chunks
+from torchstereo.volumes.base import Background
+
+__all__ = ["ClusteredLumpy", "blobs_reference", "random_rotations"]
+
+
+def random_rotations(count: int, generator: torch.Generator) -> torch.Tensor:
+    """``count`` rotation matrices uniform on SO(3) (Haar), float64 ``(count, 3, 3)``.
+
+    A normalised 4D Gaussian is uniform on the unit quaternions (Shoemake, Graphics Gems III,
+    1992); the quaternion's rotation matrix is then Haar-distributed.
+    """
+    q = torch.randn((count, 4), generator=generator, dtype=torch.float64)
+    w, x, y, z = (q / q.norm(dim=1, keepdim=True)).unbind(1)
+    return torch.stack(
+        (
+            torch.stack((1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)), -1),
+            torch.stack((2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)), -1),
+            torch.stack((2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)), -1),
+        ),
+        dim=1,
+    )
+
+
+def blobs_reference(
+    positions: torch.Tensor,
+    rotations: torch.Tensor,
+    shape: tuple[int, int, int],
+    *,
+    lengths: tuple[float, float, float],
+    alpha: float,
+    beta: float,
+    amplitude: float = 1.0,
+) -> torch.Tensor:
+    """Slow, direct blob sum in float64 (Bochud et al.'s formula, read literally in 3D).
+
+    ``b(r) = a·Σ exp(-α·|d|^β / L(Rᵀ d/|d|))``, ``d = r - p``, with the ellipsoid radius
+    ``L(u) = 1/sqrt(u₀²/L₀² + u₁²/L₁² + u₂²/L₂²)`` in the blob's frame (columns of R).
+
+    Args:
+        positions: blob centres ``(N, 3)``, world ``(z, y, x)``.
+        rotations: each blob's cluster rotation ``(N, 3, 3)``.
+
+    Returns:
+        float64 ``(D, H, W)``.
+    """
+    depth, height, width = shape
+    grid = torch.stack(
+        torch.meshgrid(
+            axis_centres(depth), axis_centres(height), axis_centres(width), indexing="ij"
+        ),
+        dim=-1,
+    ).reshape(-1, 3)
+    inv_len2 = 1.0 / torch.tensor(lengths, dtype=torch.float64) ** 2
+    total = torch.zeros(grid.shape[0], dtype=torch.float64)
+    for p, rot in zip(positions.to(torch.float64), rotations.to(torch.float64), strict=True):
+        d = grid - p
+        dist = d.norm(dim=1)
+        u = (d / dist.clamp_min(1e-300)[:, None]) @ rot  # direction in the blob frame
+        radius = 1.0 / torch.sqrt((u**2 * inv_len2).sum(1))
+        value = torch.exp(-alpha * dist**beta / radius)
+        total += torch.where(dist > 0, value, torch.ones_like(value))
+    return (amplitude * total).reshape(shape)
+
+
+def _sphere_nodes(n_mu: int = 96, n_phi: int = 192) -> tuple[np.ndarray, np.ndarray]:
+    """Product quadrature on the unit sphere: unit vectors ``(n, 3)`` and weights summing to 4π."""
+    mu, w_mu = np.polynomial.legendre.leggauss(n_mu)
+    phi = (np.arange(n_phi) + 0.5) * (2 * np.pi / n_phi)
+    s = np.sqrt(1 - mu**2)
+    u = np.stack(
+        (
+            np.repeat(mu, n_phi),
+            np.outer(s, np.cos(phi)).ravel(),
+            np.outer(s, np.sin(phi)).ravel(),
+        ),
+        axis=1,
+    )
+    return u, np.repeat(w_mu, n_phi) * (2 * np.pi / n_phi)
+
+
+class ClusteredLumpy(Background):
+    """Clustered lumpy background (Bochud, Abbey & Eckstein, Opt. Express 4:33, 1999) in 3D.
+
+    ``b(r) = a·Σₖ Σₙ l(r - cₖ - oₖₙ; Rₖ)``: cluster centres cₖ uniform in the cube grown by
+    ``padding`` voxels per side, Poisson in number (``k_bar`` clusters per cube volume on
+    average, i.e. ``k_bar · V_pad/V`` in the padded box); cluster k has a Poisson(``n_bar``)
+    number of blobs at Gaussian offsets ``oₖₙ ~ N(0, sigma² I)``, and one random orientation
+    Rₖ (uniform on SO(3), the 3D counterpart of Bochud's one uniform angle θ per cluster).
+    The blob is Bochud's ``l(r) = exp(-α·|r|^β / L(φ - θ))`` with the ellipse radius
+    ``L(ψ) = Lx·Ly / sqrt(Ly² cos²ψ + Lx² sin²ψ)`` replaced by the radius of the ellipsoid with
+    semi-axes ``(lx, ly, lz)`` along the cluster's axes in the direction of r:
+    ``L(u) = 1 / sqrt(u_x²/lx² + u_y²/ly² + u_z²/lz²)``, ``u = Rₖᵀ r/|r|`` (for ``lz`` → the
+    2D formula in the cluster's x–y plane).
+
+    Defaults. Bochud et al. give, for 128 × 128 mammographic patches, K̄ = 150, N̄ = 20,
+    Lx = 5, Ly = 2, α = 2.1, β = 0.5, σ = 12. Here the blob shape is theirs in voxel units
+    (lx = 5, ly = lz = 2: a prolate blob, α = 2.1, β = 0.5), the cluster spread is scaled with
+    the field of view (σ = 12 · 32/128 = 3 voxels for the 32-voxel cube), ``k_bar = 10``
+    clusters per cube and ``n_bar = 20`` blobs per cluster, and cluster centres are drawn in
+    a margin of 2σ per side (as in Bochud et al.'s generator). ``amplitude`` scales the blobs
+    (1 = Bochud's unit blobs).
+
+    Every blob is evaluated at every voxel (blobs with β < 1 have long tails that a cut-off
+    would visibly clip), in blocks of blobs to bound memory. Because clusters beyond the
+    padding are absent, the texture is not exactly stationary: with long-tailed blobs its
+    ensemble mean is largest at the centre and lower towards the faces (:meth:`mean` gives
+    it per voxel; :meth:`stationary_mean` is the limit of an infinite padding). With the
+    defaults it is 16.5 at the centre voxel, 13.7 at the centre of a face and 9.8 at a corner
+    (times ``amplitude``), against 175 for an infinite padding. There is no
+    closed-form covariance (``has_analytic_covariance`` is False): estimate it from samples.
+
+    Args:
+        size: cube side or ``(D, H, W)``, voxels.
+        k_bar: mean number of clusters per cube volume (K̄), >= 0.
+        n_bar: mean number of blobs per cluster (N̄), >= 0.
+        lx, ly, lz: blob semi-axes ``Lx, Ly, Lz``, voxels (> 0).
+        alpha: α > 0, blob sharpness.
+        beta: β > 0, blob profile exponent.
+        sigma: σ > 0, standard deviation of the blob offsets about their cluster centre, voxels.
+        amplitude: blob peak value, data units.
+        padding: voxels added on every side for the cluster centres; ``None`` = ``2 · sigma``.
+
+    Example:
+        >>> texture = ClusteredLumpy(size=8, k_bar=2.0, n_bar=5.0)
+        >>> texture.sample(range(3), seed=0).shape
+        torch.Size([3, 8, 8, 8])
+    """
+
+    has_analytic_covariance = False
+
+    def __init__(
+        self,
+        *,
+        size: int | Sequence[int] = 32,
+        k_bar: float = 10.0,
+        n_bar: float = 20.0,
+        lx: float = 5.0,
+        ly: float = 2.0,
+        lz: float = 2.0,
+        alpha: float = 2.1,
+        beta: float = 0.5,
+        sigma: float = 3.0,
+        amplitude: float = 1.0,
+        padding: float | None = None,
+    ) -> None:
+        super().__init__(as_size(size))
+        self.k_bar = as_real("k_bar", k_bar, nonnegative=True)
+        self.n_bar = as_real("n_bar", n_bar, nonnegative=True)
+        self.lx = as_real("lx", lx, positive=True)
+        self.ly = as_real("ly", ly, positive=True)
+        self.lz = as_real("lz", lz, positive=True)
+        self.alpha = as_real("alpha", alpha, positive=True)
+        self.beta = as_real("beta", beta, positive=True)
+        self.sigma = as_real("sigma", sigma, positive=True)
+        self.amplitude = as_real("amplitude", amplitude)
+        if padding is None:
+            padding = 2.0 * self.sigma
+        self.padding = as_real("padding", padding, nonnegative=True)
+        self._box = cube_bounds(self.shape, self.padding)
+        self.box_volume = float((self._box[:, 1] - self._box[:, 0]).prod())
+        #: Mean number of clusters in the padded box.
+        self.expected_clusters = self.k_bar * self.box_volume / self.numel
+
+    @property
+    def lengths(self) -> tuple[float, float, float]:
+        """Blob semi-axes ``(lx, ly, lz)`` along the cluster frame's axes 0, 1, 2."""
+        return (self.lx, self.ly, self.lz)
+
+    # ------------------------------------------------------------------ sampling
+
+    def draw_blobs(self, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """One volume's blobs: centres ``(N, 3)`` and their cluster rotations ``(N, 3, 3)``.
+
+        Draw order: cluster count, cluster centres, rotations, blob counts, blob offsets.
+        """
+        rate = torch.tensor([self.expected_clusters], dtype=torch.float64)
+        clusters = int(torch.poisson(rate, generator=generator)[0])
+        lo, hi = self._box[:, 0], self._box[:, 1]
+        centres = lo + torch.rand((clusters, 3), generator=generator, dtype=torch.float64) * (
+            hi - lo
+        )
+        rotations = random_rotations(clusters, generator)
+        counts = torch.poisson(
+            torch.full((clusters,), self.n_bar, dtype=torch.float64), generator=generator
+        ).to(torch.int64)
+        offsets = torch.randn((int(counts.sum()), 3), generator=generator, dtype=torch.float64)
+        positions = torch.repeat_interleave(centres, counts, dim=0) + self.sigma * offsets
+        return positions, torch.repeat_interleave(rotations, counts, dim=0)
+
+    def _sample(self, generators: list[torch.Generator], out: torch.Tensor) -> torch.Tensor:
+        def draw(lo: int, hi: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+            return [self.draw_blobs(generators[b]) for b in range(lo, hi)]
+
+        blobs = [item for chunk in parallel_chunks(draw, len(generators)) for item in chunk]
+        return self.evaluate(blobs, out=out)
+
+    def evaluate(
+        self,
+        blobs: list[tuple[torch.Tensor, torch.Tensor]],
+        *,
+        device=None,
+        out: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Volumes from blobs (positions, rotations) per volume: float32 ``(B, D, H, W)``.
+
+        ``|r|^β / L(u) = |r|^(β-1)·sqrt(rᵀ M r)`` with ``M = R diag(1/L²) Rᵀ``; the quadratic
+        form is assembled from per-axis difference tables, so a block of blobs costs a few
+        broadcast passes over ``(blobs, D, H, W)``.
+        """
+        batch = len(blobs)
+        if out is None:
+            device = torch.device("cpu") if device is None else torch.device(device)
+            out = torch.empty((batch, *self.shape), dtype=torch.float32, device=device)
+        device = out.device
+        out.zero_()
+        counts = [p.shape[0] for p, _ in blobs]
+        if sum(counts) == 0:
+            return out.mul_(self.amplitude)
+        offsets = [0]
+        for c in counts:
+            offsets.append(offsets[-1] + c)
+        positions = torch.cat([p for p, _ in blobs]).to(device, torch.float64)
+        rotations = torch.cat([r for _, r in blobs]).to(torch.float64)
+        owner = torch.repeat_interleave(torch.arange(batch), torch.tensor(counts)).to(device)
+        inv_len2 = torch.diag(1.0 / torch.tensor(self.lengths, dtype=torch.float64) ** 2)
+        metric = (rotations @ inv_len2 @ rotations.transpose(1, 2)).to(device, torch.float32)
+        grids = [axis_centres(n, device=device) for n in self.shape]
+        depth, height, width = self.shape
+        exponent = (self.beta - 1.0) / 2.0
+        flat_out = out.view(batch, -1)
+        # Blocks of blobs (from any volumes) of about 2 MiB of float32 values on the CPU.
+        budget = (2 << 20) if device.type == "cpu" else (1 << 28)
+        block = max(1, budget // (4 * self.numel))
+
+        def run(lo: int, hi: int) -> None:
+            # scratch reused by every block of this worker (no fresh memory per block)
+            t_buf = torch.empty(block * self.numel, dtype=torch.float32, device=device)
+            r_buf = torch.empty_like(t_buf)
+            for start in range(offsets[lo], offsets[hi], block):
+                stop = min(offsets[hi], start + block)
+                n = stop - start
+                p, m = positions[start:stop], metric[start:stop]
+                dz, dy, dx = (
+                    (grids[k][None, :] - p[:, k, None]).to(torch.float32) for k in range(3)
+                )
+                mzz, myy, mxx = m[:, 0, 0, None], m[:, 1, 1, None], m[:, 2, 2, None]
+                mzy, mzx, myx = (
+                    m[:, 0, 1, None, None],
+                    m[:, 0, 2, None, None],
+                    m[:, 1, 2, None, None],
+                )
+                zy = (mzz * dz * dz)[:, :, None] + (myy * dy * dy)[:, None, :]
+                zy += 2 * mzy * dz[:, :, None] * dy[:, None, :]  # (n, D, H)
+                zx = 2 * mzx * dz[:, :, None] * dx[:, None, :]  # (n, D, W)
+                yx = (mxx * dx * dx)[:, None, :] + 2 * myx * dy[:, :, None] * dx[:, None, :]
+                t = t_buf[: n * self.numel].view(n, depth, height, width)
+                torch.add(zy[:, :, :, None], zx[:, :, None, :], out=t)
+                t += yx[:, None, :, :]  # rᵀ M r
+                t.clamp_min_(0)
+                if exponent != 0:  # t = sqrt(q · |r|^(β-1)), r² clamped away from 0
+                    r2 = r_buf[: n * self.numel].view(n, depth, height, width)
+                    yyxx = (dy * dy)[:, :, None] + (dx * dx)[:, None, :]  # (n, H, W)
+                    torch.add((dz * dz)[:, :, None, None], yyxx[:, None, :, :], out=r2)
+                    r2.clamp_min_(1e-30)
+                    if exponent == -0.25:  # Bochud's β = 0.5: |r|^(2(β-1)) = 1/|r|
+                        t.div_(r2.sqrt_())
+                    else:
+                        t.mul_(r2.pow_(2 * exponent))
+                t.sqrt_()
+                # exp(-69) ≈ 1e-30: no subnormal float32 values (slow arithmetic) in the sums
+                values = t.mul_(-self.alpha).clamp_min_(-69.0).exp_().view(n, -1)
+                flat_out.index_add_(0, owner[start:stop], values)
+
+        if device.type == "cpu":
+            parallel_chunks(run, batch, min_per_worker=1)
+        else:
+            run(0, batch)
+        if self.amplitude != 1.0:
+            out.mul_(self.amplitude)
+        return out
+
+    # ------------------------------------------------------------------ moments
+
+    def _radius_power_mean(self, power: float, nodes=None) -> float:
+        """Sphere average of ``L(u)^power``."""
+        u, w = _sphere_nodes() if nodes is None else nodes
+        radius = 1.0 / np.sqrt((u**2 / np.array(self.lengths) ** 2).sum(1))
+        return float((w * radius**power).sum() / (4 * np.pi))
+
+    def blob_integral(self) -> float:
+        """``∫ l(r) d³r = Γ(3/β)/β · α^(-3/β) · ∫_{S²} L(u)^(3/β) du`` (radial part closed form)."""
+        k = 3.0 / self.beta
+        sphere = 4 * np.pi * self._radius_power_mean(k)
+        return float(scipy.special.gamma(k) / self.beta * self.alpha ** (-k) * sphere)
+
+    def stationary_mean(self) -> float:
+        """Mean of the texture for an infinite padding: ``a·(K̄/V)·N̄·∫ l``."""
+        return self.amplitude * self.k_bar / self.numel * self.n_bar * self.blob_integral()
+
+    def mean(self, voxels) -> torch.Tensor:
+        """Exact ensemble mean of the sampled texture at flat ``voxels``: float64 ``(n,)``.
+
+        By Campbell's theorem, blob centres have intensity ``(K̄/V)·N̄·W(p)`` with
+        ``W(p) = Π_k ½[erf((hi_k - p_k)/(σ√2)) - erf((lo_k - p_k)/(σ√2))]`` (the padded box
+        blurred by the offsets), so ``E b(r) = a (K̄/V) N̄ ∫ W(r + ρu) l̄(ρ) ρ² dρ du`` with the
+        orientation-averaged blob ``l̄(ρ) = (1/4π) ∫ exp(-α ρ^β / L(v)) dv``. Both sphere
+        integrals use a Gauss–Legendre × trapezoid product rule and the radial one adaptive
+        quadrature (``scipy.integrate.quad_vec``).
+        """
+        points = voxel_centres(as_voxels(voxels, self.shape), self.shape).numpy()
+        u, w = _sphere_nodes()
+        radius = 1.0 / np.sqrt((u**2 / np.array(self.lengths) ** 2).sum(1))
+        lo, hi = self._box[:, 0].numpy(), self._box[:, 1].numpy()
+        s2 = self.sigma * math.sqrt(2.0)
+        half_diagonal = float(np.linalg.norm((hi - lo) / 2))
+        rho_max = half_diagonal + float(np.abs(points).max(initial=0.0)) + 10 * self.sigma
+
+        def integrand(rho: float) -> np.ndarray:
+            blob = float((w * np.exp(-self.alpha * rho**self.beta / radius)).sum()) / (4 * np.pi)
+            where = points[:, None, :] + rho * u[None, :, :]  # (n, nodes, 3)
+            weight = np.prod(
+                0.5 * (scipy.special.erf((hi - where) / s2) - scipy.special.erf((lo - where) / s2)),
+                axis=-1,
+            )
+            return rho**2 * blob * (weight * w).sum(-1)
+
+        integral, _ = scipy.integrate.quad_vec(integrand, 0.0, rho_max, epsrel=1e-7, epsabs=0.0)
+        density = self.amplitude * self.k_bar / self.numel * self.n_bar
+        return torch.from_numpy(density * np.asarray(integral, dtype=np.float64))
+
+    def mean_value(self) -> float:
+        """Ensemble mean at the centre voxel ``(D//2, H//2, W//2)`` (see :meth:`mean`)."""
+        depth, height, width = self.shape
+        centre = (depth // 2) * height * width + (height // 2) * width + width // 2
+        return float(self.mean([centre])[0])
+
+    def _config(self) -> dict:
+        return {
+            "size": self.shape,
+            "k_bar": self.k_bar,
+            "n_bar": self.n_bar,
+            "lx": self.lx,
+            "ly": self.ly,
+            "lz": self.lz,
+            "alpha": self.alpha,
+            "beta": self.beta,
+            "sigma": self.sigma,
+            "amplitude": self.amplitude,
+            "padding": self.padding,
+        }

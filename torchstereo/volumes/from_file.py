@@ -1,0 +1,361 @@
+"""User volumes as a background: run the observers on your own data.
+
+:class:`FileVolumes` reads stored volumes (NumPy, HDF5, or NIfTI when ``nibabel`` is
+installed) and serves them through the background interface (``shape``, ``sample``,
+``mean_value``, ``covariance``), so that they take the place of a simulated background b in
+``g = b + s``: the signal-absent class is the stored volumes, the signal-present class the
+stored volumes with the signal added by the run.
+
+Supported layouts (volume axes ``(z, y, x) = (D, H, W)``, DESIGN.md):
+
+- ``.npy``: an array ``(N, D, H, W)`` (N volumes) or ``(D, H, W)`` (one volume); read
+  memory-mapped;
+- ``.npz``: the same, the array named by ``dataset`` (or the only array in the file);
+- ``.h5`` / ``.hdf5`` / ``.hdf``: ``dataset`` names a dataset ``(N, D, H, W)`` or
+  ``(D, H, W)``, or a group whose datasets are one volume ``(D, H, W)`` each (taken in name
+  order); with ``dataset=None`` the file's only dataset, or the root group;
+- ``.nii`` / ``.nii.gz`` (needs ``nibabel``): a 3D image ``(i, j, k)`` or a 4D series
+  ``(i, j, k, t)``, read in stored voxel order with the scale factors applied; axes are mapped
+  to ``(x, y, z)`` (no reorientation), volumes along t.
+
+Independence of the classes. DESIGN.md asks for independent signal-absent and signal-present
+images; the same stored volume in both classes would pair them. ``streams`` (default 2)
+splits the file into that many disjoint blocks of ``N // streams`` volumes: stream s,
+index i reads volume ``s·(N // streams) + i``. ``streams=1`` lets every stream read the
+same volumes (paired classes, for estimators that allow it).
+
+Moments are empirical: ``mean_value()`` is the mean over every voxel of every stored volume,
+``mean(voxels)`` the per-voxel mean and ``covariance(voxels)`` the sample covariance
+(denominator N − 1) of those voxels over the N stored volumes; ``has_analytic_covariance``
+is False, so a run must not treat them as known exactly (use an empirical estimator).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+_HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")
+_LAYOUTS = "(N, D, H, W) or (D, H, W)"
+
+
+def _suffix(path: Path) -> str:
+    name = path.name.lower()
+    return ".nii.gz" if name.endswith(".nii.gz") else path.suffix.lower()
+
+
+class _Source:
+    """Random access to volumes ``[N, D, H, W]`` stored in one file."""
+
+    def __init__(self, path: Path, dataset: str | None) -> None:
+        self.path = path
+        self.dataset = dataset
+        suffix = _suffix(path)
+        if suffix == ".npy":
+            self.kind = "npy"
+            arr = np.load(path, mmap_mode="r", allow_pickle=False)
+            self._array = arr
+            self.raw_shape = tuple(arr.shape)
+        elif suffix == ".npz":
+            self.kind = "npz"
+            with np.load(path, allow_pickle=False) as npz:
+                names = list(npz.files)
+                key = dataset if dataset is not None else (names[0] if len(names) == 1 else None)
+                if key is None or key not in names:
+                    raise ValueError(
+                        f"{path}: name the array with dataset= (arrays in the file: {names})"
+                    )
+                self._array = npz[key]
+            self.raw_shape = tuple(self._array.shape)
+        elif suffix in _HDF5_SUFFIXES:
+            self.kind = "h5"
+            self._init_hdf5()
+        elif suffix in (".nii", ".nii.gz"):
+            self.kind = "nifti"
+            self._init_nifti()
+        else:
+            raise ValueError(
+                f"{path}: unsupported file type {suffix!r}; expected .npy, .npz, "
+                ".h5/.hdf5/.hdf, or .nii/.nii.gz"
+            )
+        if len(self.raw_shape) not in (3, 4) or min(self.raw_shape, default=0) < 1:
+            raise ValueError(
+                f"{path}: volumes must be stored as {_LAYOUTS}; got shape {self.raw_shape}"
+            )
+        self.single = len(self.raw_shape) == 3
+        self.n = 1 if self.single else self.raw_shape[0]
+        self.volume_shape = tuple(self.raw_shape[-3:])
+
+    def _init_hdf5(self) -> None:
+        import h5py
+
+        with h5py.File(self.path, "r") as f:
+            node = f if self.dataset is None else f.get(self.dataset)
+            if node is None:
+                raise ValueError(f"{self.path}: no dataset or group {self.dataset!r} in the file")
+            if isinstance(node, h5py.Group):
+                members = sorted(node.keys())
+                datasets = [k for k in members if isinstance(node[k], h5py.Dataset)]
+                if self.dataset is None and len(datasets) == 1 and len(members) == 1:
+                    self._h5_names = None
+                    self._h5_path = node[datasets[0]].name
+                    self.raw_shape = tuple(node[datasets[0]].shape)
+                    return
+                if not datasets or len(datasets) != len(members):
+                    raise ValueError(
+                        f"{self.path}: group {node.name!r} must hold only volume datasets "
+                        f"(D, H, W); name one dataset with dataset= (members: {members})"
+                    )
+                shapes = {tuple(node[k].shape) for k in datasets}
+                if len(shapes) != 1 or len(next(iter(shapes))) != 3:
+                    raise ValueError(
+                        f"{self.path}: the datasets of group {node.name!r} must all be volumes "
+                        f"(D, H, W) of one shape; got shapes {sorted(shapes)}"
+                    )
+                self._h5_names = [node[k].name for k in datasets]
+                self._h5_path = node.name
+                self.raw_shape = (len(datasets), *next(iter(shapes)))
+            else:
+                self._h5_names = None
+                self._h5_path = node.name
+                self.raw_shape = tuple(node.shape)
+
+    def _init_nifti(self) -> None:
+        try:
+            import nibabel
+        except ImportError as err:
+            raise ValueError(
+                f"{self.path}: reading NIfTI needs the nibabel package (pip install nibabel)"
+            ) from err
+        img = nibabel.load(str(self.path))
+        shape = tuple(int(s) for s in img.shape)
+        if len(shape) == 3:
+            self.raw_shape = shape[::-1]
+        elif len(shape) == 4:
+            self.raw_shape = (shape[3], shape[2], shape[1], shape[0])
+        else:
+            raise ValueError(
+                f"{self.path}: a NIfTI background must be 3D (i, j, k) or 4D (i, j, k, t); "
+                f"got shape {shape}"
+            )
+        self._nifti = img
+
+    def read(self, file_indices: np.ndarray) -> np.ndarray:
+        """Volumes ``[b, D, H, W]`` float32 at the given file indices (any order, repeats ok)."""
+        order = np.unique(file_indices)
+        if self.kind in ("npy", "npz"):
+            arr = self._array
+            block = arr[None] if self.single else arr[order]
+        elif self.kind == "h5":
+            import h5py
+
+            with h5py.File(self.path, "r") as f:
+                if self._h5_names is not None:
+                    block = np.stack([f[self._h5_names[i]][()] for i in order])
+                elif self.single:
+                    block = f[self._h5_path][()][None]
+                else:
+                    block = f[self._h5_path][order]
+        else:
+            proxy = self._nifti.dataobj
+            if self.single:
+                block = np.asarray(proxy, dtype=np.float64).transpose(2, 1, 0)[None]
+            else:
+                block = np.stack(
+                    [np.asarray(proxy[..., int(i)], dtype=np.float64).T for i in order]
+                )
+        block = np.asarray(block, dtype=np.float32)
+        position = np.searchsorted(order, file_indices) if not self.single else file_indices * 0
+        return block[position]
+
+
+class FileVolumes:
+    """Background of stored volumes read from a user file (module docstring: layouts, moments).
+
+    Args:
+        path: the file (``.npy``, ``.npz``, ``.h5``/``.hdf5``/``.hdf``, ``.nii``/``.nii.gz``).
+        dataset: the array (``.npz``), dataset or group (HDF5) holding the volumes.
+        size: expected volume shape, an int (cube) or ``(D, H, W)``; ``None`` accepts the
+            file's. A mismatch raises ``ValueError`` naming the file and both shapes.
+        streams: number of disjoint blocks the file is split into (one per class; default 2,
+            absent and present); stream s reads volumes ``s·(N // streams) …``.
+        standardize: subtract the grand mean and divide by the grand standard deviation of the
+            stored data, so that the data are in data units (mean 0, variance 1, as white
+            noise N(0, 1)) and the paper's signal amplitudes keep their meaning.
+
+    Example:
+        >>> import tempfile, numpy as np, torch
+        >>> from torchstereo.volumes.from_file import FileVolumes
+        >>> f = tempfile.NamedTemporaryFile(suffix=".npy", delete=False).name
+        >>> np.save(f, np.arange(4 * 2 * 3 * 3, dtype=np.float32).reshape(4, 2, 3, 3))
+        >>> bg = FileVolumes(path=f, size=(2, 3, 3))
+        >>> bg.shape, bg.n_per_stream
+        ((2, 3, 3), 2)
+        >>> bg.sample([1], seed=0, stream=1)[0, 0, 0, 0].item()  # file volume 2 + 1 = 3
+        54.0
+    """
+
+    has_analytic_covariance = False
+
+    def __init__(
+        self,
+        *,
+        path: str | Path,
+        dataset: str | None = None,
+        size: int | Sequence[int] | None = None,
+        streams: int = 2,
+        standardize: bool = False,
+    ) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ValueError(f"path {str(self.path)!r} is not a file")
+        if isinstance(streams, bool) or int(streams) != streams or streams < 1:
+            raise ValueError(f"streams must be a positive integer; got {streams!r}")
+        self._source = _Source(self.path, dataset)
+        found = self._source.volume_shape
+        if size is not None:
+            want = (int(size),) * 3 if isinstance(size, int) else tuple(int(s) for s in size)
+            if len(want) != 3:
+                raise ValueError(f"size must be an int or (D, H, W); got {size}")
+            if want != found:
+                raise ValueError(
+                    f"{self.path}: volumes have shape (D, H, W) = {found} but size expects "
+                    f"{want} (file layout {_LAYOUTS}, stored shape {self._source.raw_shape})"
+                )
+        self.streams = int(streams)
+        self.n_volumes = self._source.n
+        self.n_per_stream = self.n_volumes // self.streams
+        if self.n_per_stream < 1:
+            raise ValueError(
+                f"{self.path}: holds {self.n_volumes} volume(s), too few for streams="
+                f"{self.streams} (each stream needs at least one); use streams=1"
+            )
+        self.standardize = bool(standardize)
+        self._shift, self._scale = 0.0, 1.0
+        self._grand: tuple[float, float] | None = None
+        if self.standardize:
+            mean, std = self._grand_moments()
+            if not std > 0:
+                raise ValueError(f"{self.path}: the stored data are constant; cannot standardize")
+            self._shift, self._scale = mean, 1.0 / std
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Volume shape ``(D, H, W)``."""
+        return self._source.volume_shape  # type: ignore[return-value]
+
+    @property
+    def numel(self) -> int:
+        """Voxels per volume, ``D·H·W``."""
+        return math.prod(self.shape)
+
+    def __len__(self) -> int:
+        return self.n_per_stream
+
+    def file_indices(self, indices: Tensor | Sequence[int] | range, stream: int = 0) -> np.ndarray:
+        """File positions of class ``stream``'s volumes ``indices`` (checked)."""
+        if isinstance(stream, bool) or int(stream) != stream or stream < 0:
+            raise ValueError(f"stream must be a non-negative integer; got {stream!r}")
+        if stream >= self.streams:
+            raise ValueError(
+                f"stream must be < streams={self.streams} for {self.path} (file split into "
+                f"{self.streams} disjoint blocks); got {stream}"
+            )
+        idx = torch.as_tensor(list(indices) if isinstance(indices, range) else indices)
+        if idx.numel() == 0:
+            idx = idx.reshape(0).to(torch.int64)
+        if idx.ndim != 1 or idx.is_floating_point() or idx.dtype == torch.bool:
+            raise ValueError(f"indices must be a 1-D sequence of non-negative integers; got {idx}")
+        idx = idx.to("cpu", torch.int64).numpy()
+        if idx.size and idx.min() < 0:
+            raise ValueError(f"indices must be non-negative; got {int(idx.min())}")
+        if idx.size and idx.max() >= self.n_per_stream:
+            raise ValueError(
+                f"index {int(idx.max())} is beyond {self.path}: it holds {self.n_volumes} "
+                f"volume(s), {self.n_per_stream} per stream ({self.streams} streams), so "
+                f"indices must lie in [0, {self.n_per_stream - 1}]"
+            )
+        return idx + int(stream) * self.n_per_stream
+
+    def sample(
+        self,
+        indices: Tensor | Sequence[int] | range,
+        seed: int = 0,
+        *,
+        stream: int = 0,
+        device: torch.device | str | None = None,
+    ) -> Tensor:
+        """Stored volumes ``Tensor[B, D, H, W]`` float32 of class ``stream``.
+
+        ``seed`` is accepted for the background interface and ignored (the data are fixed).
+        """
+        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
+        positions = self.file_indices(indices, stream)
+        if positions.size == 0:
+            return torch.empty((0, *self.shape), dtype=torch.float32, device=device)
+        block = self._source.read(positions)
+        finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
+        if not finite.all():
+            bad = int(positions[np.flatnonzero(~finite)[0]])
+            raise ValueError(f"{self.path}: volume {bad} holds non-finite values")
+        out = torch.from_numpy(np.ascontiguousarray(block))
+        if self.standardize:
+            out = ((out.double() - self._shift) * self._scale).float()
+        return out.to(device) if device is not None else out
+
+    def _chunks(self, chunk: int = 64):
+        for start in range(0, self.n_volumes, chunk):
+            pos = np.arange(start, min(start + chunk, self.n_volumes))
+            yield self._source.read(pos).reshape(len(pos), -1).astype(np.float64)
+
+    def _grand_moments(self) -> tuple[float, float]:
+        """Grand mean and standard deviation of the raw stored data (two passes, float64)."""
+        if self._grand is None:
+            count = self.n_volumes * math.prod(self.shape)
+            total = sum(float(x.sum()) for x in self._chunks())
+            mean = total / count
+            ss = sum(float(((x - mean) ** 2).sum()) for x in self._chunks())
+            self._grand = (mean, math.sqrt(ss / max(count - 1, 1)))
+        return self._grand
+
+    def mean_value(self) -> float:
+        """Empirical mean over every voxel of every stored volume (after ``standardize``)."""
+        mean, _ = self._grand_moments()
+        return (mean - self._shift) * self._scale
+
+    def _voxels(self, voxels: Tensor | Sequence[int]) -> np.ndarray:
+        v = torch.as_tensor(voxels)
+        if v.numel() == 0:
+            v = v.reshape(0).to(torch.int64)
+        if v.ndim != 1 or v.is_floating_point() or v.dtype == torch.bool:
+            raise ValueError("voxels must be a 1-D integer tensor of flat voxel indices")
+        v = v.to("cpu", torch.int64).numpy()
+        if v.size and (v.min() < 0 or v.max() >= self.numel):
+            raise ValueError(f"voxels must lie in [0, {self.numel - 1}] for volumes {self.shape}")
+        return v
+
+    def mean(self, voxels: Tensor | Sequence[int]) -> Tensor:
+        """Empirical mean ``float64 [n]`` of each voxel over the N stored volumes."""
+        v = self._voxels(voxels)
+        total = sum(c[:, v].sum(axis=0) for c in self._chunks())
+        return torch.from_numpy((total / self.n_volumes - self._shift) * self._scale)
+
+    def covariance(self, voxels: Tensor | Sequence[int]) -> Tensor:
+        """Sample covariance ``float64 [n, n]`` of the voxels with flat indices ``voxels``.
+
+        Computed over the N stored volumes (all streams), denominator N − 1; flat indices in
+        raveled ``(z, y, x)`` order. Needs N ≥ 2.
+        """
+        v = self._voxels(voxels)
+        if self.n_volumes < 2:
+            raise ValueError(
+                f"{self.path} holds one volume: an empirical covariance needs at least two"
+            )
+        x = np.concatenate([c[:, v] for c in self._chunks()]) * self._scale
+        return torch.from_numpy(np.atleast_2d(np.cov(x, rowvar=False, ddof=1))).to(torch.float64)
