@@ -8,3 +8,16 @@ moments and Hotelling SNR estimators with exact intervals (``torchstereo.stats``
 """
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # ``from torchstereo import run, compose`` without importing torch-heavy modules up front.
+    if name == "run":
+        from torchstereo.run import run
+
+        return run
+    if name == "compose":
+        from torchstereo.config import compose
+
+        return compose
+    raise AttributeError(f"module 'torchstereo' has no attribute {name!r}")

@@ -1,0 +1,5 @@
+# Gaussian white noise N(mean, std²), iid per voxel (paper section 2.4: N(0, 1)).
+_target_: torchstereo.volumes.WhiteNoise
+size: ${size}
+mean: 0.0
+std: 1.0

@@ -1,0 +1,53 @@
+# torchstereo: one observer experiment (paper Fig. 4), config → volumes → S → T → moments → SNR.
+# Override any key on the command line, e.g. `python -m torchstereo n_images=2000 render.beta=10`.
+defaults:
+  - background: white
+  - signal: gaussian3d
+  - render: mip
+  - display: identity
+  - estimator: unknown_means
+  - fabric: default
+  - observer: stereo_v
+  - _self_
+  - experiment: null
+
+size: 32                 # volume edge in voxels (int or [D, H, W])
+n_images: 30000          # images per class (the paper: 30,000 signal-absent + 30,000 signal-present)
+seed: 0                  # volume i of class c depends only on (seed, c, i)
+batch_size: 500          # volumes per batch and rank (changes round-off only)
+roi: null                # central region of interest: n, [rows, cols] or [slices, rows, cols]
+max_covariance_gb: 2.0   # refuse, before any work, to build covariances larger than this in all
+samples_to_save: 4       # rendered images of each class kept in results.h5 and TensorBoard
+log_every: 10000         # images per class between running-SNR points in TensorBoard
+report_at: []            # image counts at which the estimate is also kept in /convergence
+checkpoint_every: 10     # batches between checkpoints
+tensorboard: true
+progress: true
+resume: true             # continue from the run folder's checkpoint when the config matches
+force: false             # recompute even when the run folder holds a finished run
+output_dir: null         # run folder when called as run(cfg) outside the command line
+sweep: null              # {beta: [...], amplitude: [...]}: a grid in one pass over the images
+
+hydra:
+  run:
+    dir: outputs/${observer.name}/${hydra.job.override_dirname}
+  sweep:
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        exclude_keys:
+          - force
+          - resume
+          - tensorboard
+          - progress
+          - log_every
+          - batch_size
+          - checkpoint_every
+          - fabric
+          - fabric.accelerator
+          - fabric.devices
+          - fabric.strategy
+          - fabric.num_nodes

@@ -1,0 +1,16 @@
+# A full emulated stereo display: 8-bit quantisation, DICOM GSDF luminance (cd/m², ambient light
+# included), 2% symmetric crosstalk, and luminance-dependent display noise.
+_target_: torchstereo.display.Compose
+ops:
+  - _target_: torchstereo.display.Quantize
+    bits: 8
+  - _target_: torchstereo.display.GSDF
+    l_min: 0.5
+    l_max: 300.0
+    ambient: 0.5
+    bits: 8
+  - _target_: torchstereo.display.Crosstalk
+    left_to_right: 0.02
+  - _target_: torchstereo.display.DisplayNoise
+    std: 0.5
+    relative: 0.01

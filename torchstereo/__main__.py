@@ -1,0 +1,36 @@
+"""``python -m torchstereo [overrides]``: run one observer experiment (Hydra command line).
+
+Examples::
+
+    python -m torchstereo experiment=stereo_v_lumpy
+    python -m torchstereo -m experiment=stereo_v_lumpy render.beta=0,10,20,30
+    python -m torchstereo observer=ideal2d_t background=lumpy
+"""
+
+from __future__ import annotations
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from torchstereo.config import CONF_DIR, ConfigError
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def main(cfg: DictConfig) -> float | None:
+    """Run ``cfg`` in Hydra's run folder; returns the SNR (for sweepers) on rank zero."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from torchstereo.run import run
+
+    try:
+        result = run(cfg, output_dir=HydraConfig.get().runtime.output_dir)
+    except ConfigError as error:
+        print(f"torchstereo: configuration error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return None if result is None else float(result.snr["snr"])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,209 @@
+"""Factories that Hydra instantiates, and the checks that run before any work.
+
+Every config node under ``conf/`` names a ``_target_`` in this module (or a torchstereo class
+directly), so a config is a description of the pipeline stages of DESIGN.md:
+volumes → S (render) → T (display) → moments → estimator. An *observer* (paper Eq. 18–21, 28) is
+a choice of these stages, never a separate code path.
+
+Config mistakes raise :class:`ConfigError` (a ``ValueError``) with a readable message before any
+image is generated.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
+SIGNAL_KINDS = ("gaussian3d", "gaussian2d")
+SIGNAL_UNITS = ("display", "data")
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot run, explained in one message."""
+
+
+def compose(overrides: Sequence[str] = ()):
+    """The run configuration for ``overrides`` (command-line syntax), for notebooks and tests.
+
+    Example::
+
+        from torchstereo import compose, run
+        result = run(compose(["experiment=stereo_v_white", "n_images=2000"]),
+                     output_dir="outputs/notebook")
+        result["snr"], result["ci_low"], result["ci_high"]
+    """
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    if not CONF_DIR.is_dir():
+        raise ConfigError(
+            f"the configuration folder {CONF_DIR} is missing; install torchstereo "
+            "from a checkout with `pip install -e .`"
+        )
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))
+
+
+def make_renderer(
+    *,
+    method: str = "mip",
+    n_cameras: int = 2,
+    beta: float = 0.0,
+    axis: tuple[float, float, float] | list[float] = (0.0, 1.0, 0.0),
+    projection: str = "orthographic",
+    pixel_ratio: float = 1.0,
+    size: int | tuple[int, int, int] | list[int] = 32,
+    alpha: float = 1.0,
+    backend: str = "plan",
+    interpolation: str | None = None,
+    samples_per_voxel: int = 1,
+    slice_index: int | None = None,
+    distance: float | None = None,
+    fov: float | None = None,
+):
+    """Build the visualization operator S (Eq. 8) from flat keys.
+
+    The rig parameters Ω (Table 1: Ω1 ``pixel_ratio``, Ω2 ``n_cameras``, Ω3 ``beta`` in degrees,
+    Ω4 ``axis``) and the renderer (x: ``method``, w: ``projection``) live side by side so that a
+    command line can say ``render.beta=10``.
+    """
+    from torchstereo.render import Renderer, Rig
+
+    rig_kwargs: dict[str, Any] = dict(
+        n_cameras=int(n_cameras),
+        beta=float(beta),
+        axis=tuple(float(a) for a in axis),
+        projection=projection,
+        pixel_ratio=float(pixel_ratio),
+        size=_size(size),
+    )
+    if distance is not None:
+        rig_kwargs["distance"] = float(distance)
+    if fov is not None:
+        rig_kwargs["fov"] = float(fov)
+    rig = Rig(**rig_kwargs)
+    return Renderer(
+        rig=rig,
+        method=method,
+        alpha=float(alpha),
+        backend=backend,
+        interpolation=interpolation,
+        samples_per_voxel=int(samples_per_voxel),
+        slice_index=slice_index,
+    )
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    """The signal s of Eq. (1): where it is inserted and its shape, amplitude in data units.
+
+    ``space == "volume"``: a 3D Gaussian added to the voxels before S (Stereo_V, Ideal3D).
+    ``space == "image"``: a 2D Gaussian added to each rendered view (the paper's Ideal2D and
+    Stereo_2D use the middle-slice 2D signal, section 3.1).
+    """
+
+    kind: str
+    amplitude: float
+    variance: float
+    size: tuple[int, int, int]
+    center: tuple[float, ...] | None = None
+
+    @property
+    def space(self) -> str:
+        return "volume" if self.kind == "gaussian3d" else "image"
+
+    def volume(self, *, device=None) -> torch.Tensor:
+        """The ``(D, H, W)`` signal volume (``space == "volume"`` only)."""
+        return Gaussian3D(
+            size=self.size, variance=self.variance, amplitude=self.amplitude, center=self.center
+        ).volume(device=device)
+
+    def image(self, shape: tuple[int, int], *, device=None) -> torch.Tensor:
+        """The ``(H', W')`` signal image (``space == "image"`` only)."""
+        return Gaussian2D(
+            size=tuple(shape), variance=self.variance, amplitude=self.amplitude, center=self.center
+        ).image(device=device)
+
+
+def make_signal(
+    *,
+    kind: str = "gaussian3d",
+    amplitude: float = 0.05,
+    units: str = "display",
+    variance: float = 3.0,
+    center: list[float] | None = None,
+    size: int | tuple[int, int, int] | list[int] = 32,
+) -> SignalSpec:
+    """The signal from config keys; ``amplitude`` is the paper's a′ when ``units == "display"``.
+
+    Example: a′ = 0.05 on the display scale is 0.05·255/32 ≈ 0.398 data units (DESIGN.md, Units).
+    """
+    if kind not in SIGNAL_KINDS:
+        raise ConfigError(f"signal.kind must be one of {SIGNAL_KINDS}, got {kind!r}")
+    if units not in SIGNAL_UNITS:
+        raise ConfigError(f"signal.units must be one of {SIGNAL_UNITS}, got {units!r}")
+    if not math.isfinite(float(amplitude)):
+        raise ConfigError(f"signal.amplitude must be finite, got {amplitude!r}")
+    if not (math.isfinite(float(variance)) and float(variance) > 0):
+        raise ConfigError(f"signal.variance must be a positive number, got {variance!r}")
+    data_amplitude = (
+        float(display_to_data(float(amplitude))) if units == "display" else float(amplitude)
+    )
+    return SignalSpec(
+        kind=kind,
+        amplitude=data_amplitude,
+        variance=float(variance),
+        size=_size(size),
+        center=None if center is None else tuple(float(c) for c in center),
+    )
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """Which Hotelling SNR estimator to use (DESIGN.md, Statistics 1–3).
+
+    ``theoretical``: K and Δ known (Ideal2D_T; needs a linear S and T and an analytic background
+    covariance). ``known_difference``: Δ known, K estimated from the signal-absent images, or pooled
+    with adjusted means over both classes when ``pooled``. ``unknown_means``: Δ is the mean
+    difference of the two classes (Stereo_V with MIP).
+    """
+
+    name: str = "unknown_means"
+    pooled: bool = False
+    level: float = 0.95
+    rtol: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if self.name not in ESTIMATORS:
+            raise ConfigError(f"estimator.name must be one of {ESTIMATORS}, got {self.name!r}")
+        if not 0.0 < float(self.level) < 1.0:
+            raise ConfigError(f"estimator.level must lie in (0, 1), got {self.level!r}")
+        if not 0.0 < float(self.rtol) < 1.0:
+            raise ConfigError(f"estimator.rtol must lie in (0, 1), got {self.rtol!r}")
+
+    @property
+    def classes(self) -> tuple[str, ...]:
+        """The image classes this estimator needs sampled."""
+        if self.name == "theoretical":
+            return ()
+        if self.name == "known_difference" and not self.pooled:
+            return ("absent",)
+        return ("absent", "present")
+
+
+def _size(size: Any) -> tuple[int, int, int]:
+    if isinstance(size, int):
+        return (size, size, size)
+    values = tuple(int(s) for s in size)
+    if len(values) != 3:
+        raise ConfigError(f"size must be an int or a (D, H, W) triple, got {size!r}")
+    return values

@@ -1,0 +1,128 @@
+"""The results file ``results.h5`` (schema in DESIGN.md, "Results file").
+
+Layout::
+
+    /                 attrs: config (resolved YAML), torchstereo_version, observer, seed, complete
+    /snr              attrs: snr, snr_biased, snr2_unbiased, ci_low, ci_high, level, auc,
+                             auc_ci_low, auc_ci_high, gamma, rank, p, n_absent, n_present, estimator
+    /mean_absent, /mean_present, /signal (Δ), /template (K⁺Δ), /covariance (p ≤ 4096), /kprime
+    /samples/absent, /samples/present     a few rendered images, (n, views, H, W)
+    /timing           attrs: seconds per stage, images per second
+    /convergence      optional: SNR and interval at increasing image counts
+
+The file is written to a temporary name and renamed, so a reader never sees a partial file; the
+root attribute ``complete`` is the last thing written.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from torchstereo.io._atomic import atomic_path
+
+COVARIANCE_MAX_P = 4096
+
+
+def _as_array(value: Any) -> np.ndarray:
+    if hasattr(value, "detach"):
+        value = value.detach().cpu().numpy()
+    return np.asarray(value)
+
+
+def _attr(value: Any) -> Any:
+    if value is None:
+        return np.nan
+    if hasattr(value, "item") and getattr(value, "ndim", 1) == 0:
+        return value.item()
+    return value
+
+
+def write_results(
+    path: str | os.PathLike,
+    *,
+    root_attrs: Mapping[str, Any],
+    snr: Mapping[str, Any],
+    datasets: Mapping[str, Any],
+    timing: Mapping[str, float],
+    groups: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Path:
+    """Write a complete results file atomically and return its path.
+
+    ``datasets`` maps names (``"samples/absent"`` creates a group) to arrays or tensors;
+    ``covariance`` is skipped when its side exceeds :data:`COVARIANCE_MAX_P`. ``groups`` adds extra
+    groups of datasets (e.g. ``"convergence"``). ``None`` attribute values are stored as NaN.
+    """
+    import h5py
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as handle:
+            for key, value in root_attrs.items():
+                handle.attrs[key] = _attr(value)
+            snr_group = handle.create_group("snr")
+            for key, value in snr.items():
+                snr_group.attrs[key] = _attr(value)
+            for name, value in datasets.items():
+                if value is None:
+                    continue
+                array = _as_array(value)
+                if name == "covariance" and array.shape[0] > COVARIANCE_MAX_P:
+                    continue
+                handle.create_dataset(name, data=array, compression="gzip", compression_opts=1)
+            timing_group = handle.create_group("timing")
+            for key, value in timing.items():
+                timing_group.attrs[key] = float(value)
+            for group_name, members in (groups or {}).items():
+                group = handle.create_group(group_name)
+                for name, value in members.items():
+                    group.create_dataset(name, data=_as_array(value))
+            handle.attrs["complete"] = True
+    return path
+
+
+def read_results(path: str | os.PathLike, *, datasets: bool = True) -> dict[str, Any]:
+    """Read a results file into plain Python: ``{"attrs", "snr", "timing", <dataset names>...}``.
+
+    Raises ``ValueError`` if the file is not a complete torchstereo results file.
+    """
+    import h5py
+
+    out: dict[str, Any] = {}
+    with h5py.File(path, "r") as handle:
+        if not handle.attrs.get("complete", False):
+            raise ValueError(f"{path} is not a complete results file (no 'complete' attribute)")
+        out["attrs"] = {key: _decode(value) for key, value in handle.attrs.items()}
+        out["snr"] = {key: _decode(value) for key, value in handle["snr"].attrs.items()}
+        out["timing"] = {key: float(value) for key, value in handle["timing"].attrs.items()}
+        if datasets:
+
+            def visit(name: str, obj: Any) -> None:
+                if isinstance(obj, h5py.Dataset):
+                    out[name] = obj[()]
+
+            handle.visititems(visit)
+    return out
+
+
+def is_complete(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a complete results file (safe on missing or corrupt files)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as handle:
+            return bool(handle.attrs.get("complete", False))
+    except (OSError, KeyError):
+        return False
+
+
+def _decode(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

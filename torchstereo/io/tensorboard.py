@@ -1,0 +1,96 @@
+"""Rank-zero TensorBoard logging of a run: running SNR, throughput, images, K′, hparams."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+
+
+def _unit_range(image: torch.Tensor) -> torch.Tensor:
+    """Scale an image to [0, 1] for display (min–max; a constant image maps to 0.5)."""
+    image = image.detach().float().cpu()
+    low, high = image.min(), image.max()
+    if not torch.isfinite(low) or not torch.isfinite(high) or high <= low:
+        return torch.full_like(image, 0.5)
+    return (image - low) / (high - low)
+
+
+class RunLogger:
+    """TensorBoard events for one observer run, written by rank zero only.
+
+    Every method is a no-op when ``enabled`` is false (other ranks, or ``tensorboard: false``).
+    Use as a context manager so the event file is flushed and closed even when a run fails.
+    """
+
+    def __init__(self, log_dir: str | os.PathLike, *, enabled: bool = True) -> None:
+        self.writer = None
+        if enabled:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(log_dir=str(log_dir))
+
+    def __enter__(self) -> RunLogger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.flush()
+            self.writer.close()
+            self.writer = None
+
+    def scalars(self, values: Mapping[str, float], step: int) -> None:
+        if self.writer is None:
+            return
+        for name, value in values.items():
+            if value is not None:
+                self.writer.add_scalar(name, float(value), global_step=step)
+
+    def snr(self, result: Any, step: int) -> None:
+        """The running SNR and its interval, at ``step`` = images per class so far."""
+        self.scalars(
+            {
+                "snr/snr": result.snr,
+                "snr/ci_low": result.ci_low,
+                "snr/ci_high": result.ci_high,
+                "snr/snr_biased": result.snr_biased,
+                "snr/rank": result.rank,
+                "snr/auc": result.auc,
+            },
+            step,
+        )
+
+    def views(self, tag: str, views: torch.Tensor, step: int = 0) -> None:
+        """Log each view of one rendered sample ``(views, H, W)`` as a grayscale image."""
+        if self.writer is None:
+            return
+        names = {1: ["image"], 2: ["left", "right"]}.get(
+            len(views), [f"view{index}" for index in range(len(views))]
+        )
+        for name, view in zip(names, views):
+            self.writer.add_image(f"{tag}/{name}", _unit_range(view)[None], global_step=step)
+
+    def heatmap(self, tag: str, image: torch.Tensor, step: int = 0) -> None:
+        """Log a 2D map (signal estimate, K′) through a colour map, min–max scaled."""
+        if self.writer is None:
+            return
+        from matplotlib import colormaps
+
+        scaled = _unit_range(image).numpy()
+        rgb = colormaps["viridis"](scaled)[..., :3]
+        self.writer.add_image(tag, torch.from_numpy(rgb).permute(2, 0, 1), global_step=step)
+
+    def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
+        """Record the run's parameters with its final metrics so sweeps compare side by side."""
+        if self.writer is None:
+            return
+        clean = {
+            key: (value if isinstance(value, (int, float, str, bool)) else str(value))
+            for key, value in hparams.items()
+        }
+        self.writer.add_hparams(clean, {k: float(v) for k, v in metrics.items()}, run_name=".")

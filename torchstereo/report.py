@@ -1,0 +1,349 @@
+"""``python -m torchstereo.report DIR``: tables and figures from every ``results.h5`` under DIR.
+
+Writes into DIR:
+
+- ``summary.csv``: one row per run (observer, background, β, a′, N, SNR and interval, rank, …);
+- ``gain.csv``: Stereo_V gains SNR(β)/SNR(0) − 1 per background and amplitude, with an interval
+  that treats the two runs as independent (delta method on the exact intervals' half-widths);
+- ``fig10_snr_vs_beta.png``: SNR versus β per amplitude with interval bars (paper Fig. 10);
+- ``fig6_convergence.png``: Ideal2D_E against Ideal2D_T versus the number of images (Fig. 6);
+- ``fig8_stereo2d_vs_ideal2d.png``: Stereo_2D(β = 0) against Ideal2D_T (Fig. 8);
+- ``fig11_kprime.png``: K′ maps per β and background (Fig. 11);
+- ``fig9_samples.png``: sample left/right images of the Stereo_V runs (Fig. 5, 9).
+
+A figure is skipped, with a line saying so, when DIR holds no run of the kind it needs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from torchstereo.volumes import data_to_display
+
+Z95 = 1.959963984540054
+
+
+@dataclass
+class Run:
+    """One results file, flattened into the fields the report groups by."""
+
+    path: Path
+    observer: str
+    background: str
+    beta: float
+    amplitude: float  # a′ on the display scale
+    n_images: int
+    method: str
+    snr: dict[str, Any]
+    timing: dict[str, float]
+    config: Any
+    data: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def se(self) -> float:
+        """Standard error read off the exact interval's width (normal approximation)."""
+        return (self.snr["ci_high"] - self.snr["ci_low"]) / (2 * Z95)
+
+
+def load_runs(root: Path) -> list[Run]:
+    """Every complete results file under ``root``, sorted by observer, background, β, a′."""
+    from omegaconf import OmegaConf
+
+    from torchstereo.io.results import read_results
+
+    runs = []
+    for path in sorted(root.rglob("results.h5")):
+        try:
+            stored = read_results(path)
+        except (OSError, ValueError) as error:
+            print(f"skipping {path}: {error}", file=sys.stderr)
+            continue
+        cfg = OmegaConf.create(stored["attrs"]["config"])
+        amplitude = float(cfg.signal.amplitude)
+        if cfg.signal.get("units", "display") == "data":
+            amplitude = float(data_to_display(amplitude))
+        runs.append(
+            Run(
+                path=path,
+                observer=str(stored["attrs"]["observer"]),
+                background=str(cfg.background._target_).rsplit(".", 1)[-1],
+                beta=float(cfg.render.get("beta", 0.0)),
+                amplitude=round(amplitude, 6),
+                n_images=int(cfg.n_images),
+                method=str(cfg.render.method),
+                snr=stored["snr"],
+                timing=stored["timing"],
+                config=cfg,
+                data={k: v for k, v in stored.items() if k not in ("attrs", "snr", "timing")},
+            )
+        )
+    runs.sort(key=lambda r: (r.observer, r.background, r.amplitude, r.beta))
+    return runs
+
+
+SUMMARY_FIELDS = (
+    "observer",
+    "background",
+    "method",
+    "beta",
+    "amplitude",
+    "n_images",
+    "snr",
+    "ci_low",
+    "ci_high",
+    "snr_biased",
+    "snr2_unbiased",
+    "auc",
+    "rank",
+    "p",
+    "estimator",
+    "total_s",
+    "path",
+)
+
+
+def write_summary(runs: list[Run], out: Path) -> Path:
+    path = out / "summary.csv"
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=SUMMARY_FIELDS)
+        writer.writeheader()
+        for run in runs:
+            row = {key: run.snr.get(key) for key in SUMMARY_FIELDS if key in run.snr}
+            row.update(
+                observer=run.observer,
+                background=run.background,
+                method=run.method,
+                beta=run.beta,
+                amplitude=run.amplitude,
+                n_images=run.n_images,
+                total_s=run.timing.get("total_s"),
+                path=str(run.path.relative_to(out)),
+            )
+            writer.writerow(row)
+    return path
+
+
+def gains(runs: list[Run]) -> list[dict[str, Any]]:
+    """SNR(β)/SNR(0) − 1 for every Stereo_V run with a β = 0 partner (same background, a′)."""
+    rows = []
+    stereo = [r for r in runs if r.observer == "Stereo_V"]
+    for run in stereo:
+        if run.beta == 0:
+            continue
+        base = [
+            r
+            for r in stereo
+            if r.beta == 0
+            and r.background == run.background
+            and r.amplitude == run.amplitude
+            and r.n_images == run.n_images
+        ]
+        if not base:
+            continue
+        zero = base[0]
+        ratio = run.snr["snr"] / zero.snr["snr"]
+        rel = math.hypot(run.se / run.snr["snr"], zero.se / zero.snr["snr"])
+        rows.append(
+            {
+                "background": run.background,
+                "amplitude": run.amplitude,
+                "beta": run.beta,
+                "snr_0": zero.snr["snr"],
+                "snr_beta": run.snr["snr"],
+                "gain": ratio - 1,
+                "gain_low": ratio * (1 - Z95 * rel) - 1,
+                "gain_high": ratio * (1 + Z95 * rel) - 1,
+            }
+        )
+    return rows
+
+
+def write_gains(rows: list[dict[str, Any]], out: Path) -> Path | None:
+    if not rows:
+        return None
+    path = out / "gain.csv"
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(nrows, ncols, figsize=(size * ncols, size * nrows), squeeze=False)
+    return fig, axes
+
+
+def plot_snr_vs_beta(runs: list[Run], out: Path) -> Path | None:
+    stereo = [r for r in runs if r.observer == "Stereo_V"]
+    backgrounds = sorted({r.background for r in stereo})
+    if not stereo:
+        return None
+    fig, axes = _figure(len(backgrounds))
+    for ax, background in zip(axes[0], backgrounds):
+        subset = [r for r in stereo if r.background == background]
+        for amplitude in sorted({r.amplitude for r in subset}):
+            points = sorted((r for r in subset if r.amplitude == amplitude), key=lambda r: r.beta)
+            betas = [r.beta for r in points]
+            snr = np.array([r.snr["snr"] for r in points])
+            err = np.array(
+                [[r.snr["snr"] - r.snr["ci_low"], r.snr["ci_high"] - r.snr["snr"]] for r in points]
+            ).T
+            ax.errorbar(betas, snr, yerr=err, marker="o", capsize=3, label=f"a′ = {amplitude:g}")
+        ax.set_title(f"Stereo_V (MIP), {background}")
+        ax.set_xlabel("stereo angle β (degrees)")
+        ax.set_ylabel("SNR (unbiased, 95% exact interval)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return _save(fig, out / "fig10_snr_vs_beta.png")
+
+
+def plot_convergence(runs: list[Run], out: Path) -> Path | None:
+    empirical = [r for r in runs if r.observer == "Ideal2D_E" and "convergence/n_images" in r.data]
+    theory = {(r.background, r.amplitude): r for r in runs if r.observer == "Ideal2D_T"}
+    if not empirical:
+        return None
+    fig, axes = _figure(2)
+    for run in empirical:
+        counts = run.data["convergence/n_images"]
+        snr = run.data["convergence/snr"]
+        low, high = run.data["convergence/ci_low"], run.data["convergence/ci_high"]
+        label = f"Ideal2D_E, {run.background}, a′ = {run.amplitude:g}"
+        axes[0, 0].errorbar(
+            counts, snr, yerr=[snr - low, high - snr], marker="o", capsize=3, label=label
+        )
+        match = theory.get((run.background, run.amplitude))
+        if match is not None:
+            truth = match.snr["snr"]
+            axes[0, 0].axhline(truth, color="k", ls="--", lw=1, label="Ideal2D_T")
+            axes[0, 1].plot(counts, 100 * (snr - truth) / truth, marker="o", label=label)
+    axes[0, 0].set_xscale("log")
+    axes[0, 0].set_xlabel("signal-absent images")
+    axes[0, 0].set_ylabel("SNR")
+    axes[0, 0].legend(fontsize=8)
+    axes[0, 1].set_xscale("log")
+    axes[0, 1].axhline(0, color="k", lw=1)
+    axes[0, 1].set_xlabel("signal-absent images")
+    axes[0, 1].set_ylabel("Ideal2D_E − Ideal2D_T (% of Ideal2D_T)")
+    for ax in axes[0]:
+        ax.grid(alpha=0.3)
+    return _save(fig, out / "fig6_convergence.png")
+
+
+def plot_stereo2d(runs: list[Run], out: Path) -> Path | None:
+    stereo = [r for r in runs if r.observer == "Stereo_2D"]
+    theory = [r for r in runs if r.observer == "Ideal2D_T"]
+    if not stereo or not theory:
+        return None
+    fig, axes = _figure(1)
+    ax = axes[0, 0]
+    entries = theory + stereo
+    for x, run in enumerate(entries):
+        err = [[run.snr["snr"] - run.snr["ci_low"]], [run.snr["ci_high"] - run.snr["snr"]]]
+        ax.errorbar([x], [run.snr["snr"]], yerr=err, marker="o", capsize=4)
+    ax.set_xticks(range(len(entries)))
+    ax.set_xticklabels(
+        [f"{r.observer}\n{r.background}, a′={r.amplitude:g}" for r in entries], fontsize=8
+    )
+    ax.set_ylabel("SNR (95% exact interval)")
+    ax.set_title("Stereo_2D(β = 0) against Ideal2D_T")
+    ax.grid(alpha=0.3)
+    return _save(fig, out / "fig8_stereo2d_vs_ideal2d.png")
+
+
+def plot_kprime(runs: list[Run], out: Path) -> Path | None:
+    stereo = [r for r in runs if r.observer == "Stereo_V" and "kprime" in r.data]
+    if not stereo:
+        return None
+    backgrounds = sorted({r.background for r in stereo})
+    betas = sorted({r.beta for r in stereo})
+    fig, axes = _figure(len(betas), len(backgrounds), size=3.2)
+    for i, background in enumerate(backgrounds):
+        for j, beta in enumerate(betas):
+            ax = axes[i, j]
+            match = [r for r in stereo if r.background == background and r.beta == beta]
+            ax.set_axis_off()
+            if match:
+                image = ax.imshow(match[0].data["kprime"], cmap="viridis")
+                fig.colorbar(image, ax=ax, fraction=0.046)
+                ax.set_title(f"K′, {background}, β = {beta:g}°", fontsize=9)
+    return _save(fig, out / "fig11_kprime.png")
+
+
+def plot_samples(runs: list[Run], out: Path) -> Path | None:
+    stereo = [r for r in runs if r.observer == "Stereo_V" and "samples/present" in r.data]
+    chosen = {}
+    for run in stereo:
+        chosen.setdefault((run.background, run.beta), run)
+    if not chosen:
+        return None
+    fig, axes = _figure(2 * len(chosen), 1, size=2.6)
+    for k, ((background, beta), run) in enumerate(sorted(chosen.items())):
+        pair = run.data["samples/present"][0]
+        for v, name in enumerate(("left", "right")):
+            ax = axes[0, 2 * k + v]
+            ax.imshow(pair[v], cmap="gray")
+            ax.set_title(f"{background} β={beta:g}° {name}", fontsize=8)
+            ax.set_axis_off()
+    return _save(fig, out / "fig9_samples.png")
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def report(root: str | Path) -> list[Path]:
+    """Write the tables and figures for every results file under ``root``; returns the paths."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"report folder {root} does not exist")
+    runs = load_runs(root)
+    if not runs:
+        raise ValueError(f"no complete results.h5 under {root}")
+    written = [write_summary(runs, root), write_gains(gains(runs), root)]
+    for plot in (plot_snr_vs_beta, plot_convergence, plot_stereo2d, plot_kprime, plot_samples):
+        path = plot(runs, root)
+        if path is None:
+            print(f"{plot.__name__}: no runs of that kind under {root}; skipped")
+        written.append(path)
+    return [p for p in written if p is not None]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m torchstereo.report",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("dir", help="a run or multirun folder")
+    options = parser.parse_args(argv)
+    try:
+        paths = report(options.dir)
+    except ValueError as error:
+        print(f"torchstereo.report: {error}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
