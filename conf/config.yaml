@@ -7,6 +7,7 @@ defaults:
   - display: identity
   - estimator: unknown_means
   - fabric: default
+  - channels: null
   - observer: stereo_v
   - _self_
   - experiment: null

@@ -301,3 +301,41 @@ def test_sweep_points_equal_single_runs(tmp_path):
     assert {k: v["snr"] for k, v in again.snr.items()} == {
         k: v["snr"] for k, v in sweep.snr.items()
     }
+
+
+def test_channelized_observers_through_the_pipeline(tmp_path):
+    # White noise and a rotationally symmetric signal: 10 LG channels (width matched to the
+    # signal) recover nearly all of the Hotelling SNR; a sampled channelized run agrees with
+    # the channelized theory within its 99.9% interval; internal noise lowers the SNR.
+    channels = ["channels=laguerre_gauss", "channels.width=6.0", "tensorboard=false"]
+    hotelling = run(tiny("observer=ideal2d_t", "tensorboard=false"), output_dir=tmp_path / "h")
+    theory = run(tiny("observer=ideal2d_t", *channels), output_dir=tmp_path / "t")
+    assert theory["p"] == 10
+    assert 0.99 * hotelling["snr"] <= theory["snr"] <= hotelling["snr"] * (1 + 1e-9)
+    sampled = run(
+        tiny("observer=ideal2d_e", "n_images=2000", "estimator.level=0.999", *channels),
+        output_dir=tmp_path / "e",
+    )
+    assert sampled["p"] == sampled["rank"] == 10
+    assert sampled["ci_low"] <= theory["snr"] <= sampled["ci_high"]
+    noisy = run(
+        tiny("observer=ideal2d_t", *channels, "channels.internal_noise_std=0.5"),
+        output_dir=tmp_path / "n",
+    )
+    assert noisy["snr"] < 0.95 * theory["snr"]
+
+
+def test_stereo_cho_and_displays_run(tmp_path):
+    cho = run(
+        tiny("experiment=stereo_cho", "n_images=300", "tensorboard=false"),
+        output_dir=tmp_path / "cho",
+    )
+    assert cho["p"] == 20 and cho["ci_low"] <= cho["snr"] <= cho["ci_high"]
+    base = ["observer=stereo_v", "render.beta=10", "n_images=400", "tensorboard=false"]
+    clean = run(tiny(*base), output_dir=tmp_path / "clean")
+    leaky = run(tiny(*base, "display=crosstalk", "display.left_to_right=0.3"),
+                output_dir=tmp_path / "leaky")  # fmt: skip
+    coarse = run(tiny(*base, "display=quantize", "display.bits=3"), output_dir=tmp_path / "q")
+    assert leaky["snr"] != clean["snr"] and coarse["snr"] != clean["snr"]
+    lcd = run(tiny(*base, "display=stereo_lcd"), output_dir=tmp_path / "lcd")
+    assert lcd["p"] == 512

@@ -200,6 +200,59 @@ class EstimatorSpec:
         return ("absent", "present")
 
 
+CHANNEL_KINDS = ("laguerre_gauss", "dense_dog")
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """Channels applied to every displayed view before the moments (a stereo CHO).
+
+    ``laguerre_gauss``: 2D Laguerre–Gauss channels of width ``width`` pixels centred on the
+    signal (torchstereo.channels.laguerre_gauss_2d); ``dense_dog``: the dense
+    difference-of-Gaussians channels of Abbey & Barrett (2001) tuned to human contrast
+    sensitivity (torchstereo.channels.dense_dog_2d), the anthropomorphic stereo observer of the
+    paper's discussion together with a human stereo angle (6–10°) and internal noise.
+    ``internal_noise_std`` adds N(0, std²) to every channel output, reproducibly per image
+    (the proportional model K_int = ε·diag(K_v) is std = sqrt(ε·diag(K_v)) from a pilot run).
+    The estimators then see p = views × n_channels.
+    """
+
+    kind: str = "laguerre_gauss"
+    n_channels: int = 10
+    width: float = 8.0
+    internal_noise_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in CHANNEL_KINDS:
+            raise ConfigError(f"channels.kind must be one of {CHANNEL_KINDS}, got {self.kind!r}")
+        if isinstance(self.n_channels, bool) or int(self.n_channels) < 1:
+            raise ConfigError(f"channels.n_channels must be >= 1, got {self.n_channels!r}")
+        if not (math.isfinite(float(self.width)) and float(self.width) > 0):
+            raise ConfigError(f"channels.width must be a positive number, got {self.width!r}")
+        std = float(self.internal_noise_std)
+        if not (math.isfinite(std) and std >= 0):
+            raise ConfigError(f"channels.internal_noise_std must be >= 0, got {std!r}")
+
+    def build(self, views: int, shape: tuple[int, int]):
+        """The :class:`torchstereo.channels.Channelizer` for ``views`` views of ``shape``."""
+        from torchstereo.channels import Channelizer, dense_dog_2d, laguerre_gauss_2d
+
+        if self.kind == "laguerre_gauss":
+            channels = laguerre_gauss_2d(int(self.n_channels), float(self.width), shape)
+        else:
+            channels = dense_dog_2d(shape, n_channels=int(self.n_channels))
+        return Channelizer(channels=channels.float())
+
+    def internal_noise(self, views: int):
+        """The internal-noise stage for ``views`` views, or ``None`` without internal noise."""
+        from torchstereo.channels import InternalNoise
+
+        if float(self.internal_noise_std) == 0.0:
+            return None
+        outputs = views * int(self.n_channels)
+        return InternalNoise(std=torch.full((outputs,), float(self.internal_noise_std)), key=1)
+
+
 def _size(size: Any) -> tuple[int, int, int]:
     if isinstance(size, int):
         return (size, size, size)

@@ -69,6 +69,8 @@ class Pipeline:
     roi: tuple[int, int, int] | None
     p: int
     accumulated_views: int
+    channels: Any = None
+    internal_noise: Any = None
 
     @property
     def p_accumulated(self) -> int:
@@ -81,22 +83,12 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
 
     Nothing expensive happens here, so mistakes surface before any image is generated.
     """
-    from hydra.utils import instantiate
-
     _check_counts(cfg)
-    try:
-        background = instantiate(cfg.background, _convert_="all")
-        signal = instantiate(cfg.signal, _convert_="all")
-        renderer = instantiate(cfg.render, _convert_="all")
-        display = instantiate(cfg.display, _convert_="all")
-        estimator = instantiate(cfg.estimator, _convert_="all")
-    except ConfigError:
-        raise
-    except Exception as error:  # instantiate wraps constructor errors; surface the cause
-        cause = error
-        while cause.__cause__ is not None:
-            cause = cause.__cause__
-        raise ConfigError(f"invalid configuration: {cause}") from error
+    background = _instantiate(cfg.background)
+    signal = _instantiate(cfg.signal)
+    renderer = _instantiate(cfg.render)
+    display = _instantiate(cfg.display)
+    estimator = _instantiate(cfg.estimator)
 
     full_views, height, width = renderer.output_shape(tuple(background.shape))
     roi = _roi(cfg.get("roi"), (full_views, height, width), renderer.method == "volume")
@@ -104,6 +96,14 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
     image_shape = tuple(image_shape)
     p = views * image_shape[0] * image_shape[1]
     accumulated_views = 1 if _views_identical(renderer, display) else views
+    channels = internal_noise = None
+    if cfg.get("channels") is not None:
+        spec = _instantiate(cfg.channels)
+        channels = spec.build(views, image_shape)
+        internal_noise = spec.internal_noise(views)
+        p = channels.n_outputs(views)
+        if internal_noise is not None:
+            accumulated_views = views  # independent noise per view: views no longer identical
     pipeline = Pipeline(
         observer=str(cfg.observer.name),
         background=background,
@@ -116,9 +116,26 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
         roi=roi,
         p=p,
         accumulated_views=accumulated_views,
+        channels=channels,
+        internal_noise=internal_noise,
     )
     _check_estimator(cfg, pipeline)
     return pipeline
+
+
+def _instantiate(node: DictConfig) -> Any:
+    """``hydra.utils.instantiate`` with a constructor's ``ValueError`` surfaced as ConfigError."""
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(node, _convert_="all")
+    except ConfigError:
+        raise
+    except Exception as error:  # instantiate wraps constructor errors; surface the cause
+        cause = error
+        while cause.__cause__ is not None:
+            cause = cause.__cause__
+        raise ConfigError(f"invalid configuration: {cause}") from error
 
 
 def _check_counts(cfg: DictConfig) -> None:
@@ -245,6 +262,7 @@ def _white_selection(pipe: Pipeline) -> bool:
         isinstance(pipe.background, WhiteNoise)
         and pipe.renderer.method in ("slice", "volume")
         and _is_identity(pipe.display)
+        and pipe.channels is None
     )
 
 
@@ -327,8 +345,22 @@ def _known_delta(pipe: Pipeline, device: torch.device | str = "cpu") -> torch.Te
     else:
         image = pipe.signal.image((height, width), device=device)
         views = image.expand(1, n_views, height, width).contiguous()
-    views = pipe.display(views)
-    return _crop(views, pipe.roi).reshape(-1).double().cpu()
+    views = _crop(pipe.display(views), pipe.roi)
+    if pipe.channels is not None:
+        return pipe.channels.to(views.device)(views).reshape(-1).double().cpu()
+    return views.reshape(-1).double().cpu()
+
+
+def _vectors(pipe: Pipeline, views: torch.Tensor, indices, seed: int, stream: int) -> torch.Tensor:
+    """The observer's data vectors ``(B, p_accumulated)``: pixels of the accumulated views, or
+    their channel outputs (plus internal noise) for a channelized observer."""
+    views = views[:, : pipe.accumulated_views]
+    if pipe.channels is None:
+        return views.reshape(len(views), -1)
+    outputs = pipe.channels(views)
+    if pipe.internal_noise is not None:
+        outputs = pipe.internal_noise(outputs, indices=indices, seed=seed, stream=stream)
+    return outputs
 
 
 def _crop(views: torch.Tensor, roi: tuple[int, int, int] | None) -> torch.Tensor:
@@ -363,6 +395,11 @@ def analytic_covariance(pipe: Pipeline) -> torch.Tensor:
     display_matrix = _display_matrix(pipe)
     if display_matrix is not None:
         covariance = display_matrix @ covariance @ display_matrix.T
+    if pipe.channels is not None:
+        channels = pipe.channels.matrix((pipe.views, *pipe.image_shape)).to_dense().double()
+        covariance = channels.T @ covariance @ channels
+        if pipe.internal_noise is not None:
+            covariance = covariance + torch.diag(pipe.internal_noise.std.double() ** 2)
     return covariance
 
 
@@ -398,29 +435,17 @@ def _run_analytic(cfg: DictConfig, pipe: Pipeline, out: Path) -> RunResult:
         result = snr_theoretical(delta, covariance, rtol=pipe.estimator.rtol)
     seconds = time.perf_counter() - start
     kprime = None
-    if covariance is not None:
+    if covariance is not None and pipe.channels is None:
         kprime = kprime_stereo(covariance, pipe.image_shape[1], pipe.image_shape[0], pipe.views)
-    path = _write(
-        cfg,
-        pipe,
-        out,
-        result,
-        datasets={
-            "signal": delta,
-            "template": result.template,
-            "covariance": covariance,
-            "kprime": kprime,
-        },
-        timing={"estimate_s": seconds, "total_s": seconds},
-    )
+    datasets = {"signal": delta, "template": result.template, "covariance": covariance,
+                "kprime": kprime}  # fmt: skip
+    timing = {"estimate_s": seconds, "total_s": seconds}
+    path = _write(cfg, pipe, out, result, datasets=datasets, timing=timing)
     _log_result(pipe, result, seconds, images=0)
     with RunLogger(out / "tensorboard", enabled=bool(cfg.tensorboard)) as logger:
         logger.snr(result, 0)
-        logger.heatmap("signal/delta", delta.reshape(-1, pipe.image_shape[1]))
-        if kprime is not None:
-            logger.heatmap("covariance/kprime", kprime)
-        logger.hparams(_hparams(cfg), {"hparam/snr": result.snr})
-    return RunResult(path=path, snr=_snr_attrs(result), timing={"total_s": seconds})
+        _log_tensorboard(logger, cfg, pipe, result, datasets)
+    return RunResult(path=path, snr=_snr_attrs(result), timing=timing)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -618,8 +643,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
         t0 = tick("display_s", t0)
         if indices[0] == 0 and acc_key not in samples:
             samples[acc_key] = views[: cfg.samples_to_save].detach().cpu()
-        vectors = views[:, : point.pipe.accumulated_views].reshape(len(indices), -1)
-        accumulators[acc_key].update(vectors)
+        accumulators[acc_key].update(_vectors(point.pipe, views, indices, cfg.seed, stream))
         tick("accumulate_s", t0)
 
     def process(indices: torch.Tensor) -> None:
@@ -759,7 +783,8 @@ def _log_tensorboard(logger: RunLogger, cfg: DictConfig, pipe: Pipeline, result,
         views = datasets.get(f"samples/{name}")
         if views is not None:
             logger.views(f"samples/{name}", views[0])
-    logger.heatmap("signal/delta", result.delta.reshape(-1, pipe.image_shape[1]).float())
+    if pipe.channels is None:
+        logger.heatmap("signal/delta", result.delta.reshape(-1, pipe.image_shape[1]).float())
     if datasets.get("kprime") is not None:
         logger.heatmap("covariance/kprime", datasets["kprime"])
     metrics = {"hparam/snr": result.snr, "hparam/ci_low": result.ci_low,
@@ -830,7 +855,10 @@ def _datasets(pipe: Pipeline, absent, present, result, samples: dict) -> dict[st
     if tile > 1:
         covariance = covariance.repeat(tile, tile)
     out["covariance"] = covariance if covariance.shape[0] <= COVARIANCE_MAX_P else None
-    out["kprime"] = kprime_stereo(covariance, pipe.image_shape[1], pipe.image_shape[0], pipe.views)
+    if pipe.channels is None:  # K′ is a map of pixel offsets; channel outputs have none
+        out["kprime"] = kprime_stereo(
+            covariance, pipe.image_shape[1], pipe.image_shape[0], pipe.views
+        )
     for name, views in samples.items():
         if views is not None:
             out[f"samples/{name}"] = views
