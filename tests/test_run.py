@@ -11,7 +11,7 @@ from pathlib import Path
 import h5py
 import pytest
 
-from torchstereo.config import compose
+from torchstereo.config import ConfigError, compose
 from torchstereo.io.results import read_results
 from torchstereo.run import _Schedule, run
 
@@ -339,3 +339,22 @@ def test_stereo_cho_and_displays_run(tmp_path):
     assert leaky["snr"] != clean["snr"] and coarse["snr"] != clean["snr"]
     lcd = run(tiny(*base, "display=stereo_lcd"), output_dir=tmp_path / "lcd")
     assert lcd["p"] == 512
+
+
+def test_user_volumes_as_the_background(tmp_path):
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    np.save(tmp_path / "volumes.npy", rng.standard_normal((1200, 16, 16, 16), dtype=np.float32))
+    result = run(
+        tiny("observer=stereo_v", "render.beta=10", "background=file", "n_images=600",
+             f"background.path={tmp_path / 'volumes.npy'}", "tensorboard=false"),
+        output_dir=tmp_path / "run",
+    )  # fmt: skip
+    assert result["n_absent"] == result["n_present"] == 600 and result["p"] == 512
+    with pytest.raises(ConfigError, match="holds 600 volumes per class"):
+        run(
+            tiny("observer=stereo_v", "render.beta=10", "background=file", "n_images=700",
+                 f"background.path={tmp_path / 'volumes.npy'}", "tensorboard=false"),
+            output_dir=tmp_path / "too-many",
+        )  # fmt: skip

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import inspect
 import logging
 import math
 import os
@@ -120,6 +121,12 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
         internal_noise=internal_noise,
     )
     _check_estimator(cfg, pipeline)
+    available = getattr(background, "n_per_stream", None)  # finite sources (user volumes)
+    if available is not None and cfg.n_images > available:
+        raise ConfigError(
+            f"n_images={cfg.n_images} but the background holds {available} volumes per class; "
+            f"set n_images <= {available}"
+        )
     return pipeline
 
 
@@ -437,8 +444,12 @@ def _run_analytic(cfg: DictConfig, pipe: Pipeline, out: Path) -> RunResult:
     kprime = None
     if covariance is not None and pipe.channels is None:
         kprime = kprime_stereo(covariance, pipe.image_shape[1], pipe.image_shape[0], pipe.views)
-    datasets = {"signal": delta, "template": result.template, "covariance": covariance,
-                "kprime": kprime}  # fmt: skip
+    datasets = {
+        "signal": delta,
+        "template": result.template,
+        "covariance": covariance,
+        "kprime": kprime,
+    }
     timing = {"estimate_s": seconds, "total_s": seconds}
     path = _write(cfg, pipe, out, result, datasets=datasets, timing=timing)
     _log_result(pipe, result, seconds, images=0)
@@ -606,8 +617,13 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
     key = fingerprint(cfg) + f"-world{world}"
     ckpt = checkpoint_path(out, rank)
     start_step = 0
-    timing = {"generate_s": 0.0, "render_s": 0.0, "display_s": 0.0, "accumulate_s": 0.0,
-              "total_s": 0.0}  # fmt: skip
+    timing = {
+        "generate_s": 0.0,
+        "render_s": 0.0,
+        "display_s": 0.0,
+        "accumulate_s": 0.0,
+        "total_s": 0.0,
+    }
     samples: dict[str, torch.Tensor] = {}
     history: dict[str, list[float]] = {"n_images": [], "snr": [], "ci_low": [], "ci_high": []}
     state = load_checkpoint(ckpt, fingerprint=key) if cfg.resume and not cfg.force else None
@@ -646,10 +662,18 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
         accumulators[acc_key].update(_vectors(point.pipe, views, indices, cfg.seed, stream))
         tick("accumulate_s", t0)
 
+    # One volume buffer reused by every batch: fresh 32 MiB allocations cost page faults.
+    reuse = "out" in inspect.signature(background.sample).parameters
+    buffer = torch.empty((cfg.batch_size, *background.shape), device=device) if reuse else None
+
+    def sample(indices: torch.Tensor, name: str) -> torch.Tensor:
+        kwargs = {"out": buffer[: len(indices)]} if reuse else {}
+        stream = CLASS_STREAMS[name]
+        return background.sample(indices, cfg.seed, stream=stream, device=device, **kwargs)
+
     def process(indices: torch.Tensor) -> None:
         t0 = time.perf_counter()
-        volumes = background.sample(indices, cfg.seed, stream=CLASS_STREAMS["absent"],
-                                    device=device)  # fmt: skip
+        volumes = sample(indices, "absent")
         t0 = tick("generate_s", t0)
         done = set()
         for point in points:
@@ -661,8 +685,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
                 t0 = time.perf_counter()
         if "present" not in classes:
             return
-        volumes = background.sample(indices, cfg.seed, stream=CLASS_STREAMS["present"],
-                                    device=device)  # fmt: skip
+        volumes = sample(indices, "present")
         t0 = tick("generate_s", t0)
         for point in points:
             space, signal = signals[point.present_key]
@@ -714,7 +737,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
                 ("ci_low", estimate.ci_low),
                 ("ci_high", estimate.ci_high),
             ):
-                history[name].append(float(value))  # fmt: skip
+                history[name].append(float(value))
 
     try:
         for step in range(start_step, schedule.n_steps):
@@ -735,8 +758,9 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
             if interrupt.requested:
                 save(step + 1)
                 if rank == 0:
-                    log.warning("interrupted: checkpoint saved after step %d in %s", step,
-                                ckpt.parent)  # fmt: skip
+                    log.warning(
+                        "interrupted: checkpoint saved after step %d in %s", step, ckpt.parent
+                    )
                 raise KeyboardInterrupt
     finally:
         interrupt.restore()
@@ -761,12 +785,21 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
             if single:
                 record(result, cfg.n_images, keep=bool(cfg.get("report_at")))
             result = _expand_identical_views(pipe, result)
-            point_samples = {"absent": samples.get(point.absent_key),
-                             "present": samples.get(point.present_key)}  # fmt: skip
+            point_samples = {
+                "absent": samples.get(point.absent_key),
+                "present": samples.get(point.present_key),
+            }
             datasets = _datasets(pipe, absent, present, result, point_samples)
             groups = {"convergence": history} if single and history["n_images"] else None
-            path = _write(point.cfg, pipe, point.out, result, datasets=datasets,
-                          timing=point_timing, groups=groups)  # fmt: skip
+            path = _write(
+                point.cfg,
+                pipe,
+                point.out,
+                result,
+                datasets=datasets,
+                timing=point_timing,
+                groups=groups,
+            )
             if single:
                 _log_tensorboard(logger, point.cfg, pipe, result, datasets)
             else:
@@ -787,8 +820,11 @@ def _log_tensorboard(logger: RunLogger, cfg: DictConfig, pipe: Pipeline, result,
         logger.heatmap("signal/delta", result.delta.reshape(-1, pipe.image_shape[1]).float())
     if datasets.get("kprime") is not None:
         logger.heatmap("covariance/kprime", datasets["kprime"])
-    metrics = {"hparam/snr": result.snr, "hparam/ci_low": result.ci_low,
-               "hparam/ci_high": result.ci_high}  # fmt: skip
+    metrics = {
+        "hparam/snr": result.snr,
+        "hparam/ci_low": result.ci_low,
+        "hparam/ci_high": result.ci_high,
+    }
     logger.hparams(_hparams(cfg), metrics)
 
 
