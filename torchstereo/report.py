@@ -48,6 +48,17 @@ class Run:
     data: dict[str, Any] = field(default_factory=dict)
 
     @property
+    def paper_setup(self) -> bool:
+        """The paper's setting: T = identity, no channels, two orthographic cameras."""
+        cfg = self.config
+        return (
+            str(cfg.display.get("_target_", "")).endswith(".Identity")
+            and cfg.get("channels") is None
+            and int(cfg.render.get("n_cameras", 1)) in (1, 2)
+            and cfg.render.get("projection", "orthographic") == "orthographic"
+        )
+
+    @property
     def se(self) -> float:
         """Standard error read off the exact interval's width (normal approximation)."""
         return (self.snr["ci_high"] - self.snr["ci_low"]) / (2 * Z95)
@@ -134,7 +145,7 @@ def write_summary(runs: list[Run], out: Path) -> Path:
 def gains(runs: list[Run]) -> list[dict[str, Any]]:
     """SNR(β)/SNR(0) − 1 for every Stereo_V run with a β = 0 partner (same background, a′)."""
     rows = []
-    stereo = [r for r in runs if r.observer == "Stereo_V"]
+    stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup]
     for run in stereo:
         if run.beta == 0:
             continue
@@ -188,7 +199,7 @@ def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
 
 
 def plot_snr_vs_beta(runs: list[Run], out: Path) -> Path | None:
-    stereo = [r for r in runs if r.observer == "Stereo_V"]
+    stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup]
     backgrounds = sorted({r.background for r in stereo})
     if not stereo:
         return None
@@ -265,7 +276,7 @@ def plot_stereo2d(runs: list[Run], out: Path) -> Path | None:
 
 
 def plot_kprime(runs: list[Run], out: Path) -> Path | None:
-    stereo = [r for r in runs if r.observer == "Stereo_V" and "kprime" in r.data]
+    stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup and "kprime" in r.data]
     if not stereo:
         return None
     backgrounds = sorted({r.background for r in stereo})
@@ -284,7 +295,11 @@ def plot_kprime(runs: list[Run], out: Path) -> Path | None:
 
 
 def plot_samples(runs: list[Run], out: Path) -> Path | None:
-    stereo = [r for r in runs if r.observer == "Stereo_V" and "samples/present" in r.data]
+    stereo = [
+        r
+        for r in runs
+        if r.observer == "Stereo_V" and r.paper_setup and "samples/present" in r.data
+    ]
     chosen = {}
     for run in stereo:
         chosen.setdefault((run.background, run.beta), run)
@@ -299,6 +314,76 @@ def plot_samples(runs: list[Run], out: Path) -> Path | None:
             ax.set_title(f"{background} β={beta:g}° {name}", fontsize=8)
             ax.set_axis_off()
     return _save(fig, out / "fig9_samples.png")
+
+
+_IGNORED_KEYS = ("output_dir", "force", "progress", "tensorboard", "resume", "log_every")
+
+
+def _flat(config: Any) -> dict[str, Any]:
+    from omegaconf import OmegaConf
+
+    out: dict[str, Any] = {}
+
+    def walk(node: Any, prefix: str) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                walk(value, f"{prefix}{key}.")
+        elif not isinstance(node, list):
+            out[prefix[:-1]] = node
+
+    walk(OmegaConf.to_container(config, resolve=True), "")
+    return out
+
+
+def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
+    """SNR against the one numeric config key that varies within a group of runs.
+
+    Runs are grouped by observer and by every config key except numeric ones; a group whose
+    runs differ in exactly one numeric key (a display's crosstalk, bit depth, β, …) gets a
+    figure ``fig_sweep_<observer>_<key>.png``. The paper's own figures are made above.
+    """
+    flats = [_flat(run.config) for run in runs]
+    groups: dict[tuple, list[tuple[Run, dict]]] = {}
+    for run, flat in zip(runs, flats):
+        fixed = tuple(
+            sorted(
+                (k, str(v))
+                for k, v in flat.items()
+                if not isinstance(v, (int, float)) or isinstance(v, bool)
+            )
+        )
+        groups.setdefault((run.observer, fixed), []).append((run, flat))
+    written = []
+    for (observer, _), members in groups.items():
+        if len(members) < 2:
+            continue
+        keys = set(members[0][1])
+        varying = [
+            k
+            for k in sorted(keys)
+            if k not in _IGNORED_KEYS and len({str(flat.get(k)) for _, flat in members}) > 1
+        ]
+        if len(varying) != 1 or (observer == "Stereo_V" and varying[0] == "render.beta"):
+            continue
+        key = varying[0]
+        members.sort(key=lambda m: float(m[1][key]))
+        x = [float(flat[key]) for _, flat in members]
+        snr = np.array([run.snr["snr"] for run, _ in members])
+        err = np.array(
+            [
+                [run.snr["snr"] - run.snr["ci_low"], run.snr["ci_high"] - run.snr["snr"]]
+                for run, _ in members
+            ]
+        ).T
+        fig, axes = _figure(1)
+        ax = axes[0, 0]
+        ax.errorbar(x, snr, yerr=err, marker="o", capsize=3)
+        ax.set_xlabel(key)
+        ax.set_ylabel("SNR (95% exact interval)")
+        ax.set_title(f"{observer}, {members[0][0].background}")
+        ax.grid(alpha=0.3)
+        written.append(_save(fig, out / f"fig_sweep_{observer}_{key.replace('.', '_')}.png"))
+    return written
 
 
 def _save(fig, path: Path) -> Path:
@@ -324,6 +409,7 @@ def report(root: str | Path) -> list[Path]:
         if path is None:
             print(f"{plot.__name__}: no runs of that kind under {root}; skipped")
         written.append(path)
+    written += plot_parameter_sweeps(runs, root)
     return [p for p in written if p is not None]
 
 

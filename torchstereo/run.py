@@ -16,6 +16,7 @@ holds a complete ``results.h5`` is returned as it is unless ``force=true``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import inspect
@@ -503,6 +504,23 @@ def _evaluation_steps(cfg: DictConfig, schedule: _Schedule) -> dict[int, str]:
     return steps
 
 
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    """Run a block with ``n`` intra-op CPU threads, restoring the setting afterwards.
+
+    The plan renderer's gathers are memory-bound: on 2 cores one thread rendered MIP at 47.6k
+    views/s against 43.7k with two, and with another process busy on one core the two-thread
+    gather collapsed to under 1k views/s (OpenMP barriers waiting on a descheduled thread)
+    while one thread kept 43k. So rendering runs single-threaded on CPU.
+    """
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 class _DeferredInterrupt:
     """Turn Ctrl-C into a flag checked between steps, so the checkpoint written on interrupt
     holds whole steps only (a step updates both classes' moments)."""
@@ -671,6 +689,12 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
         stream = CLASS_STREAMS[name]
         return background.sample(indices, cfg.seed, stream=stream, device=device, **kwargs)
 
+    def render(key: str, volumes: torch.Tensor) -> torch.Tensor:
+        if volumes.device.type != "cpu":
+            return renderers[key](volumes)
+        with _torch_threads(1):
+            return renderers[key](volumes)
+
     def process(indices: torch.Tensor) -> None:
         t0 = time.perf_counter()
         volumes = sample(indices, "absent")
@@ -679,7 +703,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
         for point in points:
             if point.absent_key not in done:
                 done.add(point.absent_key)
-                views = renderers[point.absent_key](volumes)
+                views = render(point.absent_key, volumes)
                 t0 = tick("render_s", t0)
                 accumulate(point.absent_key, point, views, indices, CLASS_STREAMS["absent"])
                 t0 = time.perf_counter()
@@ -690,7 +714,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
         for point in points:
             space, signal = signals[point.present_key]
             scene = volumes + signal if space == "volume" else volumes
-            views = renderers[point.absent_key](scene)
+            views = render(point.absent_key, scene)
             if space == "image":
                 views = views + signal
             t0 = tick("render_s", t0)

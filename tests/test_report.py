@@ -1,0 +1,57 @@
+"""The report reads every results file of a folder and writes tables and figures."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from torchstereo.config import compose
+from torchstereo.report import main, report
+from torchstereo.run import run
+
+SMALL = ["size=16", "progress=false", "batch_size=100", "log_every=0", "tensorboard=false"]
+
+
+@pytest.fixture(scope="module")
+def results_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("report")
+    run(
+        compose([*SMALL, "observer=stereo_v", "n_images=300", "+sweep.beta=[0,10]",
+                 "+sweep.amplitude=[0.05,0.09]"]),
+        output_dir=root / "sweep",
+    )  # fmt: skip
+    run(compose([*SMALL, "observer=ideal2d_t"]), output_dir=root / "t")
+    run(compose([*SMALL, "observer=stereo_2d", "n_images=400"]), output_dir=root / "s2d")
+    run(
+        compose([*SMALL, "observer=ideal2d_e", "n_images=800", "report_at=[400,800]"]),
+        output_dir=root / "e",
+    )
+    for bits in (3, 8):
+        run(
+            compose([*SMALL, "observer=stereo_v", "render.beta=10", "n_images=300",
+                     "display=quantize", f"display.bits={bits}"]),
+            output_dir=root / f"bits{bits}",
+        )  # fmt: skip
+    return root
+
+
+def test_report_writes_tables_and_figures(results_dir):
+    paths = {p.name for p in report(results_dir)}
+    assert {"summary.csv", "gain.csv", "fig10_snr_vs_beta.png", "fig6_convergence.png",
+            "fig8_stereo2d_vs_ideal2d.png", "fig11_kprime.png", "fig9_samples.png",
+            "fig_sweep_Stereo_V_display_bits.png"} <= paths  # fmt: skip
+    rows = list(csv.DictReader(open(results_dir / "summary.csv")))
+    assert len(rows) == 4 + 3 + 2
+    gains = list(csv.DictReader(open(results_dir / "gain.csv")))
+    assert {(float(g["beta"]), float(g["amplitude"])) for g in gains} == {(10, 0.05), (10, 0.09)}
+    for g in gains:
+        ratio = float(g["snr_beta"]) / float(g["snr_0"])
+        assert float(g["gain"]) == pytest.approx(ratio - 1)
+        assert float(g["gain_low"]) < float(g["gain"]) < float(g["gain_high"])
+
+
+def test_report_command_line(results_dir, tmp_path, capsys):
+    assert main([str(results_dir)]) == 0
+    assert "summary.csv" in capsys.readouterr().out
+    assert main([str(tmp_path)]) == 2  # an empty folder is refused with a message
