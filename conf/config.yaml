@@ -28,6 +28,7 @@ resume: true             # continue from the run folder's checkpoint when the co
 force: false             # recompute even when the run folder holds a finished run
 output_dir: null         # run folder when called as run(cfg) outside the command line
 sweep: null              # {beta: [...], amplitude: [...]}: a grid in one pass over the images
+paired_blocks: 0         # > 1: also estimate each of this many blocks of images alone (paired gains)
 
 hydra:
   run:

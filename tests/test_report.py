@@ -17,8 +17,8 @@ SMALL = ["size=16", "progress=false", "batch_size=100", "log_every=0", "tensorbo
 def results_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("report")
     run(
-        compose([*SMALL, "observer=stereo_v", "n_images=300", "+sweep.beta=[0,10]",
-                 "+sweep.amplitude=[0.05,0.09]"]),
+        compose([*SMALL, "observer=stereo_v", "n_images=1200", "+sweep.beta=[0,10]",
+                 "+sweep.amplitude=[0.05,0.09]", "paired_blocks=4", "batch_size=150"]),
         output_dir=root / "sweep",
     )  # fmt: skip
     run(compose([*SMALL, "observer=ideal2d_t"]), output_dir=root / "t")
@@ -49,6 +49,10 @@ def test_report_writes_tables_and_figures(results_dir):
         ratio = float(g["snr_beta"]) / float(g["snr_0"])
         assert float(g["gain"]) == pytest.approx(ratio - 1)
         assert float(g["gain_low"]) < float(g["gain"]) < float(g["gain_high"])
+        assert int(g["blocks"]) == 4
+        assert float(g["gain_low_paired"]) < float(g["gain"]) < float(g["gain_high_paired"])
+        # shared backgrounds: the paired interval is the narrower one
+        assert float(g["paired_over_unpaired_width"]) < 1
 
 
 def test_report_command_line(results_dir, tmp_path, capsys):

@@ -9,11 +9,12 @@ import sys
 from pathlib import Path
 
 import h5py
+import numpy as np
 import pytest
 
 from torchstereo.config import ConfigError, compose
 from torchstereo.io.results import read_results
-from torchstereo.run import _Schedule, run
+from torchstereo.run import _Schedule, build_pipeline, run
 
 SMALL = ["size=16", "progress=false", "batch_size=100", "log_every=0"]
 
@@ -358,3 +359,17 @@ def test_user_volumes_as_the_background(tmp_path):
                  f"background.path={tmp_path / 'volumes.npy'}", "tensorboard=false"),
             output_dir=tmp_path / "too-many",
         )  # fmt: skip
+
+
+def test_paired_blocks_leave_the_totals_unchanged(tmp_path):
+    base = ["observer=stereo_v", "render.beta=10", "n_images=1200", "batch_size=150",
+            "tensorboard=false"]  # fmt: skip
+    plain = run(tiny(*base), output_dir=tmp_path / "plain")
+    blocked = run(tiny(*base, "paired_blocks=4"), output_dir=tmp_path / "blocked")
+    assert blocked["snr"] == pytest.approx(plain["snr"], rel=1e-9)
+    with h5py.File(blocked.path) as handle:
+        assert list(handle["blocks/n_images"][()]) == [300, 300, 300, 300]
+        block_snr = handle["blocks/snr"][()]
+    assert np.all(np.isfinite(block_snr)) and len(block_snr) == 4
+    with pytest.raises(ConfigError, match="paired blocks"):
+        build_pipeline(tiny(*base, "paired_blocks=8"))  # 150 images per block: too few

@@ -4,7 +4,9 @@ Writes into DIR:
 
 - ``summary.csv``: one row per run (observer, background, β, a′, N, SNR and interval, rank, …);
 - ``gain.csv``: Stereo_V gains SNR(β)/SNR(0) − 1 per background and amplitude, with an interval
-  that treats the two runs as independent (delta method on the exact intervals' half-widths);
+  that treats the two runs as independent (delta method on the exact intervals' half-widths)
+  and, for runs made with ``paired_blocks``, the paired interval from blocks of shared images
+  next to the unpaired one from the same blocks (:func:`paired_gain`);
 - ``fig10_snr_vs_beta.png``: SNR versus β per amplitude with interval bars (paper Fig. 10);
 - ``fig6_convergence.png``: Ideal2D_E against Ideal2D_T versus the number of images (Fig. 6);
 - ``fig8_stereo2d_vs_ideal2d.png``: Stereo_2D(β = 0) against Ideal2D_T (Fig. 8);
@@ -162,27 +164,70 @@ def gains(runs: list[Run]) -> list[dict[str, Any]]:
         zero = base[0]
         ratio = run.snr["snr"] / zero.snr["snr"]
         rel = math.hypot(run.se / run.snr["snr"], zero.se / zero.snr["snr"])
-        rows.append(
-            {
-                "background": run.background,
-                "amplitude": run.amplitude,
-                "beta": run.beta,
-                "snr_0": zero.snr["snr"],
-                "snr_beta": run.snr["snr"],
-                "gain": ratio - 1,
-                "gain_low": ratio * (1 - Z95 * rel) - 1,
-                "gain_high": ratio * (1 + Z95 * rel) - 1,
-            }
-        )
+        row = {
+            "background": run.background,
+            "amplitude": run.amplitude,
+            "beta": run.beta,
+            "snr_0": zero.snr["snr"],
+            "snr_beta": run.snr["snr"],
+            "gain": ratio - 1,
+            "gain_low": ratio * (1 - Z95 * rel) - 1,
+            "gain_high": ratio * (1 + Z95 * rel) - 1,
+        }
+        row.update(paired_gain(run, zero))
+        rows.append(row)
     return rows
+
+
+def paired_gain(run: Run, zero: Run) -> dict[str, float]:
+    """Intervals for SNR(β)/SNR(0) − 1 from paired blocks of images (batch means).
+
+    With ``paired_blocks = G`` both runs were also estimated on G consecutive blocks of the
+    same image indices (the same backgrounds at both angles). The block gains gᵢ vary less than
+    independent runs would, because the backgrounds are shared; the full-data gain's standard
+    error is sd(gᵢ)/√G, and the interval uses Student's t with G − 1 degrees of freedom. For
+    comparison the same blocks give the unpaired standard error, which ignores the covariance
+    between the two angles: ratio·sqrt(var(s_β)/s̄_β² + var(s_0)/s̄_0²)/√G.
+    """
+    from scipy import stats
+
+    if "blocks/snr" not in run.data or "blocks/snr" not in zero.data:
+        return {}
+    beta_blocks = np.asarray(run.data["blocks/snr"], dtype=float)
+    zero_blocks = np.asarray(zero.data["blocks/snr"], dtype=float)
+    if beta_blocks.shape != zero_blocks.shape or not np.array_equal(
+        run.data["blocks/n_images"], zero.data["blocks/n_images"]
+    ):
+        return {}
+    blocks = len(beta_blocks)
+    quantile = stats.t.ppf(0.975, blocks - 1)
+    ratio = run.snr["snr"] / zero.snr["snr"]
+    paired_se = np.std(beta_blocks / zero_blocks - 1, ddof=1) / math.sqrt(blocks)
+    unpaired_se = (
+        ratio
+        * math.hypot(
+            np.std(beta_blocks, ddof=1) / beta_blocks.mean(),
+            np.std(zero_blocks, ddof=1) / zero_blocks.mean(),
+        )
+        / math.sqrt(blocks)
+    )
+    return {
+        "blocks": blocks,
+        "gain_low_paired": ratio - 1 - quantile * paired_se,
+        "gain_high_paired": ratio - 1 + quantile * paired_se,
+        "gain_low_unpaired": ratio - 1 - quantile * unpaired_se,
+        "gain_high_unpaired": ratio - 1 + quantile * unpaired_se,
+        "paired_over_unpaired_width": paired_se / unpaired_se,
+    }
 
 
 def write_gains(rows: list[dict[str, Any]], out: Path) -> Path | None:
     if not rows:
         return None
     path = out / "gain.csv"
+    fields = list(dict.fromkeys(key for row in rows for key in row))
     with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(handle, fieldnames=fields)
         writer.writeheader()
         writer.writerows(rows)
     return path

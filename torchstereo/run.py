@@ -230,16 +230,24 @@ def _check_estimator(cfg: DictConfig, pipe: Pipeline) -> None:
         if not (_white_selection(pipe) and pipe.p > COVARIANCE_MAX_P):
             _check_memory(cfg, pipe, matrices=3, p=pipe.p)
         return
-    _check_memory(cfg, pipe, matrices=len(pipe.estimator.classes), p=pipe.p_accumulated)
-    rank_bound = pipe.p_accumulated
-    needed = min_images(_min_images_key(pipe.estimator), rank_bound)
-    n_total = cfg.n_images * len(pipe.estimator.classes)
-    have = cfg.n_images if pipe.estimator.classes == ("absent",) else n_total
+    blocks = cfg.get("paired_blocks") or 0
+    if blocks and not (isinstance(blocks, int) and 2 <= blocks <= cfg.n_images // cfg.batch_size):
+        raise ConfigError(
+            f"paired_blocks must be 0 or an integer in [2, n_images / batch_size = "
+            f"{cfg.n_images // cfg.batch_size}], got {blocks!r}"
+        )
+    matrices = len(pipe.estimator.classes) * (2 if blocks else 1)
+    _check_memory(cfg, pipe, matrices=matrices, p=pipe.p_accumulated)
+    needed = min_images(_min_images_key(pipe.estimator), pipe.p_accumulated)
+    per_block = cfg.n_images // blocks if blocks else cfg.n_images
+    have = per_block * len(pipe.estimator.classes)
     if have < needed:
         per_class = math.ceil(needed / len(pipe.estimator.classes))
+        where = f"in each of the {blocks} paired blocks" if blocks else "in all"
         raise ConfigError(
             f"estimator {name} with p = {pipe.p_accumulated} needs at least {needed} images "
-            f"in all (n_images >= {per_class} per class); got n_images={cfg.n_images}"
+            f"{where} (n_images >= {per_class * max(blocks, 1)} per class); "
+            f"got n_images={cfg.n_images}"
         )
 
 
@@ -332,7 +340,7 @@ def _check_sweep_memory(cfg: DictConfig, points: list[_Point]) -> None:
     sizes = {point.absent_key: point.pipe.p_accumulated for point in points}
     if "present" in points[0].pipe.estimator.classes:
         sizes.update({point.present_key: point.pipe.p_accumulated for point in points})
-    need = sum(8 * p * p for p in sizes.values())
+    need = sum(8 * p * p for p in sizes.values()) * (2 if cfg.get("paired_blocks") else 1)
     if need > float(cfg.max_covariance_gb) * 1e9:
         raise ConfigError(
             f"the sweep's {len(sizes)} covariance accumulators need {need / 1e9:.1f} GB > "
@@ -487,6 +495,17 @@ class _Schedule:
     def images_after(self, step: int) -> int:
         """Images per class accumulated over all ranks once ``step`` is done."""
         return min(self.n_images, (step + 1) * self.world_size * self.batch_size)
+
+
+def _block_end_steps(schedule: _Schedule, n_blocks: int) -> set[int]:
+    """Steps after which each of ``n_blocks`` consecutive blocks of images ends."""
+    if not n_blocks:
+        return set()
+    ends = set()
+    for block in range(1, n_blocks + 1):
+        count = math.ceil(block * schedule.n_images / n_blocks)
+        ends.add(next(s for s in range(schedule.n_steps) if schedule.images_after(s) >= count))
+    return ends
 
 
 def _evaluation_steps(cfg: DictConfig, schedule: _Schedule) -> dict[int, str]:
@@ -655,6 +674,40 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
         if rank == 0:
             log.info("resuming %s from step %d of %d", out, start_step, schedule.n_steps)
 
+    # Paired blocks (batch means): the images are cut into ``paired_blocks`` consecutive blocks
+    # of indices; each block's moments are estimated on their own (for every point, from the
+    # same images) and then merged into the totals, so the totals are unchanged.
+    n_blocks = int(cfg.get("paired_blocks") or 0)
+    block_ends = _block_end_steps(schedule, n_blocks)
+    current = accumulators
+    block_record = {
+        point.name: {"n_images": [], "snr": [], "snr2_unbiased": []} for point in points
+    }
+    if n_blocks:
+        current = {name: CovarianceAccumulator(acc.p, max_bytes=budget)
+                   for name, acc in accumulators.items()}  # fmt: skip
+        if state is not None:
+            for name, acc in current.items():
+                acc.load_state_dict(state["block_accumulators"][name])
+            block_record = state["block_record"]
+
+    def close_block(step: int) -> None:
+        nonlocal current
+        merged_block = {name: acc.sync(fabric) for name, acc in current.items()}
+        if rank == 0:
+            for point in points:
+                estimate = _estimate(point.pipe, *moments_of(point, merged_block), final=False)
+                record_ = block_record[point.name]
+                record_["n_images"].append(merged_block[point.absent_key].n)
+                record_["snr"].append(math.nan if estimate is None else estimate.snr)
+                record_["snr2_unbiased"].append(
+                    math.nan if estimate is None else estimate.snr2_unbiased
+                )
+        for name, acc in current.items():
+            accumulators[name].merge(acc)
+        current = {name: CovarianceAccumulator(acc.p, max_bytes=budget)
+                   for name, acc in accumulators.items()}  # fmt: skip
+
     signals = {}
     for point in points:
         signal = point.pipe.signal
@@ -664,7 +717,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
             height, width = point.pipe.renderer.output_shape(tuple(background.shape))[1:]
             signals[point.present_key] = ("image", signal.image((height, width), device=device))
     single = len(points) == 1
-    evaluations = _evaluation_steps(cfg, schedule) if single else {}
+    evaluations = _evaluation_steps(cfg, schedule) if single and not n_blocks else {}
 
     def tick(name: str, since: float) -> float:
         now = time.perf_counter()
@@ -677,7 +730,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
         t0 = tick("display_s", t0)
         if indices[0] == 0 and acc_key not in samples:
             samples[acc_key] = views[: cfg.samples_to_save].detach().cpu()
-        accumulators[acc_key].update(_vectors(point.pipe, views, indices, cfg.seed, stream))
+        current[acc_key].update(_vectors(point.pipe, views, indices, cfg.seed, stream))
         tick("accumulate_s", t0)
 
     # One volume buffer reused by every batch: fresh 32 MiB allocations cost page faults.
@@ -729,6 +782,10 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
             "timing": dict(timing),
             "history": history,
             "samples": samples,
+            "block_accumulators": {name: acc.state_dict() for name, acc in current.items()}
+            if n_blocks
+            else None,
+            "block_record": block_record,
         }
         save_checkpoint(ckpt, state, fingerprint=key)
 
@@ -770,6 +827,8 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
                 process(indices)
             if progress is not None:
                 progress.update(schedule.images_after(step) - progress.n)
+            if step in block_ends:
+                close_block(step)
             kind = evaluations.get(step)
             if kind is not None:
                 merged = {name: acc.sync(fabric) for name, acc in accumulators.items()}
@@ -814,7 +873,9 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
                 "present": samples.get(point.present_key),
             }
             datasets = _datasets(pipe, absent, present, result, point_samples)
-            groups = {"convergence": history} if single and history["n_images"] else None
+            groups = {"convergence": history} if single and history["n_images"] else {}
+            if n_blocks:
+                groups["blocks"] = block_record[point.name]
             path = _write(
                 point.cfg,
                 pipe,
