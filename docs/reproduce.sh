@@ -10,7 +10,7 @@ timed() {  # timed NAME COMMAND...: run, and append "NAME seconds" to $out/wall_
     "$@"
     echo "$name $((SECONDS - start))" | tee -a "$out/wall_times.txt"
 }
-common=(progress=false force=true)
+common=(progress=false)  # finished runs in OUT are read back, not recomputed
 
 # Fig. 10 / 11: Stereo_V, 4 β × 5 a′ per background, 30,000 + 30,000 images per point.
 timed fig10_white python -m torchstereo experiment=fig10 background=white "${common[@]}" \

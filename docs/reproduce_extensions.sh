@@ -10,7 +10,7 @@ timed() {
     "$@"
     echo "$name $((SECONDS - start))" | tee -a "$out/wall_times.txt"
 }
-common=(progress=false force=true)
+common=(progress=false)  # finished runs in OUT are read back, not recomputed
 
 timed crosstalk python -m torchstereo -m experiment=display_crosstalk "${common[@]}" \
     hydra.sweep.dir="$out/crosstalk"

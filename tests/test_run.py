@@ -373,3 +373,11 @@ def test_paired_blocks_leave_the_totals_unchanged(tmp_path):
     assert np.all(np.isfinite(block_snr)) and len(block_snr) == 4
     with pytest.raises(ConfigError, match="paired blocks"):
         build_pipeline(tiny(*base, "paired_blocks=8"))  # 150 images per block: too few
+
+
+def test_command_line_runs_a_sweep(tmp_path):
+    args = [*SMALL, "observer=stereo_v", "n_images=300", "tensorboard=false", "+sweep.beta=[0,10]"]
+    proc = _cli(*args, f"hydra.run.dir={tmp_path / 'sweep'}", cwd=tmp_path)
+    output, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, output
+    assert len(list((tmp_path / "sweep").glob("beta=*/results.h5"))) == 2

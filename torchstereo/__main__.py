@@ -19,7 +19,7 @@ from torchstereo.config import CONF_DIR, ConfigError
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def main(cfg: DictConfig) -> float | None:
-    """Run ``cfg`` in Hydra's run folder; returns the SNR (for sweepers) on rank zero."""
+    """Run ``cfg`` in Hydra's run folder; returns the SNR (for sweepers) of a single run."""
     from hydra.core.hydra_config import HydraConfig
 
     from torchstereo.run import run
@@ -29,7 +29,9 @@ def main(cfg: DictConfig) -> float | None:
     except ConfigError as error:
         print(f"torchstereo: configuration error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
-    return None if result is None else float(result.snr["snr"])
+    if result is None or "snr" not in result.snr:  # other ranks, or a β × a′ sweep
+        return None
+    return float(result.snr["snr"])
 
 
 if __name__ == "__main__":
