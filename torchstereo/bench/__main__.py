@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = ("volumes", "render", "stats", "e2e")
+BENCHMARKS = ("volumes", "render", "stats", "e2e", "speed_vs_error", "peer")
 
 
 def main(argv: list[str] | None = None) -> int:
