@@ -304,7 +304,7 @@ def run(cfg: DictConfig, *, output_dir: str | os.PathLike | None = None) -> RunR
 
     pipeline = build_pipeline(cfg)  # validate before anything else
     out = Path(output_dir or cfg.get("output_dir") or Path("outputs") / pipeline.observer)
-    points = _points(cfg, out)
+    points = _points(cfg, out, base=pipeline)
     _check_sweep_memory(cfg, points)
     if not cfg.force:
         finished = [_finished(point) for point in points]
@@ -613,9 +613,15 @@ def sweep_configs(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     return points
 
 
-def _points(cfg: DictConfig, out: Path) -> list[_Point]:
+def _points(cfg: DictConfig, out: Path, base: Pipeline | None = None) -> list[_Point]:
+    """The run's grid points; ``base`` is ``cfg``'s pipeline if already built (single runs)."""
     return [
-        _Point(name, point, build_pipeline(point), out / name if name else out)
+        _Point(
+            name,
+            point,
+            base if base and not name else build_pipeline(point),
+            out / name if name else out,
+        )  # fmt: skip
         for name, point in sweep_configs(cfg)
     ]
 
