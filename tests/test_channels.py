@@ -211,11 +211,15 @@ def test_platisa_designs_white_noise(white_volume):
     # recover every slice's information.
     torch.testing.assert_close(msa.snr2(delta, cov), per_slice, rtol=1e-8, atol=0)
     torch.testing.assert_close(msb.snr2(delta, cov), per_slice, rtol=1e-8, atol=0)
-    msc = [
+    # msCHO_c: one Hotelling observer on the concatenated slice outputs = the reference
+    msc = PlatisaCHO(design="msc", **kw)
+    assert msc.p == 5 * 12
+    torch.testing.assert_close(msc.snr2(delta, cov), per_slice, rtol=1e-10, atol=0)
+    reduced = [
         PlatisaCHO(design="msc", n_depth_channels=m, **kw).snr2(delta, cov) for m in (1, 2, 4, 6)
     ]
-    assert all(b >= a - 1e-12 for a, b in zip(msc, msc[1:], strict=False)) and msc[-1] <= per_slice
-    assert msc[0] < 0.95 * per_slice and msc[-1] > 0.999 * per_slice
+    assert all(b >= a - 1e-12 for a, b in zip(reduced, reduced[1:], strict=False))
+    assert reduced[0] < 0.95 * per_slice and 0.999 * per_slice < reduced[-1] <= per_slice
     assert PlatisaCHO(design="msc", n_depth_channels=4, **kw).p == 20
     v = [
         PlatisaCHO(design="v", n_channels=n, width=6.0, shape=shape).snr2(delta, cov)

@@ -13,9 +13,12 @@ __version__ = "0.1.0"
 def __getattr__(name: str):
     # ``from torchstereo import run, compose`` without importing torch-heavy modules up front.
     if name == "run":
-        from torchstereo.run import run
+        import importlib
 
-        return run
+        # The import binds the attribute to the submodule (callable too); prefer the function.
+        function = importlib.import_module("torchstereo.run").run
+        globals()["run"] = function
+        return function
     if name == "compose":
         from torchstereo.config import compose
 

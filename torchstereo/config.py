@@ -243,14 +243,116 @@ class ChannelSpec:
             channels = dense_dog_2d(shape, n_channels=int(self.n_channels))
         return Channelizer(channels=channels.float())
 
-    def internal_noise(self, views: int):
-        """The internal-noise stage for ``views`` views, or ``None`` without internal noise."""
-        from torchstereo.channels import InternalNoise
+    def internal_noise(self, outputs: int):
+        """The internal-noise stage for ``outputs`` channel outputs, or ``None`` without it."""
+        return _internal_noise(outputs, self.internal_noise_std)
 
-        if float(self.internal_noise_std) == 0.0:
-            return None
-        outputs = views * int(self.n_channels)
-        return InternalNoise(std=torch.full((outputs,), float(self.internal_noise_std)), key=1)
+
+def _internal_noise(outputs: int, std: float):
+    """N(0, std²) on each of ``outputs`` channel outputs, reproducible per image; or ``None``."""
+    from torchstereo.channels import InternalNoise
+
+    if float(std) == 0.0:
+        return None
+    return InternalNoise(std=torch.full((int(outputs),), float(std)), key=1)
+
+
+PLATISA_DESIGNS = ("ss", "msa", "msb", "msc", "v")
+#: Class streams of the training images of the two-stage designs (the run's are 0 and 1).
+TRAINING_STREAMS = (2, 3)
+
+
+@dataclass(frozen=True)
+class PlatisaSpec:
+    """One of the volumetric CHOs of Platiša et al. (torchstereo.channels.PlatisaCHO).
+
+    The views are the slices of the volume (``render=volume``; a central slab and patch with
+    ``roi=[slices, rows, cols]``). ``design``: ``ss`` (central slice, p = n), ``msa`` / ``msb``
+    (per-slice 2D CHO scores, then a Hotelling observer on the D scores, p = D), ``msc`` (the
+    concatenated per-slice channel outputs, p = n·D), ``v`` (3D LG channels, p = n).
+
+    The two-stage designs ``msa`` / ``msb`` need their slice templates. ``run()`` fits them
+    before the main pass: on ``n_train`` images per class drawn from their own class streams
+    (:data:`TRAINING_STREAMS`, independent of the images that measure the SNR; moments and
+    results under ``<run dir>/train``), or on the analytic moments with
+    ``estimator=theoretical``; the fitted templates are then part of the configuration
+    (``templates``), so a run is fully described by its config and resumes as any other.
+    """
+
+    design: str = "v"
+    n_channels: int = 10
+    width: float = 8.0
+    n_depth_channels: int | None = None
+    n_train: int = 2000
+    templates: Any = None
+    internal_noise_std: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.design not in PLATISA_DESIGNS:
+            raise ConfigError(
+                f"channels.design must be one of {PLATISA_DESIGNS}, got {self.design!r}"
+            )
+        if isinstance(self.n_channels, bool) or int(self.n_channels) < 1:
+            raise ConfigError(f"channels.n_channels must be >= 1, got {self.n_channels!r}")
+        if not (math.isfinite(float(self.width)) and float(self.width) > 0):
+            raise ConfigError(f"channels.width must be a positive number, got {self.width!r}")
+        depth = self.n_depth_channels
+        if depth is not None and (isinstance(depth, bool) or int(depth) < 1):
+            raise ConfigError(f"channels.n_depth_channels must be null or >= 1, got {depth!r}")
+        if depth is not None and self.design != "msc":
+            raise ConfigError("channels.n_depth_channels applies to design=msc only")
+        if isinstance(self.n_train, bool) or int(self.n_train) < 2:
+            raise ConfigError(f"channels.n_train must be an integer >= 2, got {self.n_train!r}")
+        std = float(self.internal_noise_std)
+        if not (math.isfinite(std) and std >= 0):
+            raise ConfigError(f"channels.internal_noise_std must be >= 0, got {std!r}")
+
+    @property
+    def needs_training(self) -> bool:
+        """True for the two-stage designs, whose slice templates are fitted first."""
+        return self.design in ("msa", "msb")
+
+    def observer(self, views: int, shape: tuple[int, int]):
+        """The :class:`torchstereo.channels.PlatisaCHO` for volumes of ``views`` slices."""
+        from torchstereo.channels import PlatisaCHO
+
+        depth = None if self.n_depth_channels is None else int(self.n_depth_channels)
+        return PlatisaCHO(
+            design=self.design,
+            n_channels=int(self.n_channels),
+            width=float(self.width),
+            shape=(views, *shape),
+            n_depth_channels=depth,
+        )
+
+    def build(self, views: int, shape: tuple[int, int]):
+        """The channelizer applied to the rendered volumes (the final stage)."""
+        cho = self.observer(views, shape)
+        if not cho.needs_training:
+            return cho.stage1
+        if self.templates is None:
+            raise ConfigError(
+                f"channels.design={self.design} needs fitted slice templates; run() fits them "
+                "on channels.n_train training images per class before the main pass"
+            )
+        try:
+            return cho.final_stage(torch.tensor(self.templates, dtype=torch.float64))
+        except ValueError as error:
+            raise ConfigError(f"channels.templates: {error}") from error
+
+    def stage1(self) -> dict[str, Any]:
+        """The config node of the first stage (the same 2D LG channels on every slice)."""
+        return {
+            "_target_": "torchstereo.config.ChannelSpec",
+            "kind": "laguerre_gauss",
+            "n_channels": int(self.n_channels),
+            "width": float(self.width),
+            "internal_noise_std": 0.0,
+        }
+
+    def internal_noise(self, outputs: int):
+        """Internal noise on the ``outputs`` final-stage outputs, or ``None`` without it."""
+        return _internal_noise(outputs, self.internal_noise_std)
 
 
 def _size(size: Any) -> tuple[int, int, int]:

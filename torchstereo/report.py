@@ -11,7 +11,9 @@ Writes into DIR:
 - ``fig6_convergence.png``: Ideal2D_E against Ideal2D_T versus the number of images (Fig. 6);
 - ``fig8_stereo2d_vs_ideal2d.png``: Stereo_2D(β = 0) against Ideal2D_T (Fig. 8);
 - ``fig11_kprime.png``: K′ maps per β and background (Fig. 11);
-- ``fig9_samples.png``: sample left/right images of the Stereo_V runs (Fig. 5, 9).
+- ``fig9_samples.png``: sample left/right images of the Stereo_V runs (Fig. 5, 9);
+- ``fig_cho_designs.png``: SNR of the Platiša et al. CHO designs (ssCHO, msCHO a/b/c, vCHO)
+  per background, sampled estimates beside the exact values.
 
 A figure is skipped, with a line saying so, when DIR holds no run of the kind it needs.
 """
@@ -431,6 +433,56 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
     return written
 
 
+CHO_DESIGNS = ("ss", "msa", "msb", "msc", "v")
+CHO_LABELS = ("ssCHO", "msCHO$_a$", "msCHO$_b$", "msCHO$_c$", "vCHO")
+
+
+def _cho_design(run: Run) -> str | None:
+    channels = run.config.get("channels")
+    if channels is None or not str(channels.get("_target_", "")).endswith(".PlatisaSpec"):
+        return None
+    return str(channels.design)
+
+
+def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
+    """SNR of each Platiša CHO design, one panel per background (and display): sampled
+    estimates with their exact 95% intervals, analytic values (``estimator=theoretical``) as
+    open markers. Runs that differ in anything else than the design get their own series."""
+    members = [(run, _cho_design(run)) for run in runs]
+    members = [(run, design) for run, design in members if design is not None]
+    if not members:
+        return None
+    panels: dict[str, dict[str, list[tuple[Run, str]]]] = {}
+    for run, design in members:
+        display = str(run.config.display.get("_target_", "")).rsplit(".", 1)[-1]
+        panel = run.background + ("" if display == "Identity" else f" + {display}")
+        estimator = str(run.config.estimator.name)
+        series = f"{estimator}, {run.n_images:,} images" if estimator != "theoretical" else "exact"
+        panels.setdefault(panel, {}).setdefault(series, []).append((run, design))
+    fig, axes = _figure(len(panels))
+    for ax, (panel, series) in zip(axes[0], sorted(panels.items())):
+        for offset, (name, items) in enumerate(sorted(series.items())):
+            items.sort(key=lambda item: CHO_DESIGNS.index(item[1]))
+            x = np.array([CHO_DESIGNS.index(d) for _, d in items]) + 0.12 * offset
+            snr = np.array([run.snr["snr"] for run, _ in items])
+            if name == "exact":
+                ax.plot(x, snr, "o", mfc="none", ms=9, label=name)
+                continue
+            err = np.array(
+                [
+                    [r.snr["snr"] - r.snr["ci_low"], r.snr["ci_high"] - r.snr["snr"]]
+                    for r, _ in items
+                ]
+            ).T
+            ax.errorbar(x, snr, yerr=err, fmt="s", capsize=3, label=name)
+        ax.set_xticks(range(len(CHO_DESIGNS)), CHO_LABELS)
+        ax.set_ylabel("SNR (95% exact interval)")
+        ax.set_title(panel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return _save(fig, out / "fig_cho_designs.png")
+
+
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -449,7 +501,15 @@ def report(root: str | Path) -> list[Path]:
     if not runs:
         raise ValueError(f"no complete results.h5 under {root}")
     written = [write_summary(runs, root), write_gains(gains(runs), root)]
-    for plot in (plot_snr_vs_beta, plot_convergence, plot_stereo2d, plot_kprime, plot_samples):
+    plots = (
+        plot_snr_vs_beta,
+        plot_convergence,
+        plot_stereo2d,
+        plot_kprime,
+        plot_samples,
+        plot_cho_designs,
+    )
+    for plot in plots:
         path = plot(runs, root)
         if path is None:
             print(f"{plot.__name__}: no runs of that kind under {root}; skipped")

@@ -23,7 +23,9 @@ import inspect
 import logging
 import math
 import os
+import sys
 import time
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +34,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import torchstereo
-from torchstereo.config import ConfigError, EstimatorSpec, SignalSpec
+from torchstereo.config import TRAINING_STREAMS, ConfigError, EstimatorSpec, PlatisaSpec, SignalSpec
 from torchstereo.io.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from torchstereo.io.results import COVARIANCE_MAX_P, is_complete, read_results, write_results
 from torchstereo.io.tensorboard import RunLogger
@@ -77,6 +79,8 @@ class Pipeline:
     @property
     def p_accumulated(self) -> int:
         """Length of the vectors the accumulators see (fewer when β = 0 views are identical)."""
+        if self.accumulated_views == self.views:
+            return self.p
         return self.p // self.views * self.accumulated_views
 
 
@@ -101,9 +105,14 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
     channels = internal_noise = None
     if cfg.get("channels") is not None:
         spec = _instantiate(cfg.channels)
+        if isinstance(spec, PlatisaSpec) and renderer.method != "volume":
+            raise ConfigError(
+                f"channels.design={spec.design} (Platiša et al.) reads the volume slice by "
+                f"slice: it needs render=volume, got render.method={renderer.method}"
+            )
         channels = spec.build(views, image_shape)
-        internal_noise = spec.internal_noise(views)
         p = channels.n_outputs(views)
+        internal_noise = spec.internal_noise(p)
         if internal_noise is not None:
             accumulated_views = views  # independent noise per view: views no longer identical
     pipeline = Pipeline(
@@ -122,6 +131,12 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
         internal_noise=internal_noise,
     )
     _check_estimator(cfg, pipeline)
+    streams = getattr(background, "streams", None)  # finite sources split into class blocks
+    if streams is not None and max(_class_streams(cfg).values()) >= streams:
+        raise ConfigError(
+            f"class streams {sorted(_class_streams(cfg).values())} need background.streams >= "
+            f"{max(_class_streams(cfg).values()) + 1} (the file is split into {streams} blocks)"
+        )
     available = getattr(background, "n_per_stream", None)  # finite sources (user volumes)
     if available is not None and cfg.n_images > available:
         raise ConfigError(
@@ -129,6 +144,21 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
             f"set n_images <= {available}"
         )
     return pipeline
+
+
+def _class_streams(cfg: DictConfig) -> dict[str, int]:
+    """Random stream of each image class: 0 and 1, or ``cfg.class_streams`` (training runs)."""
+    streams = cfg.get("class_streams")
+    if streams is None:
+        return dict(CLASS_STREAMS)
+    values = list(streams)
+    if (
+        len(values) != 2
+        or any(not isinstance(v, int) or isinstance(v, bool) or v < 0 for v in values)
+        or values[0] == values[1]
+    ):
+        raise ConfigError(f"class_streams must be two different integers >= 0, got {streams!r}")
+    return {"absent": values[0], "present": values[1]}
 
 
 def _instantiate(node: DictConfig) -> Any:
@@ -153,6 +183,7 @@ def _check_counts(cfg: DictConfig) -> None:
             raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
     if not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise ConfigError(f"seed must be a non-negative integer, got {cfg.seed!r}")
+    _class_streams(cfg)
     for count in cfg.get("report_at") or ():
         if not isinstance(count, int) or not 2 <= count <= cfg.n_images:
             raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
@@ -229,6 +260,8 @@ def _check_estimator(cfg: DictConfig, pipe: Pipeline) -> None:
             )
         if not (_white_selection(pipe) and pipe.p > COVARIANCE_MAX_P):
             _check_memory(cfg, pipe, matrices=3, p=pipe.p)
+        if pipe.channels is not None and not _white_voxels(pipe):  # UᵀKU from the pixel K
+            _check_memory(cfg, pipe, matrices=2, p=pipe.views * math.prod(pipe.image_shape))
         return
     blocks = cfg.get("paired_blocks") or 0
     if blocks and not (isinstance(blocks, int) and 2 <= blocks <= cfg.n_images // cfg.batch_size):
@@ -270,16 +303,21 @@ def _check_memory(cfg: DictConfig, pipe: Pipeline, *, matrices: int, p: int) -> 
         )
 
 
-def _white_selection(pipe: Pipeline) -> bool:
-    """White noise seen through a selection renderer (slice, volume) and T = I: K = σ² I."""
+def _white_voxels(pipe: Pipeline) -> bool:
+    """White noise seen through a selection renderer (slice, volume) and T = I: the pixel
+    covariance is K = σ² I."""
     from torchstereo.volumes import WhiteNoise
 
     return (
         isinstance(pipe.background, WhiteNoise)
         and pipe.renderer.method in ("slice", "volume")
         and _is_identity(pipe.display)
-        and pipe.channels is None
     )
+
+
+def _white_selection(pipe: Pipeline) -> bool:
+    """:func:`_white_voxels` without channels: the data vector itself has K = σ² I."""
+    return _white_voxels(pipe) and pipe.channels is None
 
 
 def fingerprint(cfg: DictConfig) -> str:
@@ -302,8 +340,9 @@ def run(cfg: DictConfig, *, output_dir: str | os.PathLike | None = None) -> RunR
     """
     from hydra.utils import instantiate
 
+    out = Path(output_dir or cfg.get("output_dir") or Path("outputs") / str(cfg.observer.name))
+    cfg = _with_slice_templates(cfg, out)
     pipeline = build_pipeline(cfg)  # validate before anything else
-    out = Path(output_dir or cfg.get("output_dir") or Path("outputs") / pipeline.observer)
     points = _points(cfg, out, base=pipeline)
     _check_sweep_memory(cfg, points)
     if not cfg.force:
@@ -316,6 +355,55 @@ def run(cfg: DictConfig, *, output_dir: str | os.PathLike | None = None) -> RunR
         return outputs[0] if len(points) == 1 else _sweep_result(out, outputs)
     fabric = instantiate(cfg.fabric)
     return fabric.launch(_worker, OmegaConf.to_container(cfg, resolve=True), str(out))
+
+
+def _with_slice_templates(cfg: DictConfig, out: Path) -> DictConfig:
+    """``cfg`` with the slice templates of a two-stage Platiša CHO (msCHO_a/b) fitted.
+
+    Stage 1 is the 2D LG channels on every slice. Its moments come from a training run of
+    ``channels.n_train`` images per class on the training streams (independent of the run's
+    images; its folder is ``<out>/train``, so it resumes and is read back like any run), or
+    from the analytic moments with ``estimator=theoretical``. The templates (Platiša's
+    ``w_z = K_zz⁺Δ_z``, or the central slice's for every slice) go into the returned config.
+    """
+    node = cfg.get("channels")
+    if node is None or node.get("_target_") != f"{PlatisaSpec.__module__}.PlatisaSpec":
+        return cfg
+    spec = _instantiate(node)
+    if not spec.needs_training or spec.templates is not None:
+        return cfg
+    if cfg.get("sweep"):
+        raise ConfigError(
+            f"channels.design={spec.design} fits its templates for one configuration; run the "
+            "points as a Hydra multirun (-m) instead of a sweep"
+        )
+    container = OmegaConf.to_container(cfg, resolve=True)
+    train = OmegaConf.create(container)
+    train.channels = spec.stage1()
+    train.n_images = int(spec.n_train)
+    train.class_streams = list(TRAINING_STREAMS)
+    train.paired_blocks = 0
+    train.report_at = None
+    if train.estimator.name != "theoretical":
+        train.estimator.name = "unknown_means"
+    try:
+        pipe = build_pipeline(train)
+    except ConfigError as error:
+        raise ConfigError(f"training the {spec.design} slice templates: {error}") from error
+    if pipe.estimator.name == "theoretical":
+        delta, covariance = _known_delta(pipe), analytic_covariance(pipe)
+    else:
+        log.info("fitting the %s slice templates on %d images per class", spec.design,
+                 spec.n_train)  # fmt: skip
+        result = run(train, output_dir=out / "train")
+        stored = read_results(result.path)
+        delta = torch.as_tensor(stored["mean_present"] - stored["mean_absent"])
+        covariance = torch.as_tensor(stored["covariance"])
+    cho = spec.observer(pipe.views, pipe.image_shape)
+    templates = cho.templates(delta, covariance, rtol=pipe.estimator.rtol)
+    fitted = OmegaConf.create(container)
+    fitted.channels.templates = templates.tolist()
+    return fitted
 
 
 def _finished(point: _Point) -> RunResult | None:
@@ -394,8 +482,15 @@ def analytic_covariance(pipe: Pipeline) -> torch.Tensor:
     """K_L = T A K_b Aᵀ Tᵀ (float64, p × p) from the renderer's and display's matrices.
 
     Only the voxels that some pixel reads enter K_b, so a slice renderer needs a 1024-voxel
-    covariance, not the 32,768-voxel one.
+    covariance, not the 32,768-voxel one. With channels U the result is UᵀK_LU; for white noise
+    through a selection renderer (K_L = σ²I) that is σ²UᵀU, never forming K_L.
     """
+    if pipe.channels is not None and _white_voxels(pipe):
+        channels = pipe.channels.matrix((pipe.views, *pipe.image_shape)).double()
+        covariance = float(pipe.background.std) ** 2 * (channels.T @ channels)
+        if pipe.internal_noise is not None:
+            covariance = covariance + torch.diag(pipe.internal_noise.std.double() ** 2)
+        return covariance
     volume_shape = tuple(pipe.background.shape)
     matrix = pipe.renderer.matrix().coalesce()
     views, height, width = pipe.renderer.output_shape(volume_shape)
@@ -743,9 +838,11 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
     reuse = "out" in inspect.signature(background.sample).parameters
     buffer = torch.empty((cfg.batch_size, *background.shape), device=device) if reuse else None
 
+    streams = _class_streams(cfg)
+
     def sample(indices: torch.Tensor, name: str) -> torch.Tensor:
         kwargs = {"out": buffer[: len(indices)]} if reuse else {}
-        stream = CLASS_STREAMS[name]
+        stream = streams[name]
         return background.sample(indices, cfg.seed, stream=stream, device=device, **kwargs)
 
     def render(key: str, volumes: torch.Tensor) -> torch.Tensor:
@@ -764,7 +861,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
                 done.add(point.absent_key)
                 views = render(point.absent_key, volumes)
                 t0 = tick("render_s", t0)
-                accumulate(point.absent_key, point, views, indices, CLASS_STREAMS["absent"])
+                accumulate(point.absent_key, point, views, indices, streams["absent"])
                 t0 = time.perf_counter()
         if "present" not in classes:
             return
@@ -777,7 +874,7 @@ def _worker(fabric: Any, container: dict, out_dir: str) -> RunResult | None:
             if space == "image":
                 views = views + signal
             t0 = tick("render_s", t0)
-            accumulate(point.present_key, point, views, indices, CLASS_STREAMS["present"])
+            accumulate(point.present_key, point, views, indices, streams["present"])
             t0 = time.perf_counter()
 
     def save(next_step: int) -> None:
@@ -1042,3 +1139,18 @@ def _log_result(pipe: Pipeline, result, seconds: float, *, images: int) -> None:
         seconds,
         rate,
     )
+
+
+class _RunModule(types.ModuleType):
+    """This module, callable as :func:`run`.
+
+    Importing the submodule ``torchstereo.run`` binds the package attribute ``run`` to the
+    module, shadowing the function, so ``from torchstereo import run`` can yield either; both
+    are then called as ``run(cfg)``.
+    """
+
+    def __call__(self, cfg: DictConfig, *, output_dir: str | os.PathLike | None = None):
+        return run(cfg, output_dir=output_dir)
+
+
+sys.modules[__name__].__class__ = _RunModule

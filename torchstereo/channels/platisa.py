@@ -3,34 +3,34 @@
 The paper (Section 2) places its observers beside the CHOs of Platiša et al. [9]: the
 single-slice ssCHO, three multi-slice msCHOs (a, b, c) and the volumetric vCHO. All of them
 read a volume slice by slice — here ``Tensor[B, D, H, W]``, i.e. images whose views are the
-D slices (the renderer's ``"volume"`` method, the paper's Ideal3D layout, Eq. 5) — and
-differ in how channels cover the volume:
+D slices (the renderer's ``"volume"`` method, the paper's Ideal3D layout, Eq. 5; a central
+slab of slices with ``roi=[slices, rows, cols]``) — and differ in how channels cover the
+volume. The multi-slice designs follow their definitions in Platiša, Goossens, Vansteenkiste,
+Badano & Philips, "Channelized Hotelling observers for detection tasks in multi-slice
+images", SPIE Medical Imaging 2009 (Image Perception, Observer Performance, and Technology
+Assessment), which the JOSA A paper builds on:
 
-- ``"ss"`` (ssCHO): 2D LG channels on one slice, the central one by default (the paper's
-  Ideal2D uses the middle slice, Eq. 19); p = n.
-- ``"msa"`` (msCHO_a, after Chen et al., IEEE TNS 49:2002, the design Platiša et al. start
-  from): 2D channels on every slice; stage 1 is a 2D Hotelling template per slice,
-  ``w_z = K_zz⁺ Δ_z`` from that slice's channel statistics; stage 2 is a Hotelling observer
-  on the D slice scores ``t_z = w_zᵀ v_z``; p = D.
-- ``"msb"`` (the first msCHO proposed by Platiša et al.): as ``"msa"`` but one template, that
-  of the central slice, ``w = K_cc⁺ Δ_c``, is applied to every slice; p = D. It has the fewest
-  stage-1 parameters, consistent with it being the one least affected by the number of
-  training images.
-- ``"msc"`` (the second proposed msCHO): 2D channels combined across slices by 1D depth
-  channels (even 1D LG functions centred on the signal's slice): separable channels
-  ``u_k(y, x)·d_m(z)``, one Hotelling observer on all ``n·M`` outputs; p = n·M. It is the
-  closest to the vCHO, as the paper reports for its second design.
+- ``"ss"`` (ssCHO): the conventional 2D CHO on the central slice of the signal (the paper's
+  Ideal2D uses the middle slice too, Eq. 19); p = n.
+- ``"msa"`` (msCHO_a, after Chen et al., IEEE NSS-MIC 2002): a 2D CHO on every slice, with a
+  separate template for each slice position, ``w_z = K_zz⁺ Δ_z`` from that slice's channel
+  statistics; then a 1D Hotelling observer on the D slice scores ``t_z = w_zᵀ v_z``; p = D.
+- ``"msb"`` (msCHO_b): as ``"msa"``, but the same template is applied on all the slices: that
+  of the central slice, ``w = K_cc⁺ Δ_c``; p = D. It has the fewest stage-1 parameters,
+  consistent with it being the design least affected by the number of training images (JOSA
+  A abstract).
+- ``"msc"`` (msCHO_c): no scoring at the slice level: one Hotelling observer directly on the
+  concatenated channelized slice data ``[v_0, …, v_{D−1}]``; p = n·D. It is the multi-slice
+  design that comes closest to the vCHO (JOSA A abstract). ``n_depth_channels=M`` replaces
+  the concatenation by M even 1D LG depth functions centred on the signal's slice (separable
+  channels ``u_k(y, x)·d_m(z)``, p = n·M): a reduced variant of ours, not one of Platiša's.
 - ``"v"`` (vCHO): 3D LG channels (orthonormal in 3D); p = n.
-
-The original paper was not available while this was written: the assignment of the names b
-and c to the designs above follows its abstract (two new multi-slice designs: the first least
-sensitive to training-set size, the second closest to the volumetric model) and may differ
-in detail from the published definitions.
 
 The exact intervals of ``torchstereo.stats`` apply with p = the number of final-stage
 outputs (``PlatisaCHO.p``). For ``"msa"`` and ``"msb"`` the stage-1 templates must come
 from images independent of those used for the final SNR (train/test), otherwise the final
-stage's statistics are not those of fixed channels.
+stage's statistics are not those of fixed channels; the run layer fits them on separate
+image streams (``torchstereo.config.PlatisaSpec``).
 """
 
 from __future__ import annotations
@@ -134,8 +134,10 @@ class PlatisaCHO:
         n_channels: number of LG channels ``n`` (2D, or 3D for ``"v"``).
         width: LG channel width ``a`` in pixels.
         shape: volume shape ``(D, H, W)`` or an int for a cube.
-        n_depth_channels: ``M`` depth channels for ``"msc"``.
-        depth_width: their width in slices (default: ``width``).
+        n_depth_channels: ``None`` (default): ``"msc"`` concatenates the channel outputs of
+            every slice (Platiša's msCHO_c, p = n·D); an int ``M``: ``M`` 1D LG depth
+            channels instead (the reduced separable variant, p = n·M).
+        depth_width: width of the depth channels in slices (default: ``width``).
         slice_index: the central slice for ``"ss"`` and ``"msb"`` (default ``D // 2``).
         center: signal centre ``(z, y, x)`` in voxel-index units, as ``Gaussian3D``'s
             (default: the cube centre).
@@ -147,9 +149,9 @@ class PlatisaCHO:
     Example:
         >>> import torch
         >>> from torchstereo.channels import PlatisaCHO
-        >>> cho = PlatisaCHO(design="msc", n_channels=4, width=8.0, shape=16, n_depth_channels=2)
+        >>> cho = PlatisaCHO(design="msc", n_channels=4, width=8.0, shape=16)
         >>> cho.stage1(torch.randn(3, 16, 16, 16)).shape, cho.p
-        (torch.Size([3, 8]), 8)
+        (torch.Size([3, 64]), 64)
     """
 
     def __init__(
@@ -159,7 +161,7 @@ class PlatisaCHO:
         n_channels: int,
         width: float,
         shape: int | Sequence[int],
-        n_depth_channels: int = 3,
+        n_depth_channels: int | None = None,
         depth_width: float | None = None,
         slice_index: int | None = None,
         center: Sequence[float] | None = None,
@@ -184,7 +186,7 @@ class PlatisaCHO:
         self.depth_channels: Tensor | None = None
         if design == "ss":
             stage1 = single_slice_channels(self.channels, n_slices, self.slice_index)
-        elif design == "msc":
+        elif design == "msc" and n_depth_channels is not None:
             if int(n_depth_channels) < 1:
                 raise ValueError(f"n_depth_channels must be ≥ 1; got {n_depth_channels}")
             self.depth_channels = laguerre_gauss_1d(
@@ -194,7 +196,7 @@ class PlatisaCHO:
                 center=zc,
             )
             stage1 = separable_channels(self.channels, self.depth_channels)
-        else:  # "msa", "msb" (per-slice 2D channels) and "v" (3D channels)
+        else:  # "msa", "msb", "msc" (per-slice 2D channels) and "v" (3D channels)
             stage1 = self.channels
         self.stage1 = Channelizer(channels=stage1)
 
@@ -210,12 +212,14 @@ class PlatisaCHO:
             return self.shape[0]
         return self.stage1.n_outputs(self.shape[0])
 
-    def fit(self, delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> Channelizer:
-        """Final-stage channelizer (D outputs) of ``"msa"``/``"msb"`` from stage-1 moments.
+    def templates(self, delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> Tensor:
+        """Stage-1 slice templates ``[D, n]`` of ``"msa"``/``"msb"`` from stage-1 moments.
 
         ``delta [D·n]`` and ``covariance [D·n, D·n]`` are the mean difference and covariance
-        of ``stage1`` outputs (estimated on training images, or analytic). Output z is slice
-        z's score ``w_zᵀ v_z``, with ``w_z`` scaled to unit variance under ``K_zz``.
+        of ``stage1`` outputs (estimated on training images, or analytic). Each template is
+        scaled to unit score variance under its slice covariance ``K_zz``: the Hotelling SNR
+        is invariant to it, and the stage-2 covariance is then well scaled, so that the rtol
+        of the pseudo-inverse drops only redundant directions.
         """
         if not self.needs_training:
             raise ValueError(f"design {self.design!r} has a single stage; use stage1 directly")
@@ -227,9 +231,6 @@ class PlatisaCHO:
             slice_index=self.slice_index,
             rtol=rtol,
         )
-        # Scale each slice template to unit score variance under its slice covariance: the
-        # Hotelling SNR is invariant to it, and the stage-2 covariance is then well scaled,
-        # so that the rtol of the pseudo-inverse drops only redundant directions.
         n = self.n_channels
         cov = covariance.to(torch.float64)
         for z in range(templates.shape[0]):
@@ -237,7 +238,22 @@ class PlatisaCHO:
             var = float(templates[z] @ block @ templates[z])
             if var > 0:
                 templates[z] = templates[z] / var**0.5
+        return templates
+
+    def final_stage(self, templates: Tensor) -> Channelizer:
+        """The stage-2 channelizer (D outputs, output z = ``w_zᵀ v_z``) for fitted templates."""
+        if not self.needs_training:
+            raise ValueError(f"design {self.design!r} has a single stage; use stage1 directly")
+        templates = torch.as_tensor(templates, dtype=torch.float64)
+        want = (self.shape[0], self.n_channels)
+        if tuple(templates.shape) != want:
+            raise ValueError(f"templates must have shape {want}; got {tuple(templates.shape)}")
         return Channelizer(channels=template_channels(self.channels, templates))
+
+    def fit(self, delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> Channelizer:
+        """Final-stage channelizer of ``"msa"``/``"msb"`` from stage-1 moments
+        (:meth:`templates`, then :meth:`final_stage`)."""
+        return self.final_stage(self.templates(delta, covariance, rtol=rtol))
 
     def snr2(self, delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> float:
         """Analytic SNR² of the design for a known signal ``delta [D, H, W]`` and covariance.
