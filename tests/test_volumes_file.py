@@ -155,3 +155,46 @@ def test_empirical_moments(tmp_path, stack):
         np.cov(flat, rowvar=False) / stack.astype(np.float64).var(ddof=1),
         rtol=1e-10,
     )
+
+
+def test_save_volumes_round_trip_and_errors(tmp_path):
+    from torchstereo.volumes import WhiteNoise, save_volumes
+
+    white = WhiteNoise(size=(3, 4, 5))
+    path = save_volumes(tmp_path / "white.h5", white, 11, seed=3, batch_size=4)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["white.h5"]  # no partial file left
+    stored = FileVolumes(path=path, streams=1)
+    assert stored.n_volumes == 11
+    torch.testing.assert_close(stored.sample(range(11)), white.sample(range(11), 3), rtol=0, atol=0)
+    values = white.sample(range(11), 3).double()
+    assert stored.mean_value() == pytest.approx(float(values.mean()), abs=1e-6)
+    assert stored.std_value() == pytest.approx(float(values.std()), rel=1e-6)
+    assert FileVolumes(path=path, standardize=True).std_value() == pytest.approx(1.0)
+    with h5py.File(path) as f:
+        assert f["volumes"].attrs["background"] == "WhiteNoise" and f["volumes"].attrs["seed"] == 3
+    with pytest.raises(ValueError, match="n_volumes"):
+        save_volumes(tmp_path / "x.h5", white, 0)
+    with pytest.raises(ValueError, match="batch_size"):
+        save_volumes(tmp_path / "x.h5", white, 2, batch_size=0)
+    with pytest.raises(ValueError, match="path must end"):
+        save_volumes(tmp_path / "x.npy", white, 2)
+
+
+def test_volumes_command_line_writes_a_file_the_run_reads(tmp_path):
+    import subprocess
+    import sys
+
+    from torchstereo.config import compose
+    from torchstereo.run import run
+
+    out = tmp_path / "lumpy.h5"
+    cmd = [sys.executable, "-m", "torchstereo.volumes", str(out), "--background", "lumpy",
+           "--n", "400", "size=16"]  # fmt: skip
+    subprocess.run(cmd, check=True, capture_output=True)
+    bad = subprocess.run([*cmd[:3], str(tmp_path / "x.txt"), "--n", "2"], capture_output=True)
+    assert bad.returncode == 2 and b"path must end" in bad.stderr
+    overrides = ["experiment=user_volumes", f"background.path={out}", "size=16", "n_images=200"]
+    cfg = compose([*overrides, "progress=false", "tensorboard=false", "log_every=0"])
+    result = run(cfg, output_dir=tmp_path / "run")
+    assert result["p"] == 20 and result["n_absent"] == result["n_present"] == 200
+    assert result["ci_low"] < result["snr"] < result["ci_high"]

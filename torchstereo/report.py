@@ -13,7 +13,8 @@ Writes into DIR:
 - ``fig11_kprime.png``: K′ maps per β and background (Fig. 11);
 - ``fig9_samples.png``: sample left/right images of the Stereo_V runs (Fig. 5, 9);
 - ``fig_cho_designs.png``: SNR of the Platiša et al. CHO designs (ssCHO, msCHO a/b/c, vCHO)
-  per background, sampled estimates beside the exact values.
+  per background, sampled estimates beside the exact values; ``fig_cho_training.png``: the
+  two-stage designs against the number of images their slice templates were fitted on.
 
 A figure is skipped, with a line saying so, when DIR holds no run of the kind it needs.
 """
@@ -386,8 +387,10 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
     """SNR against the one numeric config key that varies within a group of runs.
 
     Runs are grouped by observer and by every config key except numeric ones; a group whose
-    runs differ in exactly one numeric key (a display's crosstalk, bit depth, β, …) gets a
-    figure ``fig_sweep_<observer>_<key>.png``. The paper's own figures are made above.
+    runs differ in exactly one numeric key (a display's crosstalk, bit depth, β, …) is a
+    series of the figure ``fig_sweep_<observer>_<key>.png``, one series per group (labelled
+    by its background: e.g. user volumes read from a file beside the same background
+    generated). The paper's own figures are made above.
     """
     flats = [_flat(run.config) for run in runs]
     groups: dict[tuple, list[tuple[Run, dict]]] = {}
@@ -400,7 +403,7 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
             )
         )
         groups.setdefault((run.observer, fixed), []).append((run, flat))
-    written = []
+    figures: dict[tuple[str, str], list[list[tuple[Run, dict]]]] = {}
     for (observer, _), members in groups.items():
         if len(members) < 2:
             continue
@@ -413,21 +416,28 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
         if len(varying) != 1 or (observer == "Stereo_V" and varying[0] == "render.beta"):
             continue
         key = varying[0]
+        if key == "channels.n_train":  # plot_cho_training
+            continue
         members.sort(key=lambda m: float(m[1][key]))
-        x = [float(flat[key]) for _, flat in members]
-        snr = np.array([run.snr["snr"] for run, _ in members])
-        err = np.array(
-            [
-                [run.snr["snr"] - run.snr["ci_low"], run.snr["ci_high"] - run.snr["snr"]]
-                for run, _ in members
-            ]
-        ).T
+        figures.setdefault((observer, key), []).append(members)
+    written = []
+    for (observer, key), series in figures.items():
         fig, axes = _figure(1)
         ax = axes[0, 0]
-        ax.errorbar(x, snr, yerr=err, marker="o", capsize=3)
+        for offset, members in enumerate(series):
+            x = np.array([float(flat[key]) for _, flat in members])
+            if len(series) > 1:  # side by side, a little apart
+                x = x + 0.01 * (offset - (len(series) - 1) / 2) * (x.max() - x.min() or 1.0)
+            snr = np.array([run.snr["snr"] for run, _ in members])
+            label = f"{members[0][0].background}, {members[0][0].n_images:,} images"
+            ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in members]), marker="o",
+                        capsize=3, label=label)  # fmt: skip
         ax.set_xlabel(key)
         ax.set_ylabel("SNR (95% exact interval)")
-        ax.set_title(f"{observer}, {members[0][0].background}")
+        backgrounds = sorted({members[0][0].background for members in series})
+        ax.set_title(f"{observer}, {', '.join(backgrounds)}")
+        if len(series) > 1:
+            ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
         written.append(_save(fig, out / f"fig_sweep_{observer}_{key.replace('.', '_')}.png"))
     return written
@@ -447,18 +457,24 @@ def _cho_design(run: Run) -> str | None:
 def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
     """SNR of each Platiša CHO design, one panel per background (and display): sampled
     estimates with their exact 95% intervals, analytic values (``estimator=theoretical``) as
-    open markers. Runs that differ in anything else than the design get their own series."""
-    members = [(run, _cho_design(run)) for run in runs]
-    members = [(run, design) for run, design in members if design is not None]
-    if not members:
-        return None
+    open markers. A series holding one design several times (a training-size sweep, see
+    :func:`plot_cho_training`) is left out."""
     panels: dict[str, dict[str, list[tuple[Run, str]]]] = {}
-    for run, design in members:
+    for run in runs:
+        design = _cho_design(run)
+        if design is None:
+            continue
         display = str(run.config.display.get("_target_", "")).rsplit(".", 1)[-1]
         panel = run.background + ("" if display == "Identity" else f" + {display}")
         estimator = str(run.config.estimator.name)
-        series = f"{estimator}, {run.n_images:,} images" if estimator != "theoretical" else "exact"
+        series = "exact" if estimator == "theoretical" else f"{estimator}, {run.n_images:,} images"
         panels.setdefault(panel, {}).setdefault(series, []).append((run, design))
+    for panel in panels.values():
+        for name in [n for n, items in panel.items() if len({d for _, d in items}) < len(items)]:
+            del panel[name]
+    panels = {name: series for name, series in panels.items() if series}
+    if not panels:
+        return None
     fig, axes = _figure(len(panels))
     for ax, (panel, series) in zip(axes[0], sorted(panels.items())):
         for offset, (name, items) in enumerate(sorted(series.items())):
@@ -468,19 +484,48 @@ def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
             if name == "exact":
                 ax.plot(x, snr, "o", mfc="none", ms=9, label=name)
                 continue
-            err = np.array(
-                [
-                    [r.snr["snr"] - r.snr["ci_low"], r.snr["ci_high"] - r.snr["snr"]]
-                    for r, _ in items
-                ]
-            ).T
-            ax.errorbar(x, snr, yerr=err, fmt="s", capsize=3, label=name)
+            ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in items]), fmt="s", capsize=3,
+                        label=name)  # fmt: skip
         ax.set_xticks(range(len(CHO_DESIGNS)), CHO_LABELS)
         ax.set_ylabel("SNR (95% exact interval)")
         ax.set_title(panel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     return _save(fig, out / "fig_cho_designs.png")
+
+
+def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
+    """SNR of the two-stage designs (msCHO_a, msCHO_b) against the number of training images
+    per class used to fit their slice templates, one line per design and background."""
+    lines: dict[str, list[Run]] = {}
+    for run in runs:
+        design = _cho_design(run)
+        if design in ("msa", "msb") and run.config.estimator.name != "theoretical":
+            label = f"{CHO_LABELS[CHO_DESIGNS.index(design)]}, {run.background}"
+            lines.setdefault(label, []).append(run)
+    lines = {k: v for k, v in lines.items() if len({r.config.channels.n_train for r in v}) > 1}
+    if not lines:
+        return None
+    fig, axes = _figure(1)
+    ax = axes[0, 0]
+    for label, members in sorted(lines.items()):
+        members.sort(key=lambda r: int(r.config.channels.n_train))
+        x = [int(r.config.channels.n_train) for r in members]
+        snr = [r.snr["snr"] for r in members]
+        ax.errorbar(x, snr, yerr=_interval_bars(members), marker="o", capsize=3, label=label)
+    ax.set_xscale("log")
+    ax.set_xlabel("training images per class (slice templates)")
+    ax.set_ylabel("SNR (95% exact interval)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, out / "fig_cho_training.png")
+
+
+def _interval_bars(members: list[Run]) -> np.ndarray:
+    """``yerr`` for matplotlib: distances from each SNR to its interval ends, ``(2, n)``."""
+    return np.array(
+        [[r.snr["snr"] - r.snr["ci_low"], r.snr["ci_high"] - r.snr["snr"]] for r in members]
+    ).T
 
 
 def _save(fig, path: Path) -> Path:
@@ -508,6 +553,7 @@ def report(root: str | Path) -> list[Path]:
         plot_kprime,
         plot_samples,
         plot_cho_designs,
+        plot_cho_training,
     )
     for plot in plots:
         path = plot(runs, root)

@@ -9,6 +9,8 @@ in data units on a ``(D, H, W)`` = ``(z, y, x)`` voxel grid centred on the origi
 - :class:`ClusteredLumpy`: Bochud–Abbey–Eckstein clustered lumpy texture extended to 3D.
 - :class:`Gaussian3D`, :class:`Gaussian2D`: the paper's Gaussian spot signals.
 - :func:`display_to_data`, :func:`data_to_display`: the paper's 0–1 display amplitudes a′.
+- :class:`FileVolumes`: stored (user) volumes as a background; :func:`save_volumes` writes
+  any background's volumes to HDF5 (``python -m torchstereo.volumes``).
 
 Every background has ``shape``, ``sample(indices, seed, *, stream=0, device=None)``,
 ``mean_value()``, ``covariance(voxels)`` and ``has_analytic_covariance``; the lumpy ones also
@@ -18,7 +20,7 @@ for the per-volume random streams.
 
 from torchstereo.volumes.base import Background
 from torchstereo.volumes.clustered import ClusteredLumpy
-from torchstereo.volumes.from_file import FileVolumes
+from torchstereo.volumes.from_file import FileVolumes, save_volumes
 from torchstereo.volumes.lumpy import Lumpy
 from torchstereo.volumes.random import volume_generator, volume_generators
 from torchstereo.volumes.signals import Gaussian2D, Gaussian3D
@@ -36,6 +38,7 @@ __all__ = [
     "WhiteNoise",
     "data_to_display",
     "display_to_data",
+    "save_volumes",
     "volume_generator",
     "volume_generators",
 ]

@@ -329,6 +329,12 @@ class FileVolumes:
         mean, _ = self._grand_moments()
         return (mean - self._shift) * self._scale
 
+    def std_value(self) -> float:
+        """Empirical standard deviation over every voxel of every stored volume (1 after
+        ``standardize``)."""
+        _, std = self._grand_moments()
+        return std * self._scale
+
     def _voxels(self, voxels: Tensor | Sequence[int]) -> np.ndarray:
         v = torch.as_tensor(voxels)
         if v.numel() == 0:
@@ -359,3 +365,47 @@ class FileVolumes:
             )
         x = np.concatenate([c[:, v] for c in self._chunks()]) * self._scale
         return torch.from_numpy(np.atleast_2d(np.cov(x, rowvar=False, ddof=1))).to(torch.float64)
+
+
+def save_volumes(
+    path: str | Path,
+    background,
+    n_volumes: int,
+    *,
+    seed: int = 0,
+    stream: int = 0,
+    batch_size: int = 64,
+    dataset: str = "volumes",
+) -> Path:
+    """Write volumes ``0 … n_volumes − 1`` of ``background`` to an HDF5 file ``(N, D, H, W)``.
+
+    The file reads back with ``FileVolumes(path=path, dataset=dataset)``: a stand-in for a
+    user's own data set, or a fixed set of simulated volumes to share. Written to a temporary
+    file beside ``path`` and renamed when complete, so an interrupted write leaves no partial
+    file under ``path``. Attributes record the background, seed and stream.
+    """
+    import h5py
+
+    if isinstance(n_volumes, bool) or int(n_volumes) != n_volumes or n_volumes < 1:
+        raise ValueError(f"n_volumes must be a positive integer; got {n_volumes!r}")
+    if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer; got {batch_size!r}")
+    path = Path(path)
+    if path.suffix.lower() not in _HDF5_SUFFIXES:
+        raise ValueError(f"path must end in one of {_HDF5_SUFFIXES}; got {str(path)!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    shape = tuple(background.shape)
+    with h5py.File(partial, "w") as file:
+        data = file.create_dataset(
+            dataset, shape=(int(n_volumes), *shape), dtype="float32", chunks=(1, *shape)
+        )
+        data.attrs["background"] = type(background).__name__
+        data.attrs["seed"] = int(seed)
+        data.attrs["stream"] = int(stream)
+        for start in range(0, int(n_volumes), int(batch_size)):
+            stop = min(int(n_volumes), start + int(batch_size))
+            volumes = background.sample(range(start, stop), seed, stream=stream)
+            data[start:stop] = volumes.numpy()
+    partial.replace(path)
+    return path

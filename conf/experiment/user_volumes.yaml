@@ -1,0 +1,26 @@
+# @package _global_
+# Observers on your own volumes: the stored volumes are the signal-absent class and, with the
+# signal added, the signal-present class (the file is split in two disjoint halves, so the
+# classes are independent). Stereo CHO on MIP stereo pairs (10 LG channels per view, p = 20):
+# channels keep the number of images needed small, as stored data sets are.
+#   python -m torchstereo experiment=user_volumes background.path=volumes.h5 n_images=3000
+# (n_images <= half the volumes in the file; `python -m torchstereo.volumes` writes such a file
+# from any simulated background).
+defaults:
+  - override /observer: stereo_v
+  - override /background: file
+  - override /channels: laguerre_gauss
+
+observer:
+  name: User_Volumes
+background:
+  standardize: true        # zero mean, unit standard deviation over the whole file
+signal:
+  units: data
+  amplitude: 1.0           # in units of the data's standard deviation (standardize=true)
+estimator:
+  rtol: 1.0e-10            # channel outputs of textured data differ in variance by > 10⁴; the
+                           # default relative tolerance would drop informative channels
+n_images: 3000
+render:
+  beta: 30.0
