@@ -70,7 +70,10 @@ class Run:
 
 
 def load_runs(root: Path) -> list[Run]:
-    """Every complete results file under ``root``, sorted by observer, background, β, a′."""
+    """Every complete results file under ``root``, sorted by observer, background, β, a′.
+
+    The template-training runs of two-stage CHOs (``<run>/train``) are not results; skipped.
+    """
     from omegaconf import OmegaConf
 
     from torchstereo.io.results import read_results
@@ -83,6 +86,8 @@ def load_runs(root: Path) -> list[Run]:
             print(f"skipping {path}: {error}", file=sys.stderr)
             continue
         cfg = OmegaConf.create(stored["attrs"]["config"])
+        if cfg.get("class_streams") is not None:  # a two-stage CHO's template training run
+            continue
         amplitude = float(cfg.signal.amplitude)
         if cfg.signal.get("units", "display") == "data":
             amplitude = float(data_to_display(amplitude))
@@ -121,6 +126,7 @@ SUMMARY_FIELDS = (
     "rank",
     "p",
     "estimator",
+    "channels",
     "total_s",
     "path",
 )
@@ -140,11 +146,26 @@ def write_summary(runs: list[Run], out: Path) -> Path:
                 beta=run.beta,
                 amplitude=run.amplitude,
                 n_images=run.n_images,
+                channels=_channels_label(run),
                 total_s=run.timing.get("total_s"),
                 path=str(run.path.relative_to(out)),
             )
             writer.writerow(row)
     return path
+
+
+def _channels_label(run: Run) -> str:
+    """The channels of a channelized run ("" for none): a kind, or a Platiša design."""
+    channels = run.config.get("channels")
+    if channels is None:
+        return ""
+    design = _cho_design(run)
+    if design is None:
+        return f"{channels.kind} × {channels.n_channels}"
+    label = f"{CHO_LABELS[CHO_DESIGNS.index(design)].replace('$_', '_').replace('$', '')}"
+    if design in ("msa", "msb"):
+        label += f" (n_train={int(channels.n_train)})"
+    return label
 
 
 def gains(runs: list[Run]) -> list[dict[str, Any]]:
@@ -508,12 +529,17 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
         return None
     fig, axes = _figure(1)
     ax = axes[0, 0]
-    for label, members in sorted(lines.items()):
+    counts: set[int] = set()
+    for offset, (label, members) in enumerate(sorted(lines.items())):
         members.sort(key=lambda r: int(r.config.channels.n_train))
-        x = [int(r.config.channels.n_train) for r in members]
+        x = np.array([int(r.config.channels.n_train) for r in members])
+        counts.update(int(n) for n in x)
         snr = [r.snr["snr"] for r in members]
-        ax.errorbar(x, snr, yerr=_interval_bars(members), marker="o", capsize=3, label=label)
+        shifted = x * 1.03 ** (offset - (len(lines) - 1) / 2)  # side by side on the log axis
+        ax.errorbar(shifted, snr, yerr=_interval_bars(members), marker="o", capsize=3, label=label)
     ax.set_xscale("log")
+    ax.set_xticks(sorted(counts), [f"{n:,}" for n in sorted(counts)])
+    ax.minorticks_off()
     ax.set_xlabel("training images per class (slice templates)")
     ax.set_ylabel("SNR (95% exact interval)")
     ax.grid(alpha=0.3)
