@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
 from torchstereo.config import CONF_DIR, ConfigError, compose
 from torchstereo.run import build_pipeline
@@ -26,8 +27,15 @@ def test_config_folder_lists_the_paper_experiments():
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_every_experiment_composes_and_instantiates(experiment):
-    cfg = compose([f"experiment={experiment}"])
+def test_every_experiment_composes_and_instantiates(experiment, tmp_path):
+    overrides = [f"experiment={experiment}"]
+    if OmegaConf.is_missing(compose(overrides).background, "path"):
+        import numpy as np  # the user's own volumes: a stand-in file
+
+        np.save(tmp_path / "volumes.npy", np.zeros((64, 32, 32, 32), dtype=np.float32) + 1)
+        overrides += [f"background.path={tmp_path / 'volumes.npy'}", "n_images=32"]
+        overrides += ["background.standardize=false"]  # constant data cannot be standardized
+    cfg = compose(overrides)
     pipe = build_pipeline(cfg)
     assert pipe.p >= 1
     assert pipe.observer == cfg.observer.name

@@ -14,7 +14,9 @@ Writes into DIR:
 - ``fig9_samples.png``: sample left/right images of the Stereo_V runs (Fig. 5, 9);
 - ``fig_cho_designs.png``: SNR of the Platiša et al. CHO designs (ssCHO, msCHO a/b/c, vCHO)
   per background, sampled estimates beside the exact values; ``fig_cho_training.png``: the
-  two-stage designs against the number of images their slice templates were fitted on.
+  two-stage designs against the number of images their slice templates were fitted on;
+- ``fig_displays.png``: the views of multi-view runs and the SNR of multi-view and
+  perspective displays beside two-view orthographic runs.
 
 A figure is skipped, with a line saying so, when DIR holds no run of the kind it needs.
 """
@@ -385,6 +387,60 @@ def plot_samples(runs: list[Run], out: Path) -> Path | None:
     return _save(fig, out / "fig9_samples.png")
 
 
+def plot_displays(runs: list[Run], out: Path) -> Path | None:
+    """Multi-view and perspective displays: the views of one signal-present sample of each
+    multi-view run (top rows), and the SNR of every Stereo_V-type run with more than two
+    cameras or perspective rays beside the two-view orthographic runs of the same root."""
+    import matplotlib.pyplot as plt
+
+    def cameras(run: Run) -> int:
+        return int(run.config.render.get("n_cameras", 1))
+
+    def projection(run: Run) -> str:
+        return str(run.config.render.get("projection", "orthographic"))
+
+    special = [
+        r
+        for r in runs
+        if r.method != "volume" and (cameras(r) > 2 or projection(r) != "orthographic")
+    ]
+    if not special:
+        return None
+    compared = [
+        r
+        for r in runs
+        if r.method != "volume"
+        and cameras(r) >= 2
+        and r.config.get("channels") is None
+        and str(r.config.display.get("_target_", "")).endswith(".Identity")
+        and r.background in {s.background for s in special}
+    ]
+    multi = [r for r in special if cameras(r) > 2 and "samples/present" in r.data]
+    columns = max([cameras(r) for r in multi], default=4)
+    fig = plt.figure(figsize=(1.6 * columns, 1.7 * len(multi) + 3.6))
+    grid = fig.add_gridspec(len(multi) + 1, columns, height_ratios=[1] * len(multi) + [2.2])
+    for row, run in enumerate(multi):
+        views = run.data["samples/present"][0]
+        angles = np.linspace(-run.beta / 2, run.beta / 2, len(views))
+        for v, image in enumerate(views):
+            ax = fig.add_subplot(grid[row, v])
+            ax.imshow(image, cmap="gray")
+            ax.set_title(f"{angles[v]:+.1f}°", fontsize=8)
+            ax.set_axis_off()
+    ax = fig.add_subplot(grid[len(multi), :])
+    compared.sort(key=lambda r: (cameras(r), projection(r), r.beta))
+    labels = [
+        f"{cameras(r)} views, β={r.beta:g}°\n{projection(r)}, {r.background}" for r in compared
+    ]
+    x = np.arange(len(compared))
+    ax.errorbar(x, [r.snr["snr"] for r in compared], yerr=_interval_bars(compared), fmt="o",
+                capsize=3)  # fmt: skip
+    ax.set_xticks(x, labels, fontsize=7)
+    ax.set_ylabel("SNR (95% exact interval)")
+    ax.grid(alpha=0.3)
+    return _save(fig, out / "fig_displays.png")
+
+
 _IGNORED_KEYS = ("output_dir", "force", "progress", "tensorboard", "resume", "log_every")
 
 
@@ -580,6 +636,7 @@ def report(root: str | Path) -> list[Path]:
         plot_samples,
         plot_cho_designs,
         plot_cho_training,
+        plot_displays,
     )
     for plot in plots:
         path = plot(runs, root)
