@@ -12,7 +12,9 @@ import scipy.integrate
 import torch
 
 from torchstereo.volumes import Lumpy
-from torchstereo.volumes.lumpy import PAPER_LUMP_AMPLITUDE, lumps_reference
+from torchstereo.volumes._parallel import volume_threads
+from torchstereo.volumes.base import volume_generators
+from torchstereo.volumes.lumpy import FLUSH, PAPER_LUMP_AMPLITUDE, SLAB, lumps_reference
 
 
 def flat(shape, k, j, i):
@@ -240,11 +242,14 @@ def test_truncation_error_below_bound_against_all_lumps(truncation):
             outside.append(c[~((c >= lo_r) & (c <= hi_r)).all(1)])
         outside = torch.cat(outside)[:missing]
         full = lumps_reference(torch.cat([inside, outside]), lumpy.shape, variance=3.0, amplitude=a)
-        fast = lumpy.evaluate([inside])[0].double()
+        fast = lumpy.evaluate([inside])[0].double()  # slabs: drawn lumps may be left out
+        dense = lumpy.evaluate([inside], method="dense")[0].double()
         relevant = lumps_reference(inside, lumpy.shape, variance=3.0, amplitude=a)
-        assert torch.allclose(fast, relevant, rtol=1e-5, atol=1e-7)
+        assert torch.allclose(dense, relevant, rtol=1e-5, atol=1e-7)
+        assert float((fast - relevant).abs().max()) <= lumpy.truncation_bound(0, len(inside)) + 1e-6
         bound = lumpy.truncation_bound(missing, inside.shape[0])
         assert float((full - fast).abs().max()) <= bound + 1e-6
+        assert float((full - dense).abs().max()) <= bound + 1e-6
         # the bound's premise: no dropped lump exceeds ε·a at any voxel
         # (separable Gaussian: its largest voxel value is at the nearest voxel centre per axis)
         grid = torch.arange(16, dtype=torch.float64) + 0.5 - 8
@@ -258,11 +263,12 @@ def test_truncation_error_below_bound_against_all_lumps(truncation):
         assert largest_dropped > 0.1 * truncation * a  # R is not needlessly large
 
 
-def test_evaluation_matches_reference_without_truncation():
+@pytest.mark.parametrize("method", ["auto", "slabs", "dense"])
+def test_evaluation_matches_reference_without_truncation(method):
     lumpy = Lumpy(size=(16, 18, 12), n_lumps=300, padding=4.0, truncation=0.0)
     gen = torch.Generator().manual_seed(1)
     centres = [lumpy.draw_centres(gen) for _ in range(3)]
-    fast = lumpy.evaluate(centres).double()
+    fast = lumpy.evaluate(centres, method=method).double()
     for b, c in enumerate(centres):
         ref = lumps_reference(c, lumpy.shape, variance=3.0, amplitude=lumpy.lump_amplitude)
         assert torch.allclose(fast[b], ref, rtol=1e-5, atol=1e-6 * float(ref.abs().max()))
@@ -286,6 +292,109 @@ def test_lumpy_same_volumes_in_any_batching():
         assert torch.allclose(whole, parts, rtol=0, atol=1e-6 * scale)
         assert torch.allclose(whole, reverse, rtol=0, atol=1e-6 * scale)
         assert not torch.allclose(whole, lumpy.sample(range(40), seed=2, stream=1))
+
+
+def assert_slabs_match_dense(lumpy, centres):
+    """Slab evaluation = dense evaluation, within the lumps left out plus float32 rounding."""
+    with volume_threads():  # threads as in sample()
+        slabs = lumpy.evaluate(centres, method="slabs").double()
+        dense = lumpy.evaluate(centres, method="dense").double()
+    assert slabs.shape == dense.shape == (len(centres), *lumpy.shape)
+    rounding = 2e-6 * max(1.0, float(dense.abs().max()))
+    for b, c in enumerate(centres):
+        bound = lumpy.truncation_bound(0, c.shape[0])  # N_in·(ε + FLUSH)·|a|
+        assert float((slabs[b] - dense[b]).abs().max()) <= bound + rounding
+    return slabs, dense
+
+
+@pytest.mark.parametrize(
+    "kwargs, batch",
+    [
+        ({}, 256),  # the paper's cube, two threads
+        ({}, 1),
+        ({"size": (17, 9, 32)}, 3),  # ragged last slab
+        ({"size": (3, 5, 7)}, 3),  # fewer planes than a slab
+        ({"size": (6, 7, 8), "poisson": True}, 1),
+        ({"size": (40, 12, 10), "truncation": 1e-2}, 3),  # many lumps left out of slabs
+    ],
+)
+def test_slab_evaluation_matches_dense_within_the_bound(kwargs, batch):
+    lumpy = Lumpy(**kwargs)
+    gen = torch.Generator().manual_seed(batch)
+    centres = [lumpy.draw_centres(gen) for _ in range(batch)]
+    slabs, dense = assert_slabs_match_dense(lumpy, centres)
+    if lumpy.truncation >= 1e-2 and lumpy.shape[0] > SLAB:
+        # lumps were really left out, and each of them is worth less than ε·a where it is
+        assert float((slabs - dense).abs().max()) > 1e-4
+    if not kwargs:
+        assert float((slabs - dense).abs().max()) < 1e-5  # below the float32 spacing of ~0.5
+
+
+def test_slab_evaluation_without_truncation_equals_dense():
+    lumpy = Lumpy(size=(20, 9, 11), n_lumps=150, padding=6.0, truncation=0.0)
+    gen = torch.Generator().manual_seed(5)
+    centres = [lumpy.draw_centres(gen) for _ in range(3)]
+    slabs, dense = assert_slabs_match_dense(lumpy, centres)
+    assert torch.allclose(slabs, dense, rtol=1e-5, atol=1e-6 * float(dense.abs().max()))
+    for b, c in enumerate(centres):
+        ref = lumps_reference(c, lumpy.shape, variance=3.0, amplitude=lumpy.lump_amplitude)
+        assert torch.allclose(slabs[b], ref, rtol=1e-5, atol=1e-6 * float(ref.abs().max()))
+
+
+def test_slab_evaluation_against_float64_reference_with_truncation():
+    lumpy = Lumpy(size=(19, 16, 13))
+    gen = torch.Generator().manual_seed(6)
+    centres = [lumpy.draw_centres(gen) for _ in range(2)]
+    slabs = lumpy.evaluate(centres, method="slabs").double()
+    for b, c in enumerate(centres):
+        ref = lumps_reference(c, lumpy.shape, variance=3.0, amplitude=lumpy.lump_amplitude)
+        bound = lumpy.truncation_bound(0, c.shape[0])
+        assert float((slabs[b] - ref).abs().max()) <= bound + 1e-6
+
+
+def test_slab_evaluation_empty_and_crowded_volumes():
+    lumpy = Lumpy(size=(12, 10, 9))
+    gen = torch.Generator().manual_seed(7)
+    empty = torch.zeros((0, 3), dtype=torch.float64)
+    one = lumpy.draw_centres(gen)[:1]
+    crowded = torch.cat([lumpy.draw_centres(gen) for _ in range(60)])  # ~3000 lumps
+    centres = [empty, one, crowded, empty, lumpy.draw_centres(gen)]
+    slabs, _ = assert_slabs_match_dense(lumpy, centres)
+    assert torch.equal(slabs[0], torch.zeros(lumpy.shape, dtype=torch.float64))
+    assert torch.equal(slabs[3], torch.zeros(lumpy.shape, dtype=torch.float64))
+    assert float(slabs[2].min()) > 0
+    # no lumps at all, and no volumes at all
+    assert torch.equal(lumpy.evaluate([empty, empty], method="slabs"), torch.zeros(2, *lumpy.shape))
+    assert lumpy.evaluate([], method="slabs").shape == (0, *lumpy.shape)
+
+
+def test_evaluate_method_and_bound():
+    lumpy = Lumpy(size=8)
+    with pytest.raises(ValueError, match="method"):
+        lumpy.evaluate([], method="tiles")
+    a = lumpy.lump_amplitude
+    assert lumpy.truncation_bound(3, 5) == pytest.approx((3 * 1e-6 + 5 * (1e-6 + FLUSH)) * a)
+    assert Lumpy(size=8, truncation=0.0).truncation_bound(0, 7) == pytest.approx(7 * FLUSH * a)
+
+
+def test_sample_is_the_evaluation_of_the_drawn_centres():
+    lumpy = Lumpy(size=(9, 10, 11))
+    indices = [5, 0, 77, 5]
+    volumes = lumpy.sample(indices, seed=3, stream=1)
+    generators = volume_generators(3, 1, torch.tensor(indices))
+    expected = lumpy.evaluate([lumpy.draw_centres(g) for g in generators])
+    assert torch.equal(volumes, expected)
+    assert torch.equal(volumes[0], volumes[3])
+
+
+def test_paper_volumes_same_in_any_batching():
+    lumpy = Lumpy()
+    whole = lumpy.sample(range(100), seed=8)  # two threads, several slab groups
+    parts = torch.cat([lumpy.sample(range(100)[k : k + 37], seed=8) for k in range(0, 100, 37)])
+    single = torch.cat([lumpy.sample([i], seed=8) for i in (0, 63, 99)])
+    scale = float(whole.abs().max())
+    assert torch.allclose(whole, parts, rtol=0, atol=1e-6 * scale)
+    assert torch.allclose(whole[[0, 63, 99]], single, rtol=0, atol=1e-6 * scale)
 
 
 def test_zero_lumps_give_zero_volumes():

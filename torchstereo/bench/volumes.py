@@ -15,6 +15,7 @@ Targets (2 CPU cores): white noise >= 0.8 × the raw randn rate; lumpy >= 10,000
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -82,3 +83,7 @@ def main(argv: list[str]) -> None:
         f"reach {lumpy.reach:.2f} voxels, truncation {lumpy.truncation:g}; "
         f"{torch.get_num_threads()} threads)"
     )
+    # Rows without out= pay first-touch page faults on a fresh output; PyTorch backs large CPU
+    # allocations with transparent huge pages (fewer faults) when this is set before start-up.
+    thp = os.environ.get("THP_MEM_ALLOC_ENABLE", "unset")
+    print(f"(fresh outputs: THP_MEM_ALLOC_ENABLE={thp})")

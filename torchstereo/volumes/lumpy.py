@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 
 import torch
@@ -20,6 +21,15 @@ PAPER_LUMP_AMPLITUDE = 0.03 * 255 / 32
 #: Per-axis lump factors are floored at this value (float32 products stay normal numbers).
 FLUSH = 1e-12
 _LOG_FLUSH = math.log(FLUSH)
+
+#: z-planes per slab of the block-sparse evaluation (:meth:`Lumpy._evaluate_slabs`).
+SLAB = 8
+#: Volumes whose slabs are sorted and evaluated together (their results stay in cache).
+SLAB_GROUP = 32
+#: Volumes whose factor tables and gather indices are formed at once (per thread).
+SLAB_BLOCK = 256
+#: Slabs per GEMM chunk, taken in order of lump count (each padded to its longest run).
+SLAB_CHUNK = 32
 
 
 def _erf_diff(upper: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:
@@ -58,6 +68,44 @@ def lumps_reference(
     return (amplitude * total).reshape(shape)
 
 
+def _blocks(lo: int, hi: int, size: int) -> list[tuple[int, int]]:
+    """``[lo, hi)`` cut into consecutive blocks of at most ``size``."""
+    return [(start, min(hi, start + size)) for start in range(lo, hi, size)]
+
+
+_SCRATCH = threading.local()
+
+
+class _Scratch:
+    """Work buffers of the calling thread, kept between calls on the CPU.
+
+    A fresh large tensor costs a page fault per 4 KiB on first touch, about as much as filling
+    it; the buffers of the slab evaluation are therefore kept per thread (on the CPU only) and
+    reused, sized by the largest call so far (about 11 MiB per thread for 256 paper volumes).
+    """
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        if device.type == "cpu":
+            if not hasattr(_SCRATCH, "buffers"):
+                _SCRATCH.buffers = {}
+            self.buffers = _SCRATCH.buffers
+        else:
+            self.buffers = {}
+
+    def get(self, name: str, numel: int) -> torch.Tensor:
+        """A float32 buffer of at least ``numel`` elements (contents undefined)."""
+        buffer = self.buffers.get(name)
+        if buffer is None or buffer.numel() < numel:
+            buffer = torch.empty(max(numel, 1), dtype=torch.float32, device=self.device)
+            self.buffers[name] = buffer
+        return buffer
+
+    def view(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
+        """A contiguous float32 ``shape`` view of the buffer ``name`` (contents undefined)."""
+        return self.get(name, math.prod(shape))[: math.prod(shape)].view(shape)
+
+
 class Lumpy(Background):
     """Lumpy background (Rolland & Barrett, JOSA A 9:649, 1992) in a padded cube.
 
@@ -88,18 +136,27 @@ class Lumpy(Background):
     ε = 1e-6), not with the padding.
 
     Truncation error bound. A lump that is not drawn is worth less than ``ε·|a|`` at every
-    voxel, and per-axis factors are floored at 1e-12 (keeping float32 out of the slow
-    subnormal range), which moves a drawn lump's value by less than ``1e-12·|a|``. So against
-    the same realisation evaluated with all its lumps, every voxel differs by at most
-    ``N_out·ε·|a| + N_in·1e-12·|a| ≤ n·(ε + 1e-12)·|a|`` (``N_out`` lumps outside R, ``N_in``
-    drawn; ≈ 1.9e-4 with the paper's parameters, against a background standard deviation of
-    0.034). On average, when the padding is at least the reach, the lumps not drawn take
-    away ``μ - mean(r) ≤ 3·μ·erfc(d/(σ√2))`` (≈ 4.4e-7·μ for ε = 1e-6). ``truncation=0``
-    draws every lump of the padded box. :meth:`covariance` and :meth:`mean` are exact for the
-    lumps as drawn (integrals over R).
+    voxel. On the CPU a drawn lump is moreover left out of the slabs of z-planes it cannot
+    reach (farther than ``d`` along z from all of them, so worth less than ``ε·|a|`` at each
+    of their voxels; :meth:`evaluate`). A lump that is evaluated has its per-axis factors
+    floored at 1e-12 (keeping float32 out of the slow subnormal range), which moves its value
+    by less than ``1e-12·|a|``. So at every voxel each lump is either evaluated (error below
+    ``1e-12·|a|``) or not (its whole value, below ``ε·|a|``), and against the same realisation
+    evaluated with all its lumps every voxel differs by at most
+    ``N_out·ε·|a| + N_in·(ε + 1e-12)·|a| ≤ n·(ε + 1e-12)·|a|`` (``N_out`` lumps outside R,
+    ``N_in`` drawn; :meth:`truncation_bound`; ≈ 1.9e-4 with the paper's parameters, against a
+    background standard deviation of 0.034), float32 rounding aside. On average, when the
+    padding is at least the reach, the lumps not drawn take away
+    ``μ - mean(r) ≤ 3·μ·erfc(d/(σ√2))`` (≈ 4.4e-7·μ for ε = 1e-6), and the drawn lumps left
+    out of a slab, all farther than ``d`` from the voxel along z, less than
+    ``μ·erfc(d/(σ√2))`` more. ``truncation=0`` draws every lump of the padded box and
+    evaluates it at every voxel. :meth:`covariance` and :meth:`mean` are exact for the lumps
+    as drawn (integrals over R), each evaluated everywhere.
 
-    Evaluation is separable: ``b(z, y, x) = Σⱼ gzⱼ(z)·gyⱼ(y)·gxⱼ(x)``, a batched GEMM
-    ``(D × J) @ (J × H·W)`` after forming per-axis factor tables (:meth:`evaluate`).
+    Evaluation is separable: ``b(z, y, x) = Σⱼ gzⱼ(z)·gyⱼ(y)·gxⱼ(x)`` from per-axis factor
+    tables, as batched GEMMs (:meth:`evaluate`): block-sparse on the CPU, one slab of
+    ``SLAB`` z-planes at a time with only the lumps within reach of it (about half of them
+    with the paper's parameters); dense ``(D × J) @ (J × H·W)`` elsewhere.
 
     Args:
         size: cube side or ``(D, H, W)``, voxels.
@@ -184,37 +241,94 @@ class Lumpy(Background):
         Draw order (fixed, so a volume depends on its generator only): the count, then the
         ``J × 3`` uniforms.
         """
+        return self._draw_unit(generator).mul_(self._extent).add_(self._region[:, 0])
+
+    def _draw_unit(self, generator: torch.Generator) -> torch.Tensor:
+        """The random numbers of :meth:`draw_centres`: ``(J, 3)`` uniforms in [0, 1)."""
         if self.region_fraction >= 1.0 and not self.poisson:
             count = self.n_lumps
         elif self.poisson:
             count = int(torch.poisson(self._rate, generator=generator).item())
         else:
             count = int(torch.binomial(self._trials, self._prob, generator=generator).item())
-        unit = torch.rand((count, 3), generator=generator, dtype=torch.float64)
-        return unit.mul_(self._extent).add_(self._region[:, 0])
+        return torch.rand((count, 3), generator=generator, dtype=torch.float64)
 
     def _sample(self, generators: list[torch.Generator], out: torch.Tensor) -> torch.Tensor:
-        def draw(lo: int, hi: int) -> list[torch.Tensor]:
-            return [self.draw_centres(generators[b]) for b in range(lo, hi)]
-
-        centres = [c for chunk in parallel_chunks(draw, len(generators)) for c in chunk]
-        return self.evaluate(centres, out=out)
+        # Drawn serially: the draws are Python-bound, and threads would contend for the GIL.
+        units = [self._draw_unit(generator) for generator in generators]
+        counts = [unit.shape[0] for unit in units]
+        # the same float64 arithmetic as draw_centres, for all volumes at once
+        flat = torch.cat(units).mul_(self._extent).add_(self._region[:, 0])
+        if self._slabs_pay(out.device):  # as evaluate(method="auto")
+            return self._evaluate_slabs(flat, counts, out)
+        return self._evaluate_dense(list(flat.split(counts)), out)
 
     def evaluate(
-        self, centres: list[torch.Tensor], *, device=None, out: torch.Tensor | None = None
+        self,
+        centres: list[torch.Tensor],
+        *,
+        device=None,
+        out: torch.Tensor | None = None,
+        method: str = "auto",
     ) -> torch.Tensor:
         """Volumes from lump centres (one ``(Jᵦ, 3)`` tensor per volume): float32 ``(B, D, H, W)``.
 
-        Per-axis factor tables, then one GEMM ``(D × J) @ (J × H·W)`` per group of consecutive
-        volumes (lumps padded to the group's largest count with zero amplitude; groups sized
-        to keep the ``(group, J, H·W)`` factor table in cache). On the CPU the volumes are
-        split between threads (:mod:`torchstereo.volumes._parallel`).
+        Args:
+            centres: lump centres ``(Jᵦ, 3)`` in ``(z, y, x)`` world coordinates, per volume.
+            device: where the volumes are made when ``out`` is not given.
+            out: optional contiguous float32 ``(B, D, H, W)`` tensor to write into and return.
+            method: ``"slabs"`` (block-sparse, :meth:`_evaluate_slabs`: a slab of ``SLAB``
+                z-planes gets only the lumps within the reach of it), ``"dense"`` (every lump
+                at every voxel, :meth:`_evaluate_dense`, the reference) or ``"auto"``: slabs on
+                the CPU when they can leave lumps out (``truncation > 0``), else dense (CUDA
+                included: the dense GEMMs suit a GPU; the slab path is not tuned there).
+
+        The two methods differ by float32 summation order and by the lumps a slab leaves out,
+        each worth less than ``ε·|a|`` at the voxels concerned (:meth:`truncation_bound`).
+        """
+        if method not in ("auto", "slabs", "dense"):
+            raise ValueError(f"method must be 'auto', 'slabs' or 'dense', got {method!r}")
+        depth, height, width = self.shape
+        if out is None:
+            device = torch.device("cpu") if device is None else torch.device(device)
+            out = torch.empty(
+                (len(centres), depth, height, width), dtype=torch.float32, device=device
+            )
+        if method == "auto":
+            method = "slabs" if self._slabs_pay(out.device) else "dense"
+        if method == "slabs":
+            counts = [c.shape[0] for c in centres]
+            flat = torch.cat(centres) if centres else torch.zeros((0, 3), dtype=torch.float64)
+            return self._evaluate_slabs(flat, counts, out)
+        return self._evaluate_dense(centres, out)
+
+    def _slabs_pay(self, device: torch.device) -> bool:
+        """Whether ``method="auto"`` takes the slab evaluation: on the CPU, with ``ε > 0``."""
+        return device.type == "cpu" and self.truncation > 0
+
+    def _split_centres(self, centres: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """Centres in voxel-index units split into float32 integer and fractional parts.
+
+        The differences ``(i - k) - f`` are then formed in float32 without losing the sub-voxel
+        position of a lump far from the origin.
+        """
+        index_units = centres.to(torch.float64) + (
+            torch.tensor(self.shape, dtype=torch.float64, device=centres.device) / 2 - 0.5
+        )
+        whole = index_units.floor()
+        fraction = (index_units - whole).to(device=device, dtype=torch.float32)
+        return whole.to(device=device, dtype=torch.float32), fraction
+
+    def _evaluate_dense(self, centres: list[torch.Tensor], out: torch.Tensor) -> torch.Tensor:
+        """Every drawn lump at every voxel: one GEMM ``(D × J) @ (J × H·W)`` per volume group.
+
+        Per-axis factor tables, then one batched GEMM per group of consecutive volumes (lumps
+        padded to the group's largest count with zero amplitude; groups sized to keep the
+        ``(group, J, H·W)`` factor table in cache). On the CPU the volumes are split between
+        threads (:mod:`torchstereo.volumes._parallel`). Device-agnostic (the CUDA path).
         """
         depth, height, width = self.shape
         batch = len(centres)
-        if out is None:
-            device = torch.device("cpu") if device is None else torch.device(device)
-            out = torch.empty((batch, depth, height, width), dtype=torch.float32, device=device)
         device = out.device
         counts = [c.shape[0] for c in centres]
         j_max = max(counts, default=0)
@@ -225,12 +339,7 @@ class Lumpy(Background):
         ).to(device)
         present = torch.arange(j_max)[None, :] < torch.tensor(counts)[:, None]
         amplitude = (present * self.lump_amplitude).to(device=device, dtype=torch.float32)
-        # Centres in voxel-index units split into integer and fractional parts, so that the
-        # differences (i - k) - f are formed in float32 without losing the sub-voxel position.
-        index_units = padded + (torch.tensor(self.shape, dtype=torch.float64) / 2 - 0.5).to(device)
-        whole = index_units.floor()
-        fraction = (index_units - whole).to(torch.float32)
-        whole = whole.to(torch.float32)
+        whole, fraction = self._split_centres(padded, device)
         grids = [torch.arange(n, dtype=torch.float32, device=device) for n in self.shape]
         scale = 1.0 / (2.0 * self.lump_variance)
         budget = (2 << 20) if device.type == "cpu" else (1 << 30)
@@ -268,6 +377,170 @@ class Lumpy(Background):
             run(0, batch)
         return out
 
+    def _evaluate_slabs(
+        self, flat: torch.Tensor, counts: list[int], out: torch.Tensor
+    ) -> torch.Tensor:
+        """Block-sparse evaluation: each slab of ``SLAB`` z-planes gets only the lumps near it.
+
+        A lump enters the slab of planes ``[k₀, k₁]`` when its centre is within the reach
+        ``d`` of them along z, ``k₀ - d ≤ c_z ≤ k₁ + d`` (index units; a hair wider for
+        round-off); a lump left out is farther than ``d`` along z from every voxel of the slab
+        and worth less than ``ε·|a|`` there (class docstring, truncation bound). With the lumps
+        of every volume sorted by ``c_z``, a slab's lumps are a contiguous run ``[lo, hi)``.
+        The slabs of ``SLAB_GROUP`` consecutive volumes are sorted by run length and cut into
+        chunks of ``SLAB_CHUNK``; each chunk is one batched GEMM ``(SLAB·H × K) @ (K × W)``,
+        ``K`` the chunk's longest run (shorter runs padded with a zero-amplitude lump), of the
+        gathered factors ``gz ⊗ gy`` and ``gx``; the group's slabs then go back into place.
+        With the paper's parameters a slab of 8 planes meets ~43.5 of the ~85 lumps: ~0.51 of
+        the dense FLOPs, in GEMMs large enough to run near the dense rate ((z, y) tiles would
+        need fewer FLOPs but ran no faster here: small GEMMs, more gathering). Exact for the lumps
+        it evaluates (per-axis factors floored at ``FLUSH`` as in :meth:`_evaluate_dense`), so
+        the two differ by float32 summation order and the omitted lumps only. CPU threads as
+        in the dense evaluation.
+        """
+        depth, height, width = self.shape
+        batch = len(counts)
+        device = out.device
+        n_lumps = sum(counts)
+        if n_lumps == 0:
+            return out.zero_()
+        slab = min(SLAB, depth)
+        n_slabs = -(-depth // slab)
+        padded_depth = n_slabs * slab
+        rows = slab * height  # GEMM rows per slab: (plane, y)
+        flat = flat.to(device=device, dtype=torch.float64)
+        offsets = [0]
+        for c in counts:
+            offsets.append(offsets[-1] + c)
+        scale = 1.0 / (2.0 * self.lump_variance)
+        amplitude = float(self.lump_amplitude)
+        reach = self.reach * (1 + 1e-9) + 1e-6  # a hair wider for round-off
+        first = torch.arange(n_slabs, dtype=torch.float64, device=device) * slab
+        last = (first + slab - 1).clamp_max(depth - 1)
+        grids = [
+            torch.arange(n, dtype=torch.float32, device=device)
+            for n in (padded_depth, height, width)
+        ]
+        ragged = padded_depth != depth
+        target = torch.empty((batch, padded_depth, height, width), device=device) if ragged else out
+        target_rows = target.view(batch * n_slabs, rows * width)
+
+        def run(lo: int, hi: int) -> None:
+            scratch = _Scratch(device)
+            for v0, v1 in _blocks(lo, hi, SLAB_BLOCK):
+                if offsets[v1] > offsets[v0]:
+                    evaluate_block(v0, v1, scratch)
+                else:
+                    target_rows[v0 * n_slabs : v1 * n_slabs].zero_()
+
+        def evaluate_block(v0: int, v1: int, scratch: _Scratch) -> None:
+            """Volumes [v0, v1): lumps sorted, factor tables, slots of every chunk, GEMMs."""
+            a, n = offsets[v0], offsets[v1] - offsets[v0]
+            nv = v1 - v0
+            count = torch.tensor(counts[v0:v1], dtype=torch.int64, device=device)
+            start = torch.tensor(offsets[v0:v1], dtype=torch.int64, device=device) - a
+            # Each volume's lumps sorted by c_z (index units), in a (nv, J_max) table padded
+            # with inf; then the run of each slab (b, s): the lumps within reach of its
+            # planes [k0, k1] along z.
+            volume = torch.repeat_interleave(torch.arange(nv, device=device), count)
+            uz = torch.full((nv, max(counts[v0:v1])), math.inf, dtype=torch.float64, device=device)
+            uz[volume, torch.arange(n, device=device) - start[volume]] = flat[a : a + n, 0] + (
+                depth / 2 - 0.5
+            )
+            uz, rank = torch.sort(uz, dim=1)
+            order = (rank + start[:, None])[rank < count[:, None]] + a
+            whole, fraction = self._split_centres(flat[order], device)
+            run_lo = torch.searchsorted(uz, (first - reach).expand(nv, n_slabs).contiguous())
+            run_hi = torch.searchsorted(
+                uz, (last + reach).expand(nv, n_slabs).contiguous(), right=True
+            )
+            run_len = (run_hi.minimum(count[:, None]) - run_lo).view(-1)
+            run_lo = (run_lo + start[:, None]).view(-1)  # into this block's sorted lumps
+            # per-axis factor tables of these lumps + a zero-amplitude lump (row n)
+            tables = []
+            for axis, size in enumerate((padded_depth, height, width)):
+                table = scratch.view(f"table{axis}", (n + 1, size))
+                diff = torch.sub(grids[axis][None, :], whole[:, axis, None], out=table[:n])
+                diff.sub_(fraction[:, axis, None]).square_().mul_(-scale)
+                # Floored at FLUSH, as in the dense evaluation (no float32 subnormals).
+                diff.clamp_min_(_LOG_FLUSH).exp_()
+                table[n].fill_(0.0 if axis == 0 else 1.0)
+                tables.append(table)
+            gz = tables[0].mul_(amplitude).view(-1, slab)  # row (lump, slab)
+            gy, gx = tables[1], tables[2]
+
+            # Slabs sorted by (group, run length); chunks of SLAB_CHUNK within each group.
+            t0, n_tiles = v0 * n_slabs, nv * n_slabs
+            per_group = SLAB_GROUP * n_slabs
+            local = torch.arange(n_tiles, device=device)
+            group = torch.div(local, per_group, rounding_mode="floor")
+            length = run_len
+            _, sort = torch.sort(group * (int(length.max()) + 1) + length)
+            length = length[sort]
+            rank = local - group * per_group  # position within the group once sorted
+            chunk = group * -(-per_group // SLAB_CHUNK) + torch.div(
+                rank, SLAB_CHUNK, rounding_mode="floor"
+            )
+            is_last = torch.ones(n_tiles, dtype=torch.bool, device=device)
+            is_last[:-1] = chunk[1:] != chunk[:-1]
+            width_of = length[is_last].clamp_min(1)  # per chunk: its longest run
+            chunk_sizes = torch.diff(
+                torch.nonzero(is_last).squeeze(1), prepend=torch.tensor([-1], device=device)
+            )
+            slot_run = torch.repeat_interleave(width_of, chunk_sizes)  # padded run per slab
+            slot_tile = torch.repeat_interleave(local, slot_run)
+            first_slot = slot_run.cumsum(0) - slot_run
+            step = torch.arange(slot_tile.numel(), device=device) - first_slot[slot_tile]
+            tile = sort[slot_tile]
+            lump = torch.where(step < length[slot_tile], run_lo[tile] + step, n)
+            z_row = lump * n_slabs + (
+                tile - torch.div(tile, n_slabs, rounding_mode="floor") * n_slabs
+            )
+            chunk_first = first_slot[torch.nonzero(is_last).squeeze(1) - chunk_sizes + 1]
+            widths = width_of.tolist()
+            slot_cuts = chunk_first.tolist() + [slot_tile.numel()]
+            tile_cuts = (torch.nonzero(is_last).squeeze(1) + 1).tolist()
+            group_cuts = list(range(0, n_tiles, per_group)) + [n_tiles]
+            unsort = torch.empty_like(sort)
+            unsort[sort] = local
+            result = scratch.view("result", (min(per_group, n_tiles), rows, width))
+            c, tile_start = 0, 0
+            for g in range(len(group_cuts) - 1):
+                g0, g1 = group_cuts[g], group_cuts[g + 1]
+                while c < len(widths) and tile_cuts[c] <= g1:
+                    k, q0, q1 = widths[c], slot_cuts[c], slot_cuts[c + 1]
+                    m, q = tile_cuts[c] - tile_start, q1 - q0
+                    fz = torch.index_select(gz, 0, z_row[q0:q1], out=scratch.view("fz", (q, slab)))
+                    fy = torch.index_select(gy, 0, lump[q0:q1], out=scratch.view("fy", (q, height)))
+                    fx = torch.index_select(gx, 0, lump[q0:q1], out=scratch.view("fx", (q, width)))
+                    factors = torch.mul(
+                        fz[:, :, None],
+                        fy[:, None, :],
+                        out=scratch.view("factors", (q, slab, height)),
+                    )
+                    torch.bmm(
+                        factors.view(m, k, rows).transpose(1, 2),
+                        fx.view(m, k, width),
+                        out=result[tile_start - g0 : tile_cuts[c] - g0],
+                    )
+                    tile_start = tile_cuts[c]
+                    c += 1
+                # back to slab order, straight into the volumes
+                torch.index_select(
+                    result[: g1 - g0].view(g1 - g0, rows * width),
+                    0,
+                    unsort[g0:g1] - g0,
+                    out=target_rows[t0 + g0 : t0 + g1],
+                )
+
+        if device.type == "cpu":
+            parallel_chunks(run, batch, min_per_worker=SLAB_GROUP)
+        else:
+            run(0, batch)
+        if ragged:
+            out.copy_(target[:, :depth])
+        return out
+
     # ------------------------------------------------------------------ moments
 
     def mean_value(self) -> float:
@@ -290,10 +563,12 @@ class Lumpy(Background):
         return self.lump_amplitude * per_axis.prod(-1)
 
     def mean(self, voxels) -> torch.Tensor:
-        """Exact ensemble mean of the sampled volumes at flat ``voxels``: float64 ``(n,)``.
+        """Exact ensemble mean of the drawn lumps at flat ``voxels``: float64 ``(n,)``.
 
         ``(n/V)·L(r)``; within ``3·μ·erfc(d/(σ√2))`` of :meth:`mean_value` when the padding is
-        at least the reach (class docstring).
+        at least the reach. The slab evaluation of :meth:`sample` on the CPU leaves out drawn
+        lumps farther than ``d`` along z, less than ``μ·erfc(d/(σ√2))`` more on average
+        (class docstring; ≈ 1.5e-7·μ for ε = 1e-6).
         """
         points = voxel_centres(as_voxels(voxels, self.shape), self.shape)
         return self.n_lumps / self.box_volume * self._lump_integral(points)
@@ -322,14 +597,16 @@ class Lumpy(Background):
         return cov
 
     def truncation_bound(self, n_outside: float | None = None, n_inside: float = 0) -> float:
-        """Largest possible |full - sampled| at any voxel: ``(N_out·ε + N_in·FLUSH)·|a|``.
+        """Largest possible |full - sampled| at any voxel: ``(N_out·ε + N_in·(ε + FLUSH))·|a|``.
 
-        ``N_out`` lumps not drawn (default ``n_lumps``), ``N_in`` drawn.
+        ``N_out`` lumps not drawn (default ``n_lumps``), ``N_in`` drawn: a drawn lump is either
+        evaluated at a voxel (error below ``FLUSH·|a|``) or, in a slab it cannot reach, left
+        out there (below ``ε·|a|``; class docstring). Float32 rounding comes on top.
         """
         n_outside = self.n_lumps if n_outside is None else n_outside
-        return (float(n_outside) * self.truncation + float(n_inside) * FLUSH) * abs(
-            self.lump_amplitude
-        )
+        return (
+            float(n_outside) * self.truncation + float(n_inside) * (self.truncation + FLUSH)
+        ) * abs(self.lump_amplitude)
 
     def _config(self) -> dict:
         return {
