@@ -59,3 +59,25 @@ def test_report_command_line(results_dir, tmp_path, capsys):
     assert main([str(results_dir)]) == 0
     assert "summary.csv" in capsys.readouterr().out
     assert main([str(tmp_path)]) == 2  # an empty folder is refused with a message
+
+
+def test_report_platisa_designs_training_sizes_and_displays(tmp_path):
+    platisa = [*SMALL, "experiment=platisa_cho", "channels.n_channels=4", "channels.width=5",
+               "background=white", "display=identity", "signal.amplitude=0.07"]  # fmt: skip
+    for name in ("sscho", "mscho_b", "vcho"):
+        run(compose([*platisa, f"channels={name}", "estimator=theoretical"]),
+            output_dir=tmp_path / "exact" / name)  # fmt: skip
+        train = ["channels.n_train=300"] if name == "mscho_b" else []
+        run(compose([*platisa, f"channels={name}", "n_images=300", *train]),
+            output_dir=tmp_path / "sampled" / name)  # fmt: skip
+    for n_train in (40, 80):
+        run(compose([*platisa, "channels=mscho_a", "n_images=300", f"channels.n_train={n_train}"]),
+            output_dir=tmp_path / "training" / f"{n_train}")  # fmt: skip
+    run(compose([*SMALL, "experiment=multiview", "render.n_cameras=3", "n_images=1000"]),
+        output_dir=tmp_path / "multiview")  # fmt: skip
+    paths = {p.name for p in report(tmp_path)}
+    assert {"fig_cho_designs.png", "fig_cho_training.png", "fig_displays.png"} <= paths
+    rows = list(csv.DictReader(open(tmp_path / "summary.csv")))
+    assert len(rows) == 3 + 3 + 2 + 1  # the template-training runs (<run>/train) are left out
+    labels = {row["channels"] for row in rows}
+    assert {"ssCHO", "vCHO", "msCHO_b (n_train=300)", "msCHO_a (n_train=40)"} <= labels
