@@ -225,13 +225,7 @@ class ChannelSpec:
     def __post_init__(self) -> None:
         if self.kind not in CHANNEL_KINDS:
             raise ConfigError(f"channels.kind must be one of {CHANNEL_KINDS}, got {self.kind!r}")
-        if isinstance(self.n_channels, bool) or int(self.n_channels) < 1:
-            raise ConfigError(f"channels.n_channels must be >= 1, got {self.n_channels!r}")
-        if not (math.isfinite(float(self.width)) and float(self.width) > 0):
-            raise ConfigError(f"channels.width must be a positive number, got {self.width!r}")
-        std = float(self.internal_noise_std)
-        if not (math.isfinite(std) and std >= 0):
-            raise ConfigError(f"channels.internal_noise_std must be >= 0, got {std!r}")
+        _check_channel_set(self.n_channels, self.width, self.internal_noise_std)
 
     def build(self, views: int, shape: tuple[int, int]):
         """The :class:`torchstereo.channels.Channelizer` for ``views`` views of ``shape``."""
@@ -246,6 +240,17 @@ class ChannelSpec:
     def internal_noise(self, outputs: int):
         """The internal-noise stage for ``outputs`` channel outputs, or ``None`` without it."""
         return _internal_noise(outputs, self.internal_noise_std)
+
+
+def _check_channel_set(n_channels: Any, width: Any, internal_noise_std: Any) -> None:
+    """The checks every channel config shares: count, LG width, internal noise."""
+    if isinstance(n_channels, bool) or int(n_channels) < 1:
+        raise ConfigError(f"channels.n_channels must be >= 1, got {n_channels!r}")
+    if not (math.isfinite(float(width)) and float(width) > 0):
+        raise ConfigError(f"channels.width must be a positive number, got {width!r}")
+    std = float(internal_noise_std)
+    if not (math.isfinite(std) and std >= 0):
+        raise ConfigError(f"channels.internal_noise_std must be >= 0, got {std!r}")
 
 
 def _internal_noise(outputs: int, std: float):
@@ -292,10 +297,7 @@ class PlatisaSpec:
             raise ConfigError(
                 f"channels.design must be one of {PLATISA_DESIGNS}, got {self.design!r}"
             )
-        if isinstance(self.n_channels, bool) or int(self.n_channels) < 1:
-            raise ConfigError(f"channels.n_channels must be >= 1, got {self.n_channels!r}")
-        if not (math.isfinite(float(self.width)) and float(self.width) > 0):
-            raise ConfigError(f"channels.width must be a positive number, got {self.width!r}")
+        _check_channel_set(self.n_channels, self.width, self.internal_noise_std)
         depth = self.n_depth_channels
         if depth is not None and (isinstance(depth, bool) or int(depth) < 1):
             raise ConfigError(f"channels.n_depth_channels must be null or >= 1, got {depth!r}")
@@ -303,9 +305,6 @@ class PlatisaSpec:
             raise ConfigError("channels.n_depth_channels applies to design=msc only")
         if isinstance(self.n_train, bool) or int(self.n_train) < 2:
             raise ConfigError(f"channels.n_train must be an integer >= 2, got {self.n_train!r}")
-        std = float(self.internal_noise_std)
-        if not (math.isfinite(std) and std >= 0):
-            raise ConfigError(f"channels.internal_noise_std must be >= 0, got {std!r}")
 
     @property
     def needs_training(self) -> bool:

@@ -131,11 +131,12 @@ def build_pipeline(cfg: DictConfig) -> Pipeline:
         internal_noise=internal_noise,
     )
     _check_estimator(cfg, pipeline)
-    streams = getattr(background, "streams", None)  # finite sources split into class blocks
-    if streams is not None and max(_class_streams(cfg).values()) >= streams:
+    blocks = getattr(background, "streams", None)  # finite sources split into class blocks
+    needed = sorted(_class_streams(cfg).values())
+    if blocks is not None and needed[-1] >= blocks:
         raise ConfigError(
-            f"class streams {sorted(_class_streams(cfg).values())} need background.streams >= "
-            f"{max(_class_streams(cfg).values()) + 1} (the file is split into {streams} blocks)"
+            f"class streams {needed} need background.streams >= {needed[-1] + 1} "
+            f"(the file is split into {blocks} blocks)"
         )
     available = getattr(background, "n_per_stream", None)  # finite sources (user volumes)
     if available is not None and cfg.n_images > available:
