@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from _moments import empirical_cov, flat
 from scipy.stats import norm
 
 from torchstereo.volumes import (
@@ -22,24 +23,6 @@ from torchstereo.volumes import (
 )
 from torchstereo.volumes.clustered import blobs_reference, random_rotations
 from torchstereo.volumes.random import _state_template, volume_keys
-
-
-def flat(shape, k, j, i):
-    return (k * shape[1] + j) * shape[2] + i
-
-
-def empirical_cov(x: torch.Tensor, pairs):
-    """Sample covariance of columns (u, v) of ``x`` (N, p) and its standard error from the data."""
-    x = x.double()
-    xc = x - x.mean(0)
-    n = x.shape[0]
-    est, se = [], []
-    for u, v in pairs:
-        prod = xc[:, u] * xc[:, v]
-        est.append(float(prod.sum()) / (n - 1))
-        se.append(float(prod.std()) / math.sqrt(n))
-    return np.array(est), np.array(se)
-
 
 # ---------------------------------------------------------------- random streams
 

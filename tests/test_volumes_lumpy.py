@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scipy.integrate
 import torch
+from _moments import empirical_cov, flat
 
 from torchstereo.volumes import Lumpy
 from torchstereo.volumes._parallel import volume_threads
@@ -17,27 +18,10 @@ from torchstereo.volumes.base import volume_generators
 from torchstereo.volumes.lumpy import FLUSH, PAPER_LUMP_AMPLITUDE, SLAB, lumps_reference
 
 
-def flat(shape, k, j, i):
-    return (k * shape[1] + j) * shape[2] + i
-
-
 def coords(shape, v):
     k, rest = divmod(v, shape[1] * shape[2])
     j, i = divmod(rest, shape[2])
     return np.array([k, j, i]) + 0.5 - np.array(shape) / 2
-
-
-def empirical_cov(x: torch.Tensor, pairs):
-    """Sample covariance of columns (u, v) of ``x`` (N, p) and its standard error from the data."""
-    x = x.double()
-    xc = x - x.mean(0)
-    n = x.shape[0]
-    est, se = [], []
-    for u, v in pairs:
-        prod = xc[:, u] * xc[:, v]
-        est.append(float(prod.sum()) / (n - 1))
-        se.append(float(prod.std()) / math.sqrt(n))
-    return np.array(est), np.array(se)
 
 
 def stationary_poisson_cov(lumpy: Lumpy, r, s):
