@@ -8,7 +8,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from torchstereo.config import CONF_DIR, ConfigError, compose
-from torchstereo.run import build_pipeline
+from torchstereo.runner import build_pipeline
 
 EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
 OBSERVERS = sorted(p.stem for p in (CONF_DIR / "observer").glob("*.yaml"))

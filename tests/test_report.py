@@ -8,7 +8,7 @@ import pytest
 
 from torchstereo.config import compose
 from torchstereo.report import main, report
-from torchstereo.run import run
+from torchstereo.runner import run
 
 SMALL = ["size=16", "progress=false", "batch_size=100", "log_every=0", "tensorboard=false"]
 

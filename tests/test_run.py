@@ -14,7 +14,7 @@ import pytest
 
 from torchstereo.config import ConfigError, compose
 from torchstereo.io.results import read_results
-from torchstereo.run import _Schedule, build_pipeline, run
+from torchstereo.runner import _Schedule, build_pipeline, run
 
 SMALL = ["size=16", "progress=false", "batch_size=100", "log_every=0"]
 

@@ -12,7 +12,7 @@ import torch
 from torchstereo.channels import PlatisaCHO
 from torchstereo.config import TRAINING_STREAMS, ConfigError, compose
 from torchstereo.io.results import read_results
-from torchstereo.run import build_pipeline, run
+from torchstereo.runner import build_pipeline, run
 from torchstereo.volumes import display_to_data
 
 SMALL = ["size=16", "progress=false", "batch_size=250", "log_every=0", "tensorboard=false"]
@@ -128,11 +128,9 @@ def test_training_needs_room_in_a_user_volume_file(tmp_path):
 
 def test_run_is_callable_from_the_package_in_a_fresh_interpreter():
     code = (
-        "import torchstereo.run\n"
+        "import torchstereo.runner\n"
         "from torchstereo import compose, run\n"
-        "assert callable(run)\n"
-        "import torchstereo.run as module\n"
-        "assert hasattr(module, 'build_pipeline')\n"
+        "assert callable(run) and run is torchstereo.runner.run\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
     subprocess.run([sys.executable, "-c", "from torchstereo import run; assert callable(run)"],

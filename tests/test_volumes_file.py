@@ -185,7 +185,7 @@ def test_volumes_command_line_writes_a_file_the_run_reads(tmp_path):
     import sys
 
     from torchstereo.config import compose
-    from torchstereo.run import run
+    from torchstereo.runner import run
 
     out = tmp_path / "lumpy.h5"
     cmd = [sys.executable, "-m", "torchstereo.volumes", str(out), "--background", "lumpy",

@@ -15,10 +15,7 @@ def __getattr__(name: str):
     if name == "run":
         import importlib
 
-        # The import binds the attribute to the submodule (callable too); prefer the function.
-        function = importlib.import_module("torchstereo.run").run
-        globals()["run"] = function
-        return function
+        return importlib.import_module("torchstereo.runner").run
     if name == "compose":
         from torchstereo.config import compose
 

@@ -22,7 +22,7 @@ def main(cfg: DictConfig) -> float | None:
     """Run ``cfg`` in Hydra's run folder; returns the SNR (for sweepers) of a single run."""
     from hydra.core.hydra_config import HydraConfig
 
-    from torchstereo.run import run
+    from torchstereo.runner import run
 
     try:
         result = run(cfg, output_dir=HydraConfig.get().runtime.output_dir)

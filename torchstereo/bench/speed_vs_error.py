@@ -296,7 +296,7 @@ def analytic_snr(renderer: Renderer, signal: Tensor, covariance: Tensor):
     """SNR of a linear S from K_L = A K Aᵀ and Δ = A s (``snr_theoretical``).
 
     ``covariance`` is the background's full ``(D·H·W, D·H·W)`` covariance; only the voxels some
-    pixel reads enter the product (as in :func:`torchstereo.run.analytic_covariance`, which
+    pixel reads enter the product (as in :func:`torchstereo.runner.analytic_covariance`, which
     recomputes K per call and would dominate here).
     """
     matrix = renderer.matrix().coalesce()
@@ -590,7 +590,7 @@ def convergence_part(args: argparse.Namespace) -> dict[str, list[dict]]:
     """One streaming pass per observer, estimating at :data:`CHECKPOINT_FRACTIONS` of N."""
     from torchstereo.config import compose
     from torchstereo.display import Identity
-    from torchstereo.run import build_pipeline
+    from torchstereo.runner import build_pipeline
 
     n_max, batch = args.convergence_images, 500
     observers = {

@@ -23,9 +23,7 @@ import inspect
 import logging
 import math
 import os
-import sys
 import time
-import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -1140,18 +1138,3 @@ def _log_result(pipe: Pipeline, result, seconds: float, *, images: int) -> None:
         seconds,
         rate,
     )
-
-
-class _RunModule(types.ModuleType):
-    """This module, callable as :func:`run`.
-
-    Importing the submodule ``torchstereo.run`` binds the package attribute ``run`` to the
-    module, shadowing the function, so ``from torchstereo import run`` can yield either; both
-    are then called as ``run(cfg)``.
-    """
-
-    def __call__(self, cfg: DictConfig, *, output_dir: str | os.PathLike | None = None):
-        return run(cfg, output_dir=output_dir)
-
-
-sys.modules[__name__].__class__ = _RunModule
