@@ -55,6 +55,11 @@ class WhiteNoise(Background):
             out.copy_(host, non_blocking=True)
         return out
 
+    @property
+    def white_variance(self) -> float:
+        """``std²``: the voxels are iid, ``K = std²·I``."""
+        return self.std**2
+
     def mean_value(self) -> float:
         """``mean``."""
         return self.mean
