@@ -12,6 +12,7 @@ from _moments import empirical_cov, flat
 from scipy.stats import norm
 
 from torchstereo.volumes import (
+    Background,
     ClusteredLumpy,
     Gaussian2D,
     Gaussian3D,
@@ -102,6 +103,55 @@ def test_sample_into_out_buffer(background):
     ):
         with pytest.raises(ValueError, match="out"):
             background.sample(range(6), seed=2, out=bad)
+
+
+def test_white_variance_is_declared_by_white_noise_only():
+    assert WhiteNoise(size=3).white_variance == 1.0
+    noise = WhiteNoise(size=3, mean=2.0, std=0.5)
+    assert noise.white_variance == 0.25
+    # the declaration agrees with the covariance: K = σ²·I
+    assert torch.equal(
+        noise.covariance(torch.arange(4)), noise.white_variance * torch.eye(4, dtype=torch.float64)
+    )
+    assert Lumpy(size=3).white_variance is None
+    assert ClusteredLumpy(size=3, k_bar=1.0).white_variance is None
+    assert Background.white_variance.fget(WhiteNoise(size=3)) is None  # the base declares none
+
+
+@pytest.mark.parametrize(
+    "background", [WhiteNoise(size=3), Lumpy(size=3), ClusteredLumpy(size=3, k_bar=1.0)]
+)
+def test_simulated_backgrounds_have_unlimited_streams(background):
+    assert background.streams is None and background.n_per_stream is None
+    far = background.sample([2**40], seed=0, stream=2**63)
+    assert far.shape == (1, 3, 3, 3) and bool(torch.isfinite(far).all())
+
+
+def test_a_background_fills_batches_through_one_hook():
+    """A subclass overriding _fill (volumes read, not drawn) keeps every argument check."""
+
+    class Counting(Background):
+        def _fill(self, index, seed, stream, out):
+            return out.copy_((index + 10 * stream).float().view(-1, 1, 1, 1).expand_as(out))
+
+        def mean_value(self):
+            return 0.0
+
+    background = Counting((1, 1, 2))
+    buffer = torch.empty(3, 1, 1, 2)
+    result = background.sample([4, 0, 4], seed=0, stream=1, out=buffer)
+    assert result is buffer and buffer[:, 0, 0, 0].tolist() == [14.0, 10.0, 14.0]
+    with pytest.raises(ValueError, match="indices"):
+        background.sample([-1], seed=0)
+    with pytest.raises(ValueError, match="out"):
+        background.sample([0], seed=0, out=torch.empty(2, 1, 1, 2))
+
+    class Undrawn(Background):  # neither _sample nor _fill
+        def mean_value(self):
+            return 0.0
+
+    with pytest.raises(NotImplementedError, match="_sample"):
+        Undrawn((1, 1, 1)).sample([0], seed=0)
 
 
 def test_white_noise_mean_variance_and_no_correlation():

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from torchstereo.volumes import Background
 from torchstereo.volumes.from_file import FileVolumes
 
 SHAPE = (3, 4, 5)
@@ -130,6 +131,44 @@ def test_indices_beyond_the_file_raise(tmp_path, stack):
     np.save(tmp_path / "nan.npy", nan)
     with pytest.raises(ValueError, match="volume 4 holds non-finite"):
         FileVolumes(path=tmp_path / "nan.npy").sample([1], 0, stream=1)
+    with pytest.raises(ValueError, match="stream must be < streams=2"):
+        bg.sample([], 0, stream=2)  # an empty batch is checked too
+
+
+def test_file_volumes_are_a_finite_background(tmp_path, stack):
+    np.save(tmp_path / "stack.npy", stack)
+    bg = FileVolumes(path=tmp_path / "stack.npy", streams=3)
+    assert isinstance(bg, Background)
+    assert (bg.streams, bg.n_per_stream) == (3, 2) and len(bg) == 2
+    assert bg.white_variance is None and not bg.has_analytic_covariance
+    assert bg.shape == SHAPE and bg.numel == 60
+    assert "streams=3" in repr(bg) and "stack.npy" in repr(bg)
+    one = FileVolumes(path=tmp_path / "stack.npy", streams=1)
+    assert (one.streams, one.n_per_stream) == (1, 6)
+    np.testing.assert_array_equal(bg.file_indices([1, 0], stream=2), [5, 4])
+    with pytest.raises(ValueError, match="stream must be < streams=3"):
+        bg.file_indices([0], stream=3)
+
+
+@pytest.mark.parametrize("standardize", [False, True])
+def test_file_volumes_sample_into_out_buffer(tmp_path, stack, standardize):
+    np.save(tmp_path / "stack.npy", stack)
+    bg = FileVolumes(path=tmp_path / "stack.npy", standardize=standardize)
+    out = torch.full((3, *SHAPE), float("nan"))
+    result = bg.sample([2, 0, 2], 0, stream=1, out=out)
+    assert result.data_ptr() == out.data_ptr()
+    assert torch.equal(out, bg.sample([2, 0, 2], 0, stream=1))
+    if not standardize:
+        np.testing.assert_array_equal(out.numpy(), stack[[5, 3, 5]])
+    empty = torch.empty(0, *SHAPE)
+    assert bg.sample([], out=empty) is empty
+    for bad in (
+        torch.empty(2, *SHAPE),
+        torch.empty(3, *SHAPE, dtype=torch.float64),
+        torch.empty(3, *SHAPE[::-1]).transpose(1, 3),
+    ):
+        with pytest.raises(ValueError, match="out"):
+            bg.sample([2, 0, 2], 0, out=bad)
 
 
 def test_empirical_moments(tmp_path, stack):

@@ -40,6 +40,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchstereo.volumes._checks import as_indices, as_uint64
+from torchstereo.volumes.base import Background
+
 _HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")
 _LAYOUTS = "(N, D, H, W) or (D, H, W)"
 
@@ -174,8 +177,12 @@ class _Source:
         return block[position]
 
 
-class FileVolumes:
+class FileVolumes(Background):
     """Background of stored volumes read from a user file (module docstring: layouts, moments).
+
+    A finite source: :attr:`streams` disjoint blocks of :attr:`n_per_stream` volumes, read
+    rather than drawn (:meth:`_fill`), behind the argument checks of
+    :meth:`Background.sample`; ``white_variance`` is ``None`` (the data are not known iid).
 
     Args:
         path: the file (``.npy``, ``.npz``, ``.h5``/``.hdf5``/``.hdf``, ``.nii``/``.nii.gz``).
@@ -217,6 +224,7 @@ class FileVolumes:
         if isinstance(streams, bool) or int(streams) != streams or streams < 1:
             raise ValueError(f"streams must be a positive integer; got {streams!r}")
         self._source = _Source(self.path, dataset)
+        super().__init__(self._source.volume_shape)
         found = self._source.volume_shape
         if size is not None:
             want = (int(size),) * 3 if isinstance(size, int) else tuple(int(s) for s in size)
@@ -244,43 +252,32 @@ class FileVolumes:
                 raise ValueError(f"{self.path}: the stored data are constant; cannot standardize")
             self._shift, self._scale = mean, 1.0 / std
 
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        """Volume shape ``(D, H, W)``."""
-        return self._source.volume_shape  # type: ignore[return-value]
-
-    @property
-    def numel(self) -> int:
-        """Voxels per volume, ``D·H·W``."""
-        return math.prod(self.shape)
-
     def __len__(self) -> int:
         return self.n_per_stream
 
     def file_indices(self, indices: Tensor | Sequence[int] | range, stream: int = 0) -> np.ndarray:
         """File positions of class ``stream``'s volumes ``indices`` (checked)."""
-        if isinstance(stream, bool) or int(stream) != stream or stream < 0:
-            raise ValueError(f"stream must be a non-negative integer; got {stream!r}")
+        index, stream = as_indices(indices), as_uint64("stream", stream)
+        self._check_request(index, stream)
+        return self._positions(index, stream)
+
+    def _check_request(self, index: Tensor, stream: int) -> None:
+        """Stream ``s < streams`` and indices below ``n_per_stream`` (the file is finite)."""
         if stream >= self.streams:
             raise ValueError(
                 f"stream must be < streams={self.streams} for {self.path} (file split into "
                 f"{self.streams} disjoint blocks); got {stream}"
             )
-        idx = torch.as_tensor(list(indices) if isinstance(indices, range) else indices)
-        if idx.numel() == 0:
-            idx = idx.reshape(0).to(torch.int64)
-        if idx.ndim != 1 or idx.is_floating_point() or idx.dtype == torch.bool:
-            raise ValueError(f"indices must be a 1-D sequence of non-negative integers; got {idx}")
-        idx = idx.to("cpu", torch.int64).numpy()
-        if idx.size and idx.min() < 0:
-            raise ValueError(f"indices must be non-negative; got {int(idx.min())}")
-        if idx.size and idx.max() >= self.n_per_stream:
+        if index.numel() and int(index.max()) >= self.n_per_stream:
             raise ValueError(
-                f"index {int(idx.max())} is beyond {self.path}: it holds {self.n_volumes} "
+                f"index {int(index.max())} is beyond {self.path}: it holds {self.n_volumes} "
                 f"volume(s), {self.n_per_stream} per stream ({self.streams} streams), so "
                 f"indices must lie in [0, {self.n_per_stream - 1}]"
             )
-        return idx + int(stream) * self.n_per_stream
+
+    def _positions(self, index: Tensor, stream: int) -> np.ndarray:
+        """File positions ``s·n_per_stream + i`` of checked indices ``i`` of stream ``s``."""
+        return index.numpy() + stream * self.n_per_stream
 
     def sample(
         self,
@@ -289,25 +286,28 @@ class FileVolumes:
         *,
         stream: int = 0,
         device: torch.device | str | None = None,
+        out: Tensor | None = None,
     ) -> Tensor:
         """Stored volumes ``Tensor[B, D, H, W]`` float32 of class ``stream``.
 
-        ``seed`` is accepted for the background interface and ignored (the data are fixed).
+        As :meth:`Background.sample` (``out``: a buffer to write into and return); ``seed`` is
+        accepted for the background interface and ignored (the data are fixed), so it may be
+        left out.
         """
-        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer; got {seed!r}")
-        positions = self.file_indices(indices, stream)
-        if positions.size == 0:
-            return torch.empty((0, *self.shape), dtype=torch.float32, device=device)
+        return super().sample(indices, seed, stream=stream, device=device, out=out)
+
+    def _fill(self, index: Tensor, seed: int, stream: int, out: Tensor) -> Tensor:
+        """Read the stored volumes (``seed`` unused), standardized if asked, into ``out``."""
+        positions = self._positions(index, stream)
         block = self._source.read(positions)
         finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
         if not finite.all():
             bad = int(positions[np.flatnonzero(~finite)[0]])
             raise ValueError(f"{self.path}: volume {bad} holds non-finite values")
-        out = torch.from_numpy(np.ascontiguousarray(block))
+        volumes = torch.from_numpy(np.ascontiguousarray(block))
         if self.standardize:
-            out = ((out.double() - self._shift) * self._scale).float()
-        return out.to(device) if device is not None else out
+            volumes = ((volumes.double() - self._shift) * self._scale).float()
+        return out.copy_(volumes)
 
     def _chunks(self, chunk: int = 64):
         for start in range(0, self.n_volumes, chunk):
@@ -365,6 +365,14 @@ class FileVolumes:
             )
         x = np.concatenate([c[:, v] for c in self._chunks()]) * self._scale
         return torch.from_numpy(np.atleast_2d(np.cov(x, rowvar=False, ddof=1))).to(torch.float64)
+
+    def _config(self) -> dict:
+        return {
+            "path": str(self.path),
+            "dataset": self._source.dataset,
+            "streams": self.streams,
+            "standardize": self.standardize,
+        }
 
 
 def save_volumes(
