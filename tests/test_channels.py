@@ -354,6 +354,11 @@ def test_internal_noise_samples():
     y = noise(x, indices=range(4000), seed=3)
     assert torch.equal(y[100:110], noise(x[:10], indices=range(100, 110), seed=3))
     assert not torch.equal(y, noise(x, indices=range(4000), seed=3, stream=1))
+    assert not torch.equal(y, InternalNoise(std=std, key=1)(x, indices=range(4000), seed=3))
+    # seeds s and s + 2**32 are different runs; an image's noise ignores its batch
+    assert not torch.equal(y[:10], noise(x[:10], indices=range(10), seed=3 + 2**32))
+    shuffled = [3999, 17, 2500]
+    assert torch.equal(noise(x[:3], indices=shuffled, seed=3), y[shuffled])
     var, n = y.var(0), y.shape[0]
     assert bool(((var - std**2).abs() < 4 * std**2 * math.sqrt(2 / (n - 1))).all())
     with pytest.raises(ValueError, match=r"\[B, 3\]"):

@@ -307,6 +307,21 @@ def test_noise_reproducible_per_image_index():
     assert torch.equal(t(x), t(x, indices=range(6)))  # default indices 0 … B − 1
 
 
+def test_noise_seeds_use_all_64_bits():
+    """Seeds s and s + 2**32 are different runs (a 32-bit seed would give them one noise)."""
+    t = DisplayNoise(std=1.0)
+    x = torch.zeros(3, 2, 4, 4)
+    base = t(x, indices=[0, 1, 2], seed=5)
+    for other in (5 + 2**32, 5 + 2**63):
+        assert not torch.equal(t(x, indices=[0, 1, 2], seed=other), base)
+    # one image of a big seed is the same in any batch it is drawn in
+    big = 2**64 - 3
+    whole = t(torch.zeros(9, 2, 4, 4), indices=range(100, 109), seed=big, stream=1)
+    assert torch.equal(t(x[:1], indices=[104], seed=big, stream=1), whole[4:5])
+    with pytest.raises(ValueError, match="seed"):
+        t(x, seed=2**64)
+
+
 @pytest.mark.parametrize("level, std, relative", [(0.0, 0.7, 0.0), (10.0, 0.5, 0.1)])
 def test_noise_mean_and_variance(level, std, relative):
     n_img, shape = 8, (2, 32, 32)

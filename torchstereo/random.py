@@ -1,50 +1,78 @@
-"""Per-volume random streams: volume ``i`` of stream ``s`` depends only on ``(seed, s, i)``.
+"""Per-index random streams: item ``i`` of stream ``s`` depends only on ``(seed, s, i)``.
 
-Every random number that goes into a volume comes from that volume's own ``torch.Generator``,
-built from the triple ``(seed, stream, index)`` alone. The volumes therefore do not depend on
-the batch size, on the order of the indices or on how indices are split between processes
-(DESIGN "Reproducibility"): a process that samples indices ``[0, 1000)`` and two processes
-that sample ``[0, 500)`` and ``[500, 1000)`` produce the same 1000 volumes.
+Every random number of a run comes from this module. An image's volume, its display noise
+(``torchstereo.display.DisplayNoise``) and the internal noise on its channel outputs
+(``torchstereo.channels.InternalNoise``) each come from the image's own ``torch.Generator``,
+built from ``(seed, stream, index)`` and a name of what is drawn, and from nothing else. The
+results therefore do not depend on the batch size, on the order of the indices or on how
+indices are split between processes: a process that samples indices ``[0, 1000)`` and two
+processes that sample ``[0, 500)`` and ``[500, 1000)`` produce the same 1000 images.
 
 Streams. The class of an image is the ``stream`` argument: stream 0 holds the signal-absent
-images and stream 1 the signal-present ones (any non-negative int is allowed, e.g. for
-extra validation sets). Volume ``i`` of stream 0 and volume ``i`` of stream 1 get unrelated
-generators, so signal-absent and signal-present backgrounds are independent even though both
-classes count their images from 0.
+images and stream 1 the signal-present ones (any int in ``[0, 2**64)`` is allowed, e.g. for
+extra validation or training sets). Image ``i`` of stream 0 and image ``i`` of stream 1 get
+unrelated generators, so signal-absent and signal-present images are independent even though
+both classes count their images from 0.
+
+Tags. The volumes are the untagged streams. Any other random quantity names itself with a
+``tag`` (``"display-noise"``, ``"internal-noise"``) and a ``key`` (a non-negative int that
+tells two operators of the same kind apart); every ``(tag, key)`` is a stream family of its
+own, unrelated to the volumes and to every other ``(tag, key)``.
 
 Why not ``Generator.manual_seed(hash)``: PyTorch's CPU generator (MT19937) keeps only the low
 32 bits of a seed (``manual_seed(s)`` and ``manual_seed(s + 2**32)`` give the same stream), so
-per-volume seeds would collide by the birthday bound (about a 40 % chance of two identical
-volumes among 60,000). Instead, the triple is hashed to a 64-bit key with the SplitMix64
-finaliser (Steele, Lea & Flood, OOPSLA 2014), and the key seeds a SplitMix64 sequence that
-fills all 624 words of the Mersenne-Twister state (as NumPy seeds MT19937). Two different
-triples share a stream with probability about 2**-64 per pair.
+per-image seeds would collide by the birthday bound (about a 40 % chance of two identical
+images among 60,000), and run seeds ``s`` and ``s + 2**32`` would share their draws. Instead
+the fields are hashed to a 64-bit key with the SplitMix64 finaliser ``m`` (Steele, Lea &
+Flood, OOPSLA 2014), each field first xor-ed with its own constant ``c`` and mixed,
 
-Random numbers are drawn on the CPU whatever the ``device`` of a background's ``sample``;
-only the deterministic evaluation runs on the device, so a volume is the same on every device
-up to floating-point round-off. Streams are tied to PyTorch's MT19937 and its samplers
-(``normal_``, ``rand``, ``poisson``, ``binomial``): another PyTorch version may draw
-different (equally valid) volumes.
+    h = m(seed ⊕ c_seed),
+    h ← m(h ⊕ m(tag ⊕ c_tag)),  h ← m(h ⊕ m(key ⊕ c_key))   (tagged streams only),
+    h ← m(h ⊕ m(stream ⊕ c_stream)),  key(i) = m(h ⊕ m(i ⊕ c_index)),
+
+with ``tag`` the 64-bit BLAKE2b digest of the tag's name, and the key seeds a SplitMix64
+sequence that fills all 624 words of the Mersenne-Twister state (as NumPy seeds MT19937). Two
+different inputs share a stream with probability about 2**-64 per pair.
+
+Random numbers are drawn on the CPU whatever the device they are used on; only the
+deterministic evaluation runs on the device, so an image is the same on every device up to
+floating-point round-off. Streams are tied to PyTorch's MT19937 and its samplers
+(``normal_``, ``rand``, ``randn``, ``poisson``, ``binomial``): another PyTorch version may draw
+different (equally valid) numbers.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import numbers
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-from torchstereo.volumes._checks import as_indices, as_uint64
+__all__ = [
+    "as_indices",
+    "as_uint64",
+    "index_generators",
+    "index_keys",
+    "standard_normal",
+    "volume_generator",
+    "volume_generators",
+    "volume_keys",
+]
 
-__all__ = ["volume_generator", "volume_generators", "volume_keys"]
+UINT64_LIMIT = 2**64
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MUL1 = np.uint64(0xBF58476D1CE4E5B9)
 _MUL2 = np.uint64(0x94D049BB133111EB)
-# Domain-separation constants (hexadecimal digits of pi), one per field of the triple.
+# Domain-separation constants (hexadecimal digits of pi), one per field of the key.
 _SALT_SEED = np.uint64(0x243F6A8885A308D3)
 _SALT_STREAM = np.uint64(0x13198A2E03707344)
 _SALT_INDEX = np.uint64(0xA4093822299F31D0)
+_SALT_TAG = np.uint64(0x082EFA98EC4E6C89)
+_SALT_KEY = np.uint64(0x452821E638D01377)
 
 _MT_WORDS = 624  # 32-bit words of MT19937 state
 _HEADER = 24  # bytes before the state words in PyTorch's CPU generator state
@@ -58,14 +86,85 @@ def _mix64(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def volume_keys(seed: int, stream: int, indices) -> np.ndarray:
-    """64-bit keys of the volumes ``indices`` of ``stream`` under ``seed``: uint64 ``(B,)``."""
+def as_indices(indices, *, name: str = "indices") -> torch.Tensor:
+    """``indices`` (1-D integer tensor, array, sequence or range) as a CPU int64 tensor.
+
+    Floating-point and boolean inputs are refused rather than silently truncated; every index
+    must be a non-negative int below 2**63.
+    """
+    if isinstance(indices, range):
+        if len(indices) and min(indices[0], indices[-1]) < 0:
+            raise ValueError(f"{name} must be non-negative, got {indices!r}")
+        return torch.arange(indices.start, indices.stop, indices.step, dtype=torch.int64)
+    if isinstance(indices, torch.Tensor):
+        tensor = indices.detach().cpu()
+    elif isinstance(indices, np.ndarray):
+        if indices.dtype.kind not in "iu":
+            raise ValueError(f"{name} must have an integer dtype, got {indices.dtype}")
+        if indices.dtype == np.uint64 and indices.size and indices.max() >= 2**63:
+            raise ValueError(f"{name} must be < 2**63")
+        tensor = torch.from_numpy(indices.astype(np.int64))
+    elif isinstance(indices, Sequence) and not isinstance(indices, (str, bytes)):
+        if not all(isinstance(i, numbers.Integral) and not isinstance(i, bool) for i in indices):
+            raise ValueError(f"{name} must contain only ints, got {list(indices)[:8]!r}")
+        if any(not 0 <= int(i) < 2**63 for i in indices):
+            raise ValueError(f"{name} must be non-negative ints below 2**63")
+        tensor = torch.tensor([int(i) for i in indices], dtype=torch.int64)
+    else:
+        raise ValueError(f"{name} must be a 1-D integer tensor, sequence or range, got {indices!r}")
+    if tensor.dtype == torch.bool or tensor.dtype.is_floating_point or tensor.dtype.is_complex:
+        raise ValueError(f"{name} must have an integer dtype, got {tensor.dtype}")
+    if tensor.dim() != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {tuple(tensor.shape)}")
+    tensor = tensor.to(torch.int64)
+    if tensor.numel() and int(tensor.min()) < 0:
+        raise ValueError(f"{name} must be non-negative, got minimum {int(tensor.min())}")
+    return tensor
+
+
+def as_uint64(name: str, value: int) -> int:
+    """A seed-like non-negative Python int below 2**64."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be a non-negative int, got {value!r}")
+    value = int(value)
+    if not 0 <= value < UINT64_LIMIT:
+        raise ValueError(f"{name} must be in [0, 2**64), got {value}")
+    return value
+
+
+def _tag_word(tag: str) -> np.uint64:
+    """The 64-bit BLAKE2b digest of a tag's name."""
+    if not isinstance(tag, str) or not tag:
+        raise ValueError(f"tag must be a non-empty string, got {tag!r}")
+    digest = hashlib.blake2b(tag.encode(), digest_size=8).digest()
+    return np.uint64(int.from_bytes(digest, "little"))
+
+
+def index_keys(
+    seed: int, stream: int, indices, *, tag: str | None = None, key: int = 0
+) -> np.ndarray:
+    """64-bit keys of the items ``indices`` of ``stream`` under ``seed``: uint64 ``(B,)``.
+
+    ``tag=None`` gives the volumes' keys (``key`` must then be 0); a tag and key give the
+    keys of that random quantity (module docstring).
+    """
     seed = as_uint64("seed", seed)
     stream = as_uint64("stream", stream)
+    key = as_uint64("key", key)
     index = as_indices(indices).numpy().astype(np.uint64)
     h = _mix64(np.uint64(seed) ^ _SALT_SEED)
+    if tag is not None:
+        h = _mix64(h ^ _mix64(_tag_word(tag) ^ _SALT_TAG))
+        h = _mix64(h ^ _mix64(np.uint64(key) ^ _SALT_KEY))
+    elif key:
+        raise ValueError(f"key {key} needs a tag: the volume streams are untagged")
     h = _mix64(h ^ _mix64(np.uint64(stream) ^ _SALT_STREAM))
     return _mix64(h ^ _mix64(index ^ _SALT_INDEX))
+
+
+def volume_keys(seed: int, stream: int, indices) -> np.ndarray:
+    """64-bit keys of the volumes ``indices`` of ``stream`` under ``seed``: uint64 ``(B,)``."""
+    return index_keys(seed, stream, indices)
 
 
 def _state_words(keys: np.ndarray) -> np.ndarray:
@@ -107,23 +206,13 @@ def _state_template() -> np.ndarray:
     if not ok:
         raise RuntimeError(
             "this PyTorch version stores its CPU generator state in an unexpected layout; "
-            "torchstereo.volumes.random needs updating to build per-volume generators"
+            "torchstereo.random needs updating to build per-index generators"
         )
     return state
 
 
-def volume_generators(seed: int, stream: int, indices) -> list[torch.Generator]:
-    """One CPU ``torch.Generator`` per index, each determined by ``(seed, stream, index)`` only.
-
-    Args:
-        seed: run seed, an int in ``[0, 2**64)``.
-        stream: class stream (0 signal-absent, 1 signal-present), an int in ``[0, 2**64)``.
-        indices: 1-D non-negative integer indices (tensor, array, sequence or range).
-
-    Returns:
-        ``len(indices)`` generators in the order of ``indices``.
-    """
-    keys = volume_keys(seed, stream, indices)
+def _generators(keys: np.ndarray) -> list[torch.Generator]:
+    """One CPU generator per key, its MT19937 state filled from the key's SplitMix64 sequence."""
     template = _state_template()
     states = np.repeat(template[None, :], keys.size, axis=0)
     states[:, 0:8].view("<u8")[:, 0] = keys
@@ -138,6 +227,46 @@ def volume_generators(seed: int, stream: int, indices) -> list[torch.Generator]:
     return generators
 
 
+def index_generators(
+    seed: int, stream: int, indices, *, tag: str | None = None, key: int = 0
+) -> list[torch.Generator]:
+    """One CPU ``torch.Generator`` per index, determined by ``(seed, stream, index)`` and
+    ``(tag, key)`` only (:func:`index_keys`); in the order of ``indices``."""
+    return _generators(index_keys(seed, stream, indices, tag=tag, key=key))
+
+
+def volume_generators(seed: int, stream: int, indices) -> list[torch.Generator]:
+    """One CPU ``torch.Generator`` per index, each determined by ``(seed, stream, index)`` only.
+
+    Args:
+        seed: run seed, an int in ``[0, 2**64)``.
+        stream: class stream (0 signal-absent, 1 signal-present), an int in ``[0, 2**64)``.
+        indices: 1-D non-negative integer indices (tensor, array, sequence or range).
+
+    Returns:
+        ``len(indices)`` generators in the order of ``indices``.
+    """
+    return index_generators(seed, stream, indices)
+
+
 def volume_generator(seed: int, stream: int, index: int) -> torch.Generator:
     """The generator of a single volume (see :func:`volume_generators`)."""
     return volume_generators(seed, stream, [index])[0]
+
+
+def standard_normal(
+    shape: Sequence[int], seed: int, stream: int, indices, *, tag: str, key: int = 0
+) -> torch.Tensor:
+    """Standard normal float32 draws ``Tensor[len(indices), *shape]``, row b from the
+    generator of ``indices[b]`` under ``(tag, key)`` (:func:`index_generators`).
+
+    Drawn on the CPU so that the numbers do not depend on the device they are used on.
+    """
+    if tag is None:
+        raise ValueError("standard_normal needs a tag: the untagged streams are the volumes'")
+    shape = tuple(int(s) for s in shape)
+    generators = index_generators(seed, stream, indices, tag=tag, key=key)
+    out = torch.empty((len(generators), *shape), dtype=torch.float32)
+    for row, generator in enumerate(generators):
+        torch.randn(shape, generator=generator, out=out[row])
+    return out

@@ -38,7 +38,9 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from ..display._checks import batch_indices, check_seed_stream, per_image_normal
+from torchstereo.random import standard_normal
+
+from ..display._checks import batch_indices
 from .channelizer import Channelizer, hotelling_snr2
 from .laguerre_gauss import _center, _shape, centred_radius_squared
 
@@ -102,8 +104,9 @@ def internal_noise_covariance(channel_covariance: Tensor, fraction: float) -> Te
 class InternalNoise(nn.Module):
     """Add internal noise ``N(0, diag(std²))`` to channel outputs, reproducibly per image.
 
-    Image i's noise depends only on ``(seed, stream, i, key)`` (as display noise), so runs
-    split into batches or processes give the same result.
+    Image i's noise depends only on ``(seed, stream, i, key)`` (its per-index generator of
+    :mod:`torchstereo.random`, tagged :data:`INTERNAL_NOISE_TAG`), so runs split into batches
+    or processes give the same result.
 
     Args:
         std: per-output standard deviation ``Tensor[n_outputs]`` (≥ 0); for the
@@ -132,10 +135,9 @@ class InternalNoise(nn.Module):
         """``outputs [B, n_outputs]`` plus noise; image b is image ``indices[b]`` of the class."""
         if outputs.ndim != 2 or outputs.shape[1] != self.std.numel():
             raise ValueError(f"outputs must be [B, {self.std.numel()}]; got {tuple(outputs.shape)}")
-        seed, stream = check_seed_stream(seed, stream)
         idx = batch_indices(indices, outputs.shape[0])
-        noise = per_image_normal(
-            INTERNAL_NOISE_TAG, (self.std.numel(),), idx, seed, stream, self.key
+        noise = standard_normal(
+            (self.std.numel(),), seed, stream, idx, tag=INTERNAL_NOISE_TAG, key=self.key
         )
         std = self.std.to(device=outputs.device, dtype=outputs.dtype)
         return outputs + std * noise.to(device=outputs.device, dtype=outputs.dtype)

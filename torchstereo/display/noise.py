@@ -8,8 +8,9 @@ luminance,
 
 an absolute floor ``std`` and a constant coefficient of variation ``relative`` (the usual
 description of measured display noise). Image i's noise depends only on
-``(seed, stream, i, key)`` — the per-image generator of DESIGN.md "Reproducibility" —
-so the result does not change with batch size, order or the number of processes.
+``(seed, stream, i, key)`` — its per-index generator of :mod:`torchstereo.random`, tagged
+:data:`NOISE_TAG` — so the result does not change with batch size, order or the number of
+processes.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from collections.abc import Sequence
 
 from torch import Tensor
 
-from ._checks import IndexLike, batch_indices, check_images, check_seed_stream, per_image_normal
+from torchstereo.random import standard_normal
+
+from ._checks import IndexLike, batch_indices, check_images
 from .base import DisplayOperator
 
 #: Constant that distinguishes display-noise draws from every other random stream.
@@ -75,9 +78,8 @@ class DisplayNoise(DisplayOperator):
         is split into batches, or every batch would get the same noise.
         """
         b, v, h, w = check_images(images)
-        seed, stream = check_seed_stream(seed, stream)
         idx = batch_indices(indices, b)
-        noise = per_image_normal(NOISE_TAG, (v, h, w), idx, seed, stream, self.key)
+        noise = standard_normal((v, h, w), seed, stream, idx, tag=NOISE_TAG, key=self.key)
         noise = noise.to(device=images.device, dtype=images.dtype)
         return images + self.variance(images).sqrt() * noise
 

@@ -10,10 +10,20 @@ import math
 import numbers
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 
-UINT64_LIMIT = 2**64
+# The index and seed checks belong to the random streams, which every stage shares.
+from torchstereo.random import UINT64_LIMIT, as_indices, as_uint64
+
+__all__ = [
+    "UINT64_LIMIT",
+    "as_center",
+    "as_indices",
+    "as_real",
+    "as_size",
+    "as_uint64",
+    "as_voxels",
+]
 
 
 def as_size(size: int | Sequence[int], *, ndim: int = 3, name: str = "size") -> tuple[int, ...]:
@@ -74,52 +84,6 @@ def as_center(
     if len(center) != len(dims):
         raise ValueError(f"{name} must have {len(dims)} coordinates (one per axis), got {center!r}")
     return tuple(as_real(f"{name}[{k}]", float(c)) for k, c in enumerate(center))
-
-
-def as_indices(indices, *, name: str = "indices") -> torch.Tensor:
-    """``indices`` (1-D integer tensor, array, sequence or range) as a CPU int64 tensor.
-
-    Floating-point and boolean inputs are refused rather than silently truncated; every index
-    must be a non-negative int below 2**63.
-    """
-    if isinstance(indices, range):
-        if len(indices) and min(indices[0], indices[-1]) < 0:
-            raise ValueError(f"{name} must be non-negative, got {indices!r}")
-        return torch.arange(indices.start, indices.stop, indices.step, dtype=torch.int64)
-    if isinstance(indices, torch.Tensor):
-        tensor = indices.detach().cpu()
-    elif isinstance(indices, np.ndarray):
-        if indices.dtype.kind not in "iu":
-            raise ValueError(f"{name} must have an integer dtype, got {indices.dtype}")
-        if indices.dtype == np.uint64 and indices.size and indices.max() >= 2**63:
-            raise ValueError(f"{name} must be < 2**63")
-        tensor = torch.from_numpy(indices.astype(np.int64))
-    elif isinstance(indices, Sequence) and not isinstance(indices, (str, bytes)):
-        if not all(isinstance(i, numbers.Integral) and not isinstance(i, bool) for i in indices):
-            raise ValueError(f"{name} must contain only ints, got {list(indices)[:8]!r}")
-        if any(not 0 <= int(i) < 2**63 for i in indices):
-            raise ValueError(f"{name} must be non-negative ints below 2**63")
-        tensor = torch.tensor([int(i) for i in indices], dtype=torch.int64)
-    else:
-        raise ValueError(f"{name} must be a 1-D integer tensor, sequence or range, got {indices!r}")
-    if tensor.dtype == torch.bool or tensor.dtype.is_floating_point or tensor.dtype.is_complex:
-        raise ValueError(f"{name} must have an integer dtype, got {tensor.dtype}")
-    if tensor.dim() != 1:
-        raise ValueError(f"{name} must be 1-D, got shape {tuple(tensor.shape)}")
-    tensor = tensor.to(torch.int64)
-    if tensor.numel() and int(tensor.min()) < 0:
-        raise ValueError(f"{name} must be non-negative, got minimum {int(tensor.min())}")
-    return tensor
-
-
-def as_uint64(name: str, value: int) -> int:
-    """A seed-like non-negative Python int below 2**64."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be a non-negative int, got {value!r}")
-    value = int(value)
-    if not 0 <= value < UINT64_LIMIT:
-        raise ValueError(f"{name} must be in [0, 2**64), got {value}")
-    return value
 
 
 def as_voxels(voxels, shape: tuple[int, int, int], *, name: str = "voxels") -> torch.Tensor:
