@@ -35,14 +35,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from torchstereo.bench._common import header, randn_rate
-from torchstereo.bench.speed_vs_error import timed_call
+from torchstereo.bench._common import header, interleaved_medians, markdown, plain, randn_rate
 from torchstereo.render import Renderer, Rig, sample_parameters
 
 
@@ -177,7 +175,7 @@ def outside_fraction(points: Tensor, rig: Rig) -> float:
 def _parse(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m torchstereo.bench peer",
-        description=__doc__,
+        description=plain(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--size", type=int, default=32, help="cube edge in voxels (default 32)")
@@ -205,6 +203,9 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+EXACT = "ours plan exact (default)"
+
+
 def main(argv: list[str]) -> dict:
     """Time and compare; returns the rows (also printed as a Markdown table)."""
     args = _parse(argv)
@@ -221,48 +222,76 @@ def main(argv: list[str]) -> dict:
     gen = torch.Generator().manual_seed(args.seed)
     volumes = torch.randn(args.batch, size, size, size, generator=gen).to(device)
     checks = torch.randn(args.check, size, size, size, generator=gen).to(device)
+    ours = _our_renderers(rig, args.ks, device)
+    trilinear_cls, version = diffdrr_trilinear()
+    peers = _peer_renderers(trilinear_cls, version, rig, args, device)
+    candidates = {**ours, **peers}
+    rates = _rates(candidates, volumes, rig.n_cameras, args, device)
+    rows = _compare(candidates, rates, ours, peers, checks, rig)
+    _print_table(rows)
+    if peers:
+        _print_verdict(rates, peers)
+    return {"rows": rows, "diffdrr": None if trilinear_cls is None else version}
 
-    def sync() -> None:
-        if device.type == "cuda":
-            torch.cuda.synchronize()
 
-    ours = {"ours plan exact (default)": Renderer(rig=rig).to(device)}
-    for k in args.ks:
+def _our_renderers(rig: Rig, ks: list[int], device) -> dict[str, Renderer]:
+    """Our exact traversal, then plan and grid_sample trilinear for every k."""
+    ours = {EXACT: Renderer(rig=rig).to(device)}
+    for k in ks:
         for backend in ("plan", "grid_sample"):
             ours[f"ours {backend} trilinear k={k}"] = Renderer(
                 rig=rig, backend=backend, interpolation="trilinear", samples_per_voxel=k
             ).to(device)
-    candidates = dict(ours)
-    trilinear_cls, version = diffdrr_trilinear()
-    peers = {}
+    return ours
+
+
+def _peer_renderers(
+    trilinear_cls, version: str, rig: Rig, args: argparse.Namespace, device
+) -> dict[str, DiffDRRMIP]:
+    """DiffDRR matched to our samples for every k and as shipped; none (said so) without it."""
     if trilinear_cls is None:
         print(
             f"DiffDRR NOT MEASURED: {version}. Install it with `pip install --no-deps diffdrr` "
             "(an optional benchmark dependency); only our renderers were timed."
         )
-    else:
-        print(f"DiffDRR {version}: diffdrr.renderers.Trilinear(reducefn='max'), parallel rays")
-        for k in args.ks:
-            peers[f"DiffDRR matched k={k}"] = DiffDRRMIP(
-                trilinear_cls, rig, samples_per_voxel=k, device=device
-            )
-        peers[f"DiffDRR as shipped (n_points={args.n_points})"] = DiffDRRMIP(
-            trilinear_cls, rig, samples_per_voxel=None, n_points=args.n_points, device=device
+        return {}
+    print(f"DiffDRR {version}: diffdrr.renderers.Trilinear(reducefn='max'), parallel rays")
+    peers = {}
+    for k in args.ks:
+        peers[f"DiffDRR matched k={k}"] = DiffDRRMIP(
+            trilinear_cls, rig, samples_per_voxel=k, device=device
         )
-        candidates.update(peers)
+    peers[f"DiffDRR as shipped (n_points={args.n_points})"] = DiffDRRMIP(
+        trilinear_cls, rig, samples_per_voxel=None, n_points=args.n_points, device=device
+    )
+    return peers
 
-    times: dict[str, list[float]] = {name: [] for name in candidates}
+
+def _rates(
+    candidates: dict, volumes: Tensor, n_cameras: int, args: argparse.Namespace, device
+) -> dict[str, float]:
+    """Views per second of every candidate on the whole batch (timings synchronised)."""
+
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
     for fn in candidates.values():
         fn(volumes[:2])
     sync()
-    for _ in range(args.repeats):  # interleaved: a change of load hits every candidate alike
-        for name, fn in candidates.items():
-            times[name].append(timed_call(lambda fn=fn: (fn(volumes), sync()), args.min_time))
-    views = args.batch * rig.n_cameras
-    rates = {name: views / statistics.median(ts) for name, ts in times.items()}
-    exact_rate = rates["ours plan exact (default)"]
+    # interleaved: a change of load hits every candidate alike
+    calls = [lambda fn=fn: (fn(volumes), sync()) for fn in candidates.values()]
+    seconds = interleaved_medians(calls, repeats=args.repeats, min_seconds=args.min_time)
+    views = args.batch * n_cameras
+    return {name: views / s for name, s in zip(candidates, seconds, strict=True)}
 
-    exact = ours["ours plan exact (default)"](checks)
+
+def _compare(
+    candidates: dict, rates: dict, ours: dict, peers: dict, checks: Tensor, rig: Rig
+) -> list[dict]:
+    """One row per candidate: its rate and differences from our exact traversal, and for a
+    DiffDRR setting its samples and its differences from our models of it."""
+    exact = ours[EXACT](checks)
     rows = []
     for name, fn in candidates.items():
         images = fn(checks)
@@ -270,28 +299,42 @@ def main(argv: list[str]) -> dict:
         row = dict(
             name=name,
             views_per_s=rates[name],
-            ours_exact_over=exact_rate / rates[name],
+            ours_exact_over=rates[EXACT] / rates[name],
             max_vs_exact=float(err.max()),
             mean_vs_exact=float(err.mean()),
         )
         if name in peers:
-            peer = peers[name]
-            points = peer.sample_points()
-            row["samples_per_ray"] = peer.n_points
-            row["outside"] = outside_fraction(points, rig)
-            row["spacing"] = float((points[0, 0, 1] - points[0, 0, 0]).norm())
-            model = zero_padded_mip(checks.cpu(), points, rig)
-            row["max_vs_zero_padded"] = float((images.cpu() - model).abs().max())
-            twin = name.replace("DiffDRR matched", "ours grid_sample trilinear")
-            if twin in ours:
-                gap = (images - ours[twin](checks)).abs()
-                row["max_vs_same_samples"] = float(gap.max())
-                row["frac_differing"] = float((gap > 1e-5).double().mean())
-            negative = checks - 5.0
-            row["neg_mean"] = float(fn(negative).mean())
-            row["neg_mean_ours"] = float(ours["ours plan exact (default)"](negative).mean())
+            row.update(_peer_differences(name, peers[name], images, ours, checks, rig))
         rows.append(row)
+    return rows
 
+
+def _peer_differences(
+    name: str, peer: DiffDRRMIP, images: Tensor, ours: dict, checks: Tensor, rig: Rig
+) -> dict:
+    """Samples per ray, spacing and share outside the cube of a DiffDRR setting; its images'
+    differences from the zero-padding model and from ours on the same samples; its MIP of
+    all-negative data next to ours."""
+    points = peer.sample_points()
+    row = dict(
+        samples_per_ray=peer.n_points,
+        outside=outside_fraction(points, rig),
+        spacing=float((points[0, 0, 1] - points[0, 0, 0]).norm()),
+    )
+    model = zero_padded_mip(checks.cpu(), points, rig)
+    row["max_vs_zero_padded"] = float((images.cpu() - model).abs().max())
+    twin = name.replace("DiffDRR matched", "ours grid_sample trilinear")
+    if twin in ours:
+        gap = (images - ours[twin](checks)).abs()
+        row["max_vs_same_samples"] = float(gap.max())
+        row["frac_differing"] = float((gap > 1e-5).double().mean())
+    negative = checks - 5.0
+    row["neg_mean"] = float(peer(negative).mean())
+    row["neg_mean_ours"] = float(ours[EXACT](negative).mean())
+    return row
+
+
+def _print_table(rows: list[dict]) -> None:
     def cell(row, key, spec):
         return format(row[key], spec) if key in row else "—"
 
@@ -308,24 +351,30 @@ def main(argv: list[str]) -> dict:
         "max abs. diff. vs zero-padding model",
         "mean MIP of g − 5 (ours exact)",
     ]
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for r in rows:
-        neg = f"{r['neg_mean']:.3f} ({r['neg_mean_ours']:.3f})" if "neg_mean" in r else "—"
-        lines.append(
-            f"| {r['name']} | {r['views_per_s']:,.0f} | {r['ours_exact_over']:.1f} | "
-            f"{r['max_vs_exact']:.3g} / {r['mean_vs_exact']:.3g} | "
-            f"{cell(r, 'samples_per_ray', 'd')} | {cell(r, 'spacing', '.3f')} | "
-            f"{cell(r, 'outside', '.1%')} | "
-            f"{cell(r, 'max_vs_same_samples', '.3g')} | {cell(r, 'frac_differing', '.1%')} | "
-            f"{cell(r, 'max_vs_zero_padded', '.2g')} | {neg} |"
-        )
-    print("\n".join(lines))
-    if peers:
-        best_peer = max(rates[name] for name in peers)
-        print(
-            f"ours (plan, exact) renders {exact_rate / best_peer:.1f}× the views per second of "
-            f"the fastest DiffDRR setting, and "
-            f"{exact_rate / rates[next(iter(n for n in peers if 'shipped' in n))]:.1f}× DiffDRR "
-            "as shipped"
-        )
-    return {"rows": rows, "diffdrr": None if trilinear_cls is None else version}
+    table = [
+        [
+            r["name"],
+            f"{r['views_per_s']:,.0f}",
+            f"{r['ours_exact_over']:.1f}",
+            f"{r['max_vs_exact']:.3g} / {r['mean_vs_exact']:.3g}",
+            cell(r, "samples_per_ray", "d"),
+            cell(r, "spacing", ".3f"),
+            cell(r, "outside", ".1%"),
+            cell(r, "max_vs_same_samples", ".3g"),
+            cell(r, "frac_differing", ".1%"),
+            cell(r, "max_vs_zero_padded", ".2g"),
+            f"{r['neg_mean']:.3f} ({r['neg_mean_ours']:.3f})" if "neg_mean" in r else "—",
+        ]
+        for r in rows
+    ]
+    print(markdown(columns, table))
+
+
+def _print_verdict(rates: dict[str, float], peers: dict) -> None:
+    exact_rate = rates[EXACT]
+    best_peer = max(rates[name] for name in peers)
+    shipped = next(iter(n for n in peers if "shipped" in n))
+    print(
+        f"ours (plan, exact) renders {exact_rate / best_peer:.1f}× the views per second of "
+        f"the fastest DiffDRR setting, and {exact_rate / rates[shipped]:.1f}× DiffDRR as shipped"
+    )
