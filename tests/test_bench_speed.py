@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from torchstereo.bench import __main__ as dispatcher
-from torchstereo.bench import peer, speed_vs_error
+from torchstereo.bench import peer, speed_vs_error, sve_pipeline, sve_precision
 from torchstereo.render import Renderer, Rig
 from torchstereo.stats import batch_moments
 from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
@@ -71,9 +71,9 @@ def test_snr_part_paired_and_analytic(capsys):
 def test_precision_part_orders_the_accumulators(capsys):
     rows = speed_vs_error.main([*TINY, "--parts", "precision", "--precision-images", "300"])
     rows = {r["accumulator"]: r for r in rows["precision"]}
-    chan64 = rows[speed_vs_error.ACCUMULATORS["float64 Chan"]]
-    chan32 = rows[speed_vs_error.ACCUMULATORS["float32 Chan"]]
-    naive32 = rows[speed_vs_error.ACCUMULATORS["float32 naive"]]
+    chan64 = rows[sve_precision.ACCUMULATORS["float64 Chan"]]
+    chan32 = rows[sve_precision.ACCUMULATORS["float32 Chan"]]
+    naive32 = rows[sve_precision.ACCUMULATORS["float32 naive"]]
     assert chan64["cov_rel_error"] < 1e-12
     assert chan32["cov_rel_error"] < 1e-5  # a few float32 ulps
     # raw sums at an offset of 4 standard deviations lose digits the centred update keeps
@@ -112,7 +112,7 @@ def test_chan_update32_matches_two_pass():
     x = 128 + 32 * torch.randn(300, 5, generator=g)
     state = None
     for first in range(0, 300, 70):
-        state = speed_vs_error.chan_update32(state, x[first : first + 70])
+        state = sve_precision.chan_update32(state, x[first : first + 70])
     ref = batch_moments(x)
     assert state.n == 300
     torch.testing.assert_close(state.mean.double(), ref.mean, rtol=1e-6, atol=0)
@@ -121,9 +121,9 @@ def test_chan_update32_matches_two_pass():
 
 def test_naive_moments_exact_on_integers():
     x = torch.tensor([[1.0, 2.0], [3.0, 6.0], [5.0, 1.0]])
-    state = speed_vs_error.naive_update(None, x[:2], torch.float64)
-    state = speed_vs_error.naive_update(state, x[2:], torch.float64)
-    moments = speed_vs_error.naive_moments(state)
+    state = sve_precision.naive_update(None, x[:2], torch.float64)
+    state = sve_precision.naive_update(state, x[2:], torch.float64)
+    moments = sve_precision.naive_moments(state)
     ref = batch_moments(x)
     assert moments.n == 3
     torch.testing.assert_close(moments.scatter, ref.scatter, rtol=0, atol=1e-12)
@@ -137,7 +137,7 @@ def test_analytic_snr_front_slice_at_beta_zero():
     renderer = Renderer(rig=rig, method="absorption", alpha=1.0)
     s = Gaussian3D(size=size, variance=3.0, amplitude=1.0, center=(size - 2, 2.5, 2.5)).volume()
     covariance = 4.0 * torch.eye(size**3, dtype=torch.float64)
-    result = speed_vs_error.analytic_snr(renderer, s, covariance)
+    result = sve_pipeline.analytic_snr(renderer, s, covariance)
     expected = float(s[-1].double().norm()) / 2.0
     assert result.snr == pytest.approx(expected, rel=1e-9)
     assert result.rank == size * size

@@ -1,0 +1,147 @@
+"""The figures of ``speed-vs-error``: renderer speed against pixel error, and SNR and interval
+width against the number of images and wall time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+#: (colour, marker) of each (backend, interpolation) in the speed-versus-error scatter.
+STYLES = {
+    ("plan", "exact"): ("k", "*"),
+    ("plan", "nearest"): ("tab:blue", "o"),
+    ("plan", "trilinear"): ("tab:orange", "o"),
+    ("grid_sample", "nearest"): ("tab:blue", "s"),
+    ("grid_sample", "trilinear"): ("tab:orange", "s"),
+}
+
+
+def plot(results: dict, folder: Path) -> list[Path]:
+    """The speed-versus-error scatter and the convergence plot (those parts that ran)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    n = torch.get_num_threads()
+    threads = f"{n} thread{'s' if n > 1 else ''}"
+    written = []
+    if "render" in results:
+        fig = _speed_figure(plt, results["render"], threads)
+        written.append(_save(plt, fig, folder / "speed_vs_error.png"))
+    if "convergence" in results:
+        fig = _convergence_figure(plt, results["convergence"], threads)
+        written.append(_save(plt, fig, folder / "speed_vs_error_convergence.png"))
+    return written
+
+
+def _save(plt, fig, path: Path) -> Path:
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _speed_figure(plt, rows: list[dict], threads: str):
+    """One panel per method: views/s against the mean pixel error on white noise."""
+    labels = list(dict.fromkeys(r["method"] for r in rows))
+    fig, axes = plt.subplots(1, len(labels), figsize=(4.2 * len(labels), 3.8), sharey=True)
+    for ax, label in zip(axes, labels, strict=True):
+        _speed_panel(ax, [r for r in rows if r["method"] == label])
+        ax.set_title(label)
+    axes[0].set_ylabel(f"throughput (views/s, CPU, {threads})")
+    axes[-1].legend(fontsize=7, loc="best")
+    fig.suptitle("Renderer speed versus pixel error, 32³ → 32², β = 30°")
+    fig.tight_layout()
+    return fig
+
+
+def _speed_panel(ax, rows: list[dict]) -> None:
+    """One method's variants, a line per (backend, interpolation) with its k annotated."""
+    for key, (color, marker) in STYLES.items():
+        sel = [r for r in rows if (r["backend"], r["interpolation"]) == key]
+        if not sel:
+            continue
+        ax.plot(
+            [r["white_mean"] for r in sel],
+            [r["views_per_s"] for r in sel],
+            color=color,
+            marker=marker,
+            linestyle="-" if len(sel) > 1 else "",
+            markersize=10 if key[1] == "exact" else 6,
+            label=f"{key[0]} {key[1]}",
+        )
+        for r in sel:
+            if r["k"] is not None:
+                ax.annotate(
+                    f"k={r['k']}",
+                    (r["white_mean"], r["views_per_s"]),
+                    textcoords="offset points",
+                    xytext=(4, 3),
+                    fontsize=7,
+                )
+    ax.set_yscale("log")
+    ax.set_xlabel("mean |pixel error| vs exact, white noise (data units)")
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def _convergence_figure(plt, conv: dict, threads: str):
+    """SNR / reference against N (left) and the relative error and interval width against the
+    wall time of the streaming loop (right), one colour per observer."""
+    import matplotlib.ticker
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for (name, res), color in zip(conv.items(), ("tab:blue", "tab:red"), strict=False):
+        _convergence_curves(ax1, ax2, name, res, color)
+        n_last = res["rows"][-1]["n"]
+    ax1.axhline(1.0, color="k", lw=0.8)
+    ax1.set_xscale("log")
+    ax1.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:,.0f}"))
+    ax1.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax1.set_xticks([c for c in (1000, 2000, 5000, 10000, 20000, 30000) if c <= n_last])
+    ax1.set_xlabel("images per class N")
+    ax1.set_ylabel("SNR / reference (95% exact CI shaded)")
+    ax1.legend(fontsize=8)
+    ax2.set_xlabel(f"wall time of the streaming loop (s, CPU, {threads})")
+    ax2.set_ylabel("fraction of the reference SNR")
+    ax2.legend(fontsize=8)
+    for ax in (ax1, ax2):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _convergence_curves(ax1, ax2, name: str, res: dict, color: str) -> None:
+    rows, ref = res["rows"], res["reference"]
+    n = [r["n"] for r in rows]
+    ax1.fill_between(
+        n,
+        [r["ci_low"] / ref for r in rows],
+        [r["ci_high"] / ref for r in rows],
+        color=color,
+        alpha=0.2,
+    )
+    ax1.plot(
+        n,
+        [r["snr"] / ref for r in rows],
+        "o-",
+        color=color,
+        label=f"{name} (ref {'truth' if res['truth'] else 'N max'} = {ref:.3f})",
+    )
+    ax2.loglog(
+        [r["wall_s"] for r in rows],
+        [r["half_width_rel"] for r in rows],
+        "o-",
+        color=color,
+        label=f"{name}, CI half-width",
+    )
+    # against its own last estimate, the last point of a reference run is 0 by definition
+    scored = rows if res["truth"] is not None else rows[:-1]
+    ax2.loglog(
+        [r["wall_s"] for r in scored],
+        [max(abs(r["error"]) / ref, 1e-5) for r in scored],
+        "x--",
+        color=color,
+        label=f"{name}, |SNR − ref| / ref",
+    )
