@@ -5,14 +5,17 @@ from __future__ import annotations
 import importlib
 import sys
 
+from torchstereo.bench._common import plain
+
 BENCHMARKS = ("volumes", "render", "stats", "e2e", "speed_vs_error", "peer")
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__)
+        print(plain(__doc__))
         print("benchmarks:", ", ".join(BENCHMARKS + ("all",)))
+        print("NAME --help lists the options of that benchmark.")
         return 0
     name, rest = argv[0], argv[1:]
     names = BENCHMARKS if name == "all" else (name.replace("-", "_"),)

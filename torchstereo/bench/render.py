@@ -17,7 +17,7 @@ import statistics
 
 import torch
 
-from torchstereo.bench._common import header, median_seconds, randn_rate
+from torchstereo.bench._common import header, median_seconds, plain, randn_rate
 from torchstereo.render import METHODS, Renderer, Rig
 
 # (backend, interpolation, samples per voxel); slice/volume read one point per pixel, so k = 1.
@@ -36,7 +36,9 @@ BASELINE = ("grid_sample", "trilinear", 2)
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m torchstereo.bench render", description=__doc__)
+    p = argparse.ArgumentParser(
+        prog="python -m torchstereo.bench render", description=plain(__doc__)
+    )
     p.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     p.add_argument("--size", type=int, default=32, help="cube edge in voxels (default 32)")
     p.add_argument("--beta", type=float, default=30.0, help="stereo angle in degrees")

@@ -24,7 +24,7 @@ import time
 
 import torch
 
-from torchstereo.bench._common import gemm_flops, header, median_seconds
+from torchstereo.bench._common import gemm_flops, header, median_seconds, plain
 from torchstereo.stats import (
     CovarianceAccumulator,
     kprime_stereo,
@@ -44,7 +44,9 @@ def _accumulate(x: torch.Tensor, images: int, p: int) -> CovarianceAccumulator:
 
 
 def main(argv: list[str]) -> None:
-    parser = argparse.ArgumentParser(prog="python -m torchstereo.bench stats", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m torchstereo.bench stats", description=plain(__doc__)
+    )
     parser.add_argument("--images", type=int, default=60_000)
     parser.add_argument("--pixels", type=int, default=2048, help="p = 2 views × 32 × 32 by default")
     parser.add_argument("--batch", type=int, default=4096)

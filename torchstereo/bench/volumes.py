@@ -21,7 +21,7 @@ import time
 
 import torch
 
-from torchstereo.bench._common import header, median_seconds, randn_rate
+from torchstereo.bench._common import header, median_seconds, plain, randn_rate
 from torchstereo.volumes import ClusteredLumpy, Lumpy, WhiteNoise
 
 
@@ -43,7 +43,7 @@ def _rate(background, batch: int, repeats: int, *, reuse: bool = False) -> tuple
 
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(
-        prog="python -m torchstereo.bench volumes", description=__doc__
+        prog="python -m torchstereo.bench volumes", description=plain(__doc__)
     )
     parser.add_argument("--size", type=int, default=32, help="cube side (default 32)")
     parser.add_argument("--batch", type=int, default=256, help="volumes per call (default 256)")
