@@ -9,14 +9,13 @@ import pytest
 import torch
 
 from torchstereo.channels import (
-    AnthropomorphicStereoObserver,
+    HUMAN_STEREO_ANGLES,
     Channelizer,
     InternalNoise,
     PlatisaCHO,
     dense_dog_2d,
     gaussian_energy,
     gaussian_response,
-    hotelling_snr2,
     internal_noise_covariance,
     laguerre_gauss,
     laguerre_gauss_2d,
@@ -30,6 +29,14 @@ def _gaussian(shape, sigma, *, amplitude=1.0, center=None):
     c = tuple((n - 1) / 2 for n in shape) if center is None else center
     r2 = torch.from_numpy(centred_radius_squared(shape, c))
     return amplitude * torch.exp(-r2 / (2 * sigma**2))
+
+
+def hotelling_snr2(delta, covariance, rtol=1e-4):
+    """Reference ``ΔᵀK⁺Δ`` (Eq. 4) by NumPy's SVD pseudo-inverse, singular values ≤ rtol·σmax
+    dropped: another algorithm than the library's eigendecomposition."""
+    d = np.asarray(delta, dtype=np.float64).reshape(-1)
+    k = covariance.to_dense() if isinstance(covariance, torch.Tensor) else covariance
+    return float(d @ np.linalg.pinv(np.asarray(k, dtype=np.float64), rcond=rtol) @ d)
 
 
 def _sparse_eye(p, scale=1.0):
@@ -317,34 +324,38 @@ def test_dense_dog_frequency_response():
         assert abs(float(u[j].sum())) < 1e-6  # no response to a uniform field
 
 
-def test_anthropomorphic_observer():
-    with pytest.raises(ValueError, match=r"\[6, 10\]"):
-        AnthropomorphicStereoObserver(stereo_angle=20.0)
-    obs = AnthropomorphicStereoObserver(stereo_angle=6.0, image_size=24, n_channels=6)
-    assert obs.rig_options() == {"n_cameras": 2, "beta": 6.0} and obs.p == 12
-    delta = torch.stack([_gaussian((24, 24), 2.0), _gaussian((24, 24), 2.0, center=(0.0, 1.0))])
-    cov = _sparse_eye(2 * 24 * 24)
-    base = obs.snr2(delta, cov)
-    torch.testing.assert_close(
-        base, hotelling_snr2(*obs.channelizer.moments(delta, cov)), rtol=1e-12, atol=0
-    )
-    noisy = [
-        AnthropomorphicStereoObserver(
-            stereo_angle=6.0, image_size=24, n_channels=6, internal_noise=e
-        ).snr2(delta, cov)
-        for e in (0.1, 0.5, 2.0)
-    ]
-    assert base > noisy[0] > noisy[1] > noisy[2]
-    # K_v diagonal (independent channels): SNR² scales exactly by 1/(1 + ε)
+def test_anthropomorphic_experiment():
+    """experiment=anthropomorphic: D-DOG channels on both views at a human stereo angle, with
+    internal noise on the channel outputs."""
+    from hydra.utils import instantiate
+
+    from torchstereo.config import compose
+
+    cfg = compose(["experiment=anthropomorphic"])
+    lo, hi = HUMAN_STEREO_ANGLES
+    assert lo <= cfg.render.beta <= hi and cfg.render.n_cameras == 2
+    spec = instantiate(cfg.channels)
+    assert spec.kind == "dense_dog" and spec.internal_noise_std > 0
+    cho = spec.build(2, (24, 24))
+    torch.testing.assert_close(cho.channels, dense_dog_2d(24, n_channels=spec.n_channels))
+    noise = spec.internal_noise(cho.n_outputs(2))
+    want = torch.full((2 * spec.n_channels,), spec.internal_noise_std, dtype=torch.float64)
+    torch.testing.assert_close(noise.std, want, rtol=1e-7, atol=0)
+
+
+def test_proportional_internal_noise():
+    """K_int = ε·diag(K_v): for independent channels SNR² scales exactly by 1/(1 + ε)."""
     kv = torch.diag(torch.tensor([1.0, 4.0, 0.5], dtype=torch.float64))
     dv = torch.tensor([0.3, -1.0, 0.2], dtype=torch.float64)
-    obs2 = AnthropomorphicStereoObserver(internal_noise=0.5)
+    base = hotelling_snr2(dv, kv)
+    noisy = [hotelling_snr2(dv, kv + internal_noise_covariance(kv, e)) for e in (0.1, 0.5, 2.0)]
+    np.testing.assert_allclose(noisy, [base / 1.1, base / 1.5, base / 3.0], rtol=1e-12)
+    full = kv + 1.0
     torch.testing.assert_close(
-        hotelling_snr2(dv, obs2.observer_covariance(kv)), hotelling_snr2(dv, kv) / 1.5
+        internal_noise_covariance(full, 0.5), torch.diag(0.5 * torch.diagonal(full))
     )
-    torch.testing.assert_close(
-        internal_noise_covariance(kv + 1.0, 0.5), torch.diag(0.5 * torch.diagonal(kv + 1))
-    )
+    with pytest.raises(ValueError, match="fraction"):
+        internal_noise_covariance(kv, -1.0)
 
 
 def test_internal_noise_samples():

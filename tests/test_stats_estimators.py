@@ -18,7 +18,6 @@ from torchstereo.stats import (
     gamma2,
     gamma_unbiased,
     hotelling_form,
-    hotelling_form_reference,
     mafc_percent_correct,
     min_images,
     ncf_interval,
@@ -32,6 +31,15 @@ def _spd(p: int, seed: int) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     a = torch.randn(p, p, generator=g, dtype=torch.float64)
     return a @ a.T / p + 0.5 * torch.eye(p, dtype=torch.float64)
+
+
+def _pinv_reference(delta: torch.Tensor, k: torch.Tensor, rtol: float = 1e-4):
+    """``(ΔᵀK⁺Δ, K⁺Δ, rank)`` by NumPy's SVD pseudo-inverse, singular values ≤ rtol·σmax
+    dropped (for a covariance the singular values are the eigenvalues)."""
+    kn, dn = k.numpy(), delta.numpy()
+    template = np.linalg.pinv(kn, rcond=rtol) @ dn
+    rank = np.linalg.matrix_rank(kn, tol=rtol * np.linalg.norm(kn, 2))
+    return float(dn @ template), torch.from_numpy(template), int(rank)
 
 
 def _gaussian_accumulators(p, m, n, delta, seed, *, duplicate=False, perturb=0.0):
@@ -61,18 +69,19 @@ def test_white_noise_snr_closed_form():
 def test_hotelling_form_matches_pinv_reference():
     k = _spd(40, seed=1)
     delta = torch.randn(40, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    fast, slow = hotelling_form(delta, k), hotelling_form_reference(delta, k)
-    assert fast.rank == slow.rank == 40
-    assert fast.t == pytest.approx(slow.t, rel=1e-10)
+    fast, (t, template, rank) = hotelling_form(delta, k), _pinv_reference(delta, k)
+    assert fast.rank == rank == 40
+    assert fast.t == pytest.approx(t, rel=1e-10)
     assert fast.t == pytest.approx(float(delta @ torch.linalg.solve(k, delta)), rel=1e-10)
-    assert torch.allclose(fast.template, slow.template, rtol=1e-9, atol=1e-12)
+    assert torch.allclose(fast.template, template, rtol=1e-9, atol=1e-12)
     # rank-deficient: project onto 25 eigen-directions
     vals, vecs = torch.linalg.eigh(k)
     low = vecs[:, 15:] @ torch.diag(vals[15:]) @ vecs[:, 15:].T
     low = (low + low.T) / 2
-    fast, slow = hotelling_form(delta, low), hotelling_form_reference(delta, low)
-    assert fast.rank == slow.rank == 25
-    assert fast.t == pytest.approx(slow.t, rel=1e-9)
+    fast, (t, template, rank) = hotelling_form(delta, low), _pinv_reference(delta, low)
+    assert fast.rank == rank == 25
+    assert fast.t == pytest.approx(t, rel=1e-9)
+    assert torch.allclose(fast.template, template, rtol=1e-8, atol=1e-10)
 
 
 def test_cholesky_shortcut_equals_eigendecomposition_path(monkeypatch):

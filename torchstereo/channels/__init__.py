@@ -5,19 +5,22 @@
 - :class:`Channelizer`: images ``[B, views, H, W]`` → channel outputs ``[B, n_outputs]``
   (stereo CHO: the same 2D channels on every view);
 - :class:`PlatisaCHO`: the ssCHO, msCHO a/b/c and vCHO of Platiša et al. (JOSA A 2011);
-- :class:`AnthropomorphicStereoObserver`: D-DOG channels, human stereo angle, internal noise.
+- the parts of the anthropomorphic stereo observer (``experiment=anthropomorphic``): D-DOG
+  channels (:func:`dense_dog_2d`), the human stereo angles, internal noise
+  (:class:`InternalNoise`, :func:`internal_noise_covariance`).
 
-Channel outputs go to the estimators of ``torchstereo.stats`` with p = number of outputs.
+Channel outputs go to the estimators of ``torchstereo.stats`` with p = number of outputs; the
+analytic channelized SNR² is ``torchstereo.stats.hotelling_form`` of the channelized moments
+(:meth:`Channelizer.moments`).
 """
 
 from .anthropomorphic import (
     HUMAN_STEREO_ANGLES,
-    AnthropomorphicStereoObserver,
     InternalNoise,
     dense_dog_2d,
     internal_noise_covariance,
 )
-from .channelizer import Channelizer, hotelling_snr2, pinv_solve
+from .channelizer import Channelizer
 from .laguerre_gauss import (
     gaussian_energy,
     gaussian_response,
@@ -38,20 +41,17 @@ from .platisa import (
 __all__ = [
     "DESIGNS",
     "HUMAN_STEREO_ANGLES",
-    "AnthropomorphicStereoObserver",
     "Channelizer",
     "InternalNoise",
     "PlatisaCHO",
     "dense_dog_2d",
     "gaussian_energy",
     "gaussian_response",
-    "hotelling_snr2",
     "internal_noise_covariance",
     "laguerre_gauss",
     "laguerre_gauss_1d",
     "laguerre_gauss_2d",
     "laguerre_gauss_3d",
-    "pinv_solve",
     "separable_channels",
     "single_slice_channels",
     "slice_templates",

@@ -1,8 +1,10 @@
-"""An anthropomorphic stereoscopic observer, as the paper's discussion proposes (Section 4).
+"""Parts of the anthropomorphic stereo observer the paper's discussion proposes (Section 4).
 
 "Stereo angles for humans generally lie between 6–10 degrees … The output data would be
 filtered through pre-defined channels from existing literature that account for frequencies
-most sensitive to the human visual system." This module supplies the three parts:
+most sensitive to the human visual system." The observer is a pipeline configuration
+(``experiment=anthropomorphic``: ``channels=dense_dog`` with internal noise, a stereo angle in
+:data:`HUMAN_STEREO_ANGLES`); this module supplies its parts:
 
 1. Channels tuned to human contrast sensitivity: the dense difference-of-Gaussians (D-DOG)
    channels of Abbey & Barrett (JOSA A 18:473, 2001), radially symmetric with frequency
@@ -14,9 +16,9 @@ most sensitive to the human visual system." This module supplies the three parts
    spatial channels are the exact inverse Fourier transforms (a Gaussian
    ``exp(−ρ²/(2s²))`` transforms to ``2πs²·exp(−2π²s²r²)``), sampled at pixel centres about
    the signal position, so no periodic wrap-around enters.
-2. Stereo: the same channels applied to the left and right views (a stereo CHO), with the
-   rig's stereo angle restricted to the human range 6–10° (:attr:`rig_options` gives the
-   ``Rig`` keywords).
+2. Stereo: the same channels applied to the left and right views (a stereo CHO,
+   :class:`~torchstereo.channels.Channelizer`), with the rig's stereo angle in the human range
+   6–10° (``render.beta``).
 3. Internal noise, added to the channel covariance in proportion to its diagonal,
 
        K_int = ε · diag(K_v),       K_total = K_v + K_int,
@@ -25,9 +27,10 @@ most sensitive to the human visual system." This module supplies the three parts
    proportional to its variance due to the external (image) noise (Burgess & Colborne,
    JOSA A 5:617, 1988; used with D-DOG channels by Abbey & Barrett 2001). ε is a free
    parameter to be tuned against human data on images independent of the test set.
-   :class:`InternalNoise` adds the same noise to channel outputs sample by sample,
-   reproducibly per image, so that the empirical estimators and their exact intervals apply
-   unchanged (the noise variance is then fixed from a given K_v).
+   :func:`internal_noise_covariance` gives K_int; :class:`InternalNoise` adds the same noise
+   to channel outputs sample by sample, reproducibly per image, so that the empirical
+   estimators and their exact intervals apply unchanged (the noise variance is then fixed
+   from a given K_v, ``std = sqrt(ε·diag(K_v))``).
 """
 
 from __future__ import annotations
@@ -41,7 +44,6 @@ from torch import Tensor, nn
 from torchstereo.random import standard_normal
 
 from ..display._checks import batch_indices
-from .channelizer import Channelizer, hotelling_snr2
 from .laguerre_gauss import _center, _shape, centred_radius_squared
 
 #: Constant distinguishing internal-noise draws from every other random stream.
@@ -141,83 +143,3 @@ class InternalNoise(nn.Module):
         )
         std = self.std.to(device=outputs.device, dtype=outputs.dtype)
         return outputs + std * noise.to(device=outputs.device, dtype=outputs.dtype)
-
-
-class AnthropomorphicStereoObserver:
-    """Stereo CHO with D-DOG channels per view, a human stereo angle and internal noise.
-
-    Args:
-        stereo_angle: β in degrees, within the human range [6, 10] (Section 4).
-        image_size: ``H`` or ``(H, W)`` of each view.
-        n_channels, sigma0, alpha, q: D-DOG parameters (:func:`dense_dog_2d`).
-        internal_noise: ε ≥ 0 of ``K_int = ε·diag(K_v)``; default 0 (no internal noise): set it
-            from human data.
-        center: signal position ``(y, x)`` in each view, pixel-index units (default: centre).
-
-    Example:
-        >>> import torch
-        >>> from torchstereo.channels import AnthropomorphicStereoObserver
-        >>> obs = AnthropomorphicStereoObserver(stereo_angle=8.0, image_size=32)
-        >>> obs.rig_options()
-        {'n_cameras': 2, 'beta': 8.0}
-        >>> obs.channelizer(torch.randn(5, 2, 32, 32)).shape  # 10 D-DOG channels per eye
-        torch.Size([5, 20])
-    """
-
-    def __init__(
-        self,
-        *,
-        stereo_angle: float = 8.0,
-        image_size: int | Sequence[int] = 32,
-        n_channels: int = 10,
-        sigma0: float = 0.005,
-        alpha: float = 1.4,
-        q: float = 1.67,
-        internal_noise: float = 0.0,
-        center: Sequence[float] | None = None,
-    ) -> None:
-        lo, hi = HUMAN_STEREO_ANGLES
-        if not (math.isfinite(stereo_angle) and lo <= stereo_angle <= hi):
-            raise ValueError(
-                f"stereo_angle must lie in the human range [{lo:g}, {hi:g}] degrees; "
-                f"got {stereo_angle}"
-            )
-        if not (math.isfinite(internal_noise) and internal_noise >= 0):
-            raise ValueError(f"internal_noise must be ≥ 0; got {internal_noise}")
-        self.stereo_angle = float(stereo_angle)
-        self.internal_noise = float(internal_noise)
-        self.image_size = _shape(image_size, 2, "image_size")
-        self.channels = dense_dog_2d(
-            self.image_size, n_channels=n_channels, sigma0=sigma0, alpha=alpha, q=q, center=center
-        )
-        self.channelizer = Channelizer(channels=self.channels)
-
-    def rig_options(self) -> dict:
-        """Keywords for ``torchstereo.render.Rig``: two cameras at the stereo angle."""
-        return {"n_cameras": 2, "beta": self.stereo_angle}
-
-    @property
-    def p(self) -> int:
-        """Number of channel outputs (both eyes): the p of the exact intervals."""
-        return self.channelizer.n_outputs(2)
-
-    def observer_covariance(self, channel_covariance: Tensor) -> Tensor:
-        """``K_v + ε·diag(K_v)``: the covariance the observer's decision variable sees."""
-        k = torch.as_tensor(channel_covariance, dtype=torch.float64)
-        return k + internal_noise_covariance(k, self.internal_noise)
-
-    def internal_noise_module(self, channel_covariance: Tensor, *, key: int = 0) -> InternalNoise:
-        """Sample-level internal noise with variance ``ε·diag(K_v)`` per output."""
-        k = torch.as_tensor(channel_covariance, dtype=torch.float64)
-        var = torch.diagonal(internal_noise_covariance(k, self.internal_noise))
-        return InternalNoise(std=var.clamp(min=0).sqrt(), key=key)
-
-    def snr2(self, delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> float:
-        """Analytic SNR² with internal noise for a known stereo signal ``delta [2, H, W]``."""
-        if delta.ndim != 3 or delta.shape[0] != 2 or tuple(delta.shape[1:]) != self.image_size:
-            raise ValueError(
-                f"delta must be [2, {self.image_size[0]}, {self.image_size[1]}]; "
-                f"got {tuple(delta.shape)}"
-            )
-        dv, kv = self.channelizer.moments(delta, covariance)
-        return hotelling_snr2(dv, self.observer_covariance(kv), rtol=rtol)

@@ -3,8 +3,9 @@
 A channelized Hotelling observer (CHO) sees ``v = Uᵀ L`` instead of the data vector L
 (Eq. 21: ``L = Lˡ ⊕ Lʳ``, the views one after the other, each row by row). With the channel
 matrix ``U`` (pixels × channels) the channelized moments are ``Δ_v = UᵀΔ`` and
-``K_v = UᵀKU``, and the channelized Hotelling SNR² is ``ΔᵀU(UᵀKU)⁻¹UᵀΔ``; the estimators of
-``torchstereo.stats`` apply to ``v`` with p = number of channel outputs.
+``K_v = UᵀKU``, and the channelized Hotelling SNR² is ``ΔᵀU(UᵀKU)⁺UᵀΔ`` (Eq. 4 on ``v``,
+``torchstereo.stats.hotelling_form``); the estimators of ``torchstereo.stats`` apply to ``v``
+with p = number of channel outputs.
 
 Two layouts:
 
@@ -125,21 +126,3 @@ class Channelizer(nn.Module):
     def extra_repr(self) -> str:
         layout = "per_view" if self.per_view else "whole_stack"
         return f"channels={tuple(self.channels.shape)}, layout={layout}"
-
-
-def pinv_solve(covariance: Tensor, rhs: Tensor, *, rtol: float = 1e-4) -> Tensor:
-    """``K⁺ rhs`` by eigen-decomposition, eigenvalues below ``rtol·λmax`` dropped (float64)."""
-    k = covariance.to(torch.float64)
-    evals, evecs = torch.linalg.eigh(0.5 * (k + k.T))
-    keep = evals > rtol * evals.max().clamp(min=0)
-    inv = torch.where(keep, 1.0 / evals.where(keep, torch.ones_like(evals)), 0.0)
-    b = rhs.to(torch.float64)
-    coef = evecs.T @ b
-    coef = inv * coef if b.ndim == 1 else inv[:, None] * coef
-    return evecs @ coef
-
-
-def hotelling_snr2(delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> float:
-    """``ΔᵀK⁺Δ`` (Eq. 4 squared) with the pseudo-inverse of :func:`pinv_solve`."""
-    d = delta.reshape(-1).to(torch.float64)
-    return float(d @ pinv_solve(covariance, d, rtol=rtol))

@@ -41,7 +41,9 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from .channelizer import Channelizer, hotelling_snr2, pinv_solve
+from torchstereo.stats.hotelling import hotelling_form
+
+from .channelizer import Channelizer
 from .laguerre_gauss import (
     _center,
     _shape,
@@ -103,13 +105,18 @@ def slice_templates(
     blocks = cov.reshape(n_slices, n, n_slices, n).diagonal(dim1=0, dim2=2).permute(2, 0, 1)
     d = d.reshape(n_slices, n)
     if variant == "msa":
-        return torch.stack([pinv_solve(blocks[z], d[z], rtol=rtol) for z in range(n_slices)])
+        return torch.stack([_template(blocks[z], d[z], rtol) for z in range(n_slices)])
     if variant == "msb":
         c = n_slices // 2 if slice_index is None else int(slice_index)
         if not 0 <= c < n_slices:
             raise ValueError(f"slice_index must lie in [0, {n_slices - 1}]; got {c}")
-        return pinv_solve(blocks[c], d[c], rtol=rtol).expand(n_slices, n).clone()
+        return _template(blocks[c], d[c], rtol).expand(n_slices, n).clone()
     raise ValueError(f"variant must be 'msa' or 'msb'; got {variant!r}")
+
+
+def _template(covariance: Tensor, delta: Tensor, rtol: float) -> Tensor:
+    """The Hotelling template ``w = K⁺Δ`` of one slice (Eq. 4, ``torchstereo.stats``)."""
+    return hotelling_form(delta, covariance, rtol=rtol).template
 
 
 def template_channels(channels: Tensor, templates: Tensor) -> Tensor:
@@ -265,7 +272,7 @@ class PlatisaCHO:
             raise ValueError(f"delta must have shape {self.shape}; got {tuple(delta.shape)}")
         dv, kv = self.stage1.moments(delta, covariance)
         if not self.needs_training:
-            return hotelling_snr2(dv, kv, rtol=rtol)
+            return hotelling_form(dv, kv, rtol=rtol).t
         final = self.fit(dv, kv, rtol=rtol)
         dt, kt = final.moments(delta, covariance)
-        return hotelling_snr2(dt, kt, rtol=rtol)
+        return hotelling_form(dt, kt, rtol=rtol).t

@@ -27,7 +27,7 @@ from .estimators import (
     snr_theoretical,
     snr_unknown_means,
 )
-from .hotelling import HotellingForm, hotelling_form, hotelling_form_reference
+from .hotelling import HotellingForm, hotelling_form
 from .intervals import (
     auc_from_snr,
     chi2_interval,
@@ -60,7 +60,6 @@ __all__ = [
     "gamma2",
     "gamma_unbiased",
     "hotelling_form",
-    "hotelling_form_reference",
     "kprime",
     "kprime_reference",
     "kprime_stereo",

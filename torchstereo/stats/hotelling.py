@@ -29,7 +29,6 @@ from torch import Tensor
 __all__ = [
     "HotellingForm",
     "hotelling_form",
-    "hotelling_form_reference",
     "as_vector",
     "as_covariance",
 ]
@@ -121,14 +120,3 @@ def hotelling_form(delta, covariance, *, rtol: float = 1e-4) -> HotellingForm:
     coefficients = (u.T @ delta) / eigenvalues[keep]
     t = float(torch.dot(u.T @ delta, coefficients))
     return HotellingForm(t=t, template=u @ coefficients, rank=int(keep.sum()))
-
-
-def hotelling_form_reference(delta, covariance, *, rtol: float = 1e-4) -> HotellingForm:
-    """Slow reference for :func:`hotelling_form`: ``torch.linalg.pinv`` and ``matrix_rank``."""
-    rtol = _check_rtol(rtol)
-    delta = as_vector(delta)
-    covariance = as_covariance(covariance, delta.numel())
-    inverse = torch.linalg.pinv(covariance, rtol=rtol, hermitian=True)
-    template = inverse @ delta
-    rank = int(torch.linalg.matrix_rank(covariance, rtol=rtol, hermitian=True))
-    return HotellingForm(t=float(delta @ template), template=template, rank=rank)
