@@ -4,7 +4,8 @@
   and their rays, orthographic (Eq. 13) or perspective (Eq. 12);
 - :class:`Renderer`: an ``nn.Module`` rendering ``(B, D, H, W)`` volumes to
   ``(B, views, H′, W′)`` images with MIP (Eq. 14), MinIP, line sums, absorption (Eq. 15–16),
-  one slice or all slices; ``backend="plan"`` (exact voxel traversal or sampled, precomputed
+  one slice or all slices (each method one :class:`RenderingMethod` of
+  :data:`RENDERING_METHODS`); ``backend="plan"`` (exact voxel traversal or sampled, precomputed
   once per rig) or ``"grid_sample"``; ``matrix()`` and ``adjoint()`` for
   the linear methods;
 - :func:`traverse`: the exact ordered ray–voxel traversal ("voxels as boxes").
@@ -16,9 +17,15 @@ from torchstereo.render.renderer import (
     BACKENDS,
     BACKGROUND,
     LINEAR_METHODS,
+    MAXIMUM,
     METHODS,
+    MINIMUM,
+    RENDERING_METHODS,
+    Extremum,
     Renderer,
+    RenderingMethod,
     ray_weights,
+    rendering_method,
     sample_opacity,
 )
 from torchstereo.render.rig import PROJECTIONS, Rig, rotation_matrix
@@ -27,17 +34,23 @@ from torchstereo.render.traversal import ray_box, traverse, traverse_reference
 __all__ = [
     "BACKENDS",
     "BACKGROUND",
+    "Extremum",
     "LINEAR_METHODS",
+    "MAXIMUM",
     "METHODS",
+    "MINIMUM",
     "PROJECTIONS",
+    "RENDERING_METHODS",
     "RayPlan",
     "Renderer",
+    "RenderingMethod",
     "Rig",
     "build_depth_plan",
     "build_plan",
     "ray_box",
     "ray_weights",
     "render_reference",
+    "rendering_method",
     "rotation_matrix",
     "sample_opacity",
     "sample_parameters",

@@ -2,8 +2,11 @@
 
 It follows the definitions of :mod:`torchstereo.render.renderer` literally for the exact
 ("voxels as boxes") interpolation, walking each ray with the Amanatides–Woo stepping of
-:func:`~torchstereo.render.traversal.traverse_reference`. Only for tests on small volumes; the
-reference of the sampled renderers is the ``grid_sample`` backend.
+:func:`~torchstereo.render.traversal.traverse_reference`, and reduces the voxels hit as the
+method's entry of :data:`~torchstereo.render.renderer.RENDERING_METHODS` says: the extremum
+of their values, or the sum of their values times the method's weights (chord lengths as path
+lengths, order 0 the first voxel hit). Only for tests on small volumes; the reference of the
+sampled renderers is the ``grid_sample`` backend.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import math
 import torch
 from torch import Tensor
 
+from torchstereo.render.renderer import rendering_method
 from torchstereo.render.rig import Rig
 from torchstereo.render.traversal import traverse_reference
 
@@ -27,6 +31,7 @@ def render_reference(
     normalize: bool = False,
 ) -> Tensor:
     """Render one ``(D, H, W)`` volume exactly: float64 ``(views, H′, W′)``."""
+    entry = rendering_method(method)
     if volume.ndim != 3 or tuple(volume.shape) != rig.volume_shape:
         raise ValueError(
             f"volume must have shape (D, H, W) = {rig.volume_shape}, got {tuple(volume.shape)}"
@@ -34,8 +39,8 @@ def render_reference(
     d, h, w = rig.volume_shape
     hp, wp = rig.image_shape
     flat = volume.to(torch.float64).reshape(-1).tolist()
-    if method in ("slice", "volume"):
-        ks = [d // 2 if slice_index is None else slice_index] if method == "slice" else range(d)
+    if entry.reads_slices:
+        ks = range(d) if entry.all_slices else [d // 2 if slice_index is None else slice_index]
         depths = torch.tensor([k + 0.5 - d / 2.0 for k in ks], dtype=torch.float64)
         points = rig.depth_points(depths)  # (C, K, H', W', 3)
         out = torch.zeros(rig.n_cameras * len(depths), hp, wp, dtype=torch.float64)
@@ -60,19 +65,12 @@ def render_reference(
                 if not hits:
                     continue
                 values = [flat[cell] for cell, _ in hits]
-                if method == "mip":
-                    out[c, j, i] = max(values)
-                elif method == "minip":
-                    out[c, j, i] = min(values)
-                elif method == "sum":
-                    chords = [chord for _, chord in hits]
-                    out[c, j, i] = sum(v * ell for v, ell in zip(values, chords, strict=True))
-                elif method == "absorption":
-                    color, transmittance = 0.0, 1.0
-                    for v in values:
-                        color += transmittance * alpha * v
-                        transmittance *= 1.0 - alpha
-                    out[c, j, i] = color / (1.0 - transmittance) if normalize else color
-                else:
-                    raise ValueError(f"unknown method {method!r}")
+                if entry.extremum is not None:
+                    out[c, j, i] = entry.extremum.of_values(values)
+                    continue
+                chords = torch.tensor([[chord for _, chord in hits]], dtype=torch.float64)
+                order = torch.arange(len(hits))[None]
+                valid = torch.ones_like(order, dtype=torch.bool)
+                weights = entry.weights(valid, order, chords, alpha, normalize)[0].tolist()
+                out[c, j, i] = sum(v * wt for v, wt in zip(values, weights, strict=True))
     return out

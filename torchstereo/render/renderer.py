@@ -14,9 +14,9 @@
 
       C = Σᵢ cᵢ · a · (1 − a)^i,     i = 0 for the sample nearest the camera,
 
-  over a background of 0 behind the volume. For the exact traversal a = α per voxel hit
-  (DESIGN.md); for sampled rays a = 1 − (1 − α)^(1/k) per sample, so that the opacity per voxel
-  length stays α. α = 1 shows only the first voxel hit (Ideal2D, Stereo_2D). As α → 0,
+  over a background of 0 behind the volume (docs/design.md, Rendering). For the exact traversal
+  a = α per voxel hit; for sampled rays a = 1 − (1 − α)^(1/k) per sample, so that the opacity
+  per voxel length stays α. α = 1 shows only the first voxel hit (Ideal2D, Stereo_2D). As α → 0,
   C/α → Σᵢ cᵢ (the sampled form tends to the line integral). With ``normalize=True`` C is
   divided by the accumulated opacity Σᵢ a(1 − a)^i = 1 − (1 − a)^n, a weighted mean along the
   ray that tends to the plain mean of the samples as α → 0 and is unchanged at α = 1;
@@ -24,6 +24,12 @@
   ssCHO / Ideal2D: each pixel reads the point of its ray at camera depth z = k + 0.5 − D/2, so
   at β = 0 and Ω1 = 1 it is ``volume[:, k]``; views = cameras;
 - ``"volume"``: all D slices that way (Ideal3D); views = cameras × D (D for one camera).
+
+Each method is described once, by a :class:`RenderingMethod` in :data:`RENDERING_METHODS`:
+linear with its per-sample weights, or non-linear with its extremum (max, min), and whether
+it reads depth slices instead of walking its rays. The renderer, its backends and the
+reference renderer (:mod:`torchstereo.render.reference`) read that table alone, so a new
+method is one entry (plus its weights if it is linear).
 
 Samples outside the cube never contribute; a pixel whose ray misses the cube (or whose slice
 point is outside it) is :data:`BACKGROUND` = 0, the mean of the data-unit white noise.
@@ -53,6 +59,8 @@ Example:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -70,8 +78,6 @@ from torchstereo.render.plan import (
 )
 from torchstereo.render.rig import Rig, as_int
 
-METHODS = ("mip", "minip", "sum", "absorption", "slice", "volume")
-LINEAR_METHODS = ("sum", "absorption", "slice", "volume")
 BACKENDS = ("plan", "grid_sample")
 
 #: Value of a pixel whose ray never enters the cube.
@@ -94,6 +100,128 @@ def sample_opacity(alpha: float, samples_per_voxel: int) -> float:
     return 1.0 - (1.0 - alpha) ** (1.0 / samples_per_voxel)
 
 
+@dataclass(frozen=True)
+class Extremum:
+    """A non-linear reduction x along a ray: its largest sample (MIP, Eq. 14) or its smallest.
+
+    Attributes:
+        reduce: ``reduce(samples, dim=d)``, the extremum of a tensor along ``d``.
+        loses: the value a masked sample (outside the cube) takes so that it is never chosen.
+        of_values: the extremum of a plain sequence of floats (the reference renderer).
+    """
+
+    reduce: Callable[..., Tensor]
+    loses: float
+    of_values: Callable[[Iterable[float]], float]
+
+
+MAXIMUM = Extremum(reduce=torch.amax, loses=-math.inf, of_values=max)
+MINIMUM = Extremum(reduce=torch.amin, loses=math.inf, of_values=min)
+
+#: ``weights(valid, order, length, opacity, normalize)`` → float64 ``(R, L)``: the weight of
+#: each sample of each ray (order 0 nearest the camera; ``length`` its path length); invalid
+#: samples (outside the cube) get 0.
+RayWeights = Callable[[Tensor, Tensor, Tensor, float, bool], Tensor]
+
+
+def path_length_weights(
+    valid: Tensor, order: Tensor, length: Tensor, opacity: float, normalize: bool
+) -> Tensor:
+    """``sum``: the line integral Σ ℓᵢ cᵢ, each sample weighted by its path length ℓᵢ."""
+    return torch.where(valid, length, torch.zeros_like(length))
+
+
+def absorption_weights(
+    valid: Tensor, order: Tensor, length: Tensor, opacity: float, normalize: bool
+) -> Tensor:
+    """``absorption`` (Eq. 15–16): a·(1 − a)^i for the sample of order i; with ``normalize``,
+    divided by their sum, the accumulated opacity."""
+    zero = torch.zeros_like(length)
+    w = torch.where(valid, opacity * (1.0 - opacity) ** order.to(torch.float64), zero)
+    if normalize:
+        total = w.sum(dim=1, keepdim=True)
+        w = torch.where(total > 0, w / torch.where(total > 0, total, 1.0), zero)
+    return w
+
+
+def unit_weights(
+    valid: Tensor, order: Tensor, length: Tensor, opacity: float, normalize: bool
+) -> Tensor:
+    """``slice``/``volume``: the one point a pixel reads, with weight 1."""
+    return torch.where(valid, torch.ones_like(length), torch.zeros_like(length))
+
+
+@dataclass(frozen=True)
+class RenderingMethod:
+    """One rendering algorithm x of S (Eq. 8): how a pixel is formed from what its ray meets.
+
+    A method reduces the samples along the ray either non-linearly, with an ``extremum``, or
+    linearly, with ``weights`` fixed by the rig (then S(g) = A·g: ``Renderer.matrix()``). A
+    method that ``reads_slices`` does not walk the ray: each pixel reads the point of its ray at
+    the camera depth of one slice, that is one voxel (``"exact"`` and ``"nearest"``), with
+    weight 1; with ``all_slices`` every slice is a view (views = cameras × D), else only the
+    renderer's ``slice_index``. A new method is one entry of :data:`RENDERING_METHODS`.
+
+    Attributes:
+        name: the ``method`` argument of :class:`Renderer`.
+        extremum: the reduction of a non-linear method (:data:`MAXIMUM`, :data:`MINIMUM`).
+        weights: the per-sample weights of a linear method (:data:`RayWeights`).
+        reads_slices: each pixel reads one point at a slice's depth instead of the whole ray.
+        all_slices: every slice is a view (else the one slice ``slice_index``).
+        normalizable: takes ``normalize=True`` (divide by the accumulated weight).
+    """
+
+    name: str
+    extremum: Extremum | None = None
+    weights: RayWeights | None = None
+    reads_slices: bool = False
+    all_slices: bool = False
+    normalizable: bool = False
+
+    def __post_init__(self) -> None:
+        if (self.extremum is None) == (self.weights is None):
+            raise ValueError(f"method {self.name!r} needs exactly one of extremum and weights")
+        if self.reads_slices and self.extremum is not None:
+            raise ValueError(f"method {self.name!r} reads slices: it is linear (weights)")
+
+    @property
+    def is_linear(self) -> bool:
+        """S(g) = A·g with weights fixed by the rig."""
+        return self.weights is not None
+
+    @property
+    def reads_one_slice(self) -> bool:
+        """Each pixel reads the one slice ``slice_index`` (``slice``)."""
+        return self.reads_slices and not self.all_slices
+
+
+#: Every rendering method, by name, in the order of :data:`METHODS`.
+RENDERING_METHODS: dict[str, RenderingMethod] = {
+    m.name: m
+    for m in (
+        RenderingMethod("mip", extremum=MAXIMUM),
+        RenderingMethod("minip", extremum=MINIMUM),
+        RenderingMethod("sum", weights=path_length_weights),
+        RenderingMethod("absorption", weights=absorption_weights, normalizable=True),
+        RenderingMethod("slice", weights=unit_weights, reads_slices=True),
+        RenderingMethod("volume", weights=unit_weights, reads_slices=True, all_slices=True),
+    )
+}
+METHODS = tuple(RENDERING_METHODS)
+LINEAR_METHODS = tuple(name for name, m in RENDERING_METHODS.items() if m.is_linear)
+
+
+def rendering_method(method: str) -> RenderingMethod:
+    """The entry of :data:`RENDERING_METHODS` named ``method``.
+
+    Raises:
+        ValueError: naming the allowed methods, if ``method`` is none of them.
+    """
+    if method not in RENDERING_METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return RENDERING_METHODS[method]
+
+
 def ray_weights(
     method: str,
     valid: Tensor,
@@ -108,17 +236,14 @@ def ray_weights(
     ``sum``: the path length of each sample. ``absorption`` (Eq. 15–16): a·(1 − a)^i for the
     sample of order i (0 nearest the camera); with ``normalize``, divided by their sum.
     ``slice``/``volume``: 1. Invalid samples (outside the cube) get 0.
+
+    Raises:
+        ValueError: for an unknown method or one that is not linear (MIP, MinIP).
     """
-    zero = torch.zeros_like(length)
-    if method == "sum":
-        return torch.where(valid, length, zero)
-    if method == "absorption":
-        w = torch.where(valid, opacity * (1.0 - opacity) ** order.to(torch.float64), zero)
-        if normalize:
-            total = w.sum(dim=1, keepdim=True)
-            w = torch.where(total > 0, w / torch.where(total > 0, total, 1.0), zero)
-        return w
-    return torch.where(valid, torch.ones_like(length), zero)
+    entry = rendering_method(method)
+    if entry.weights is None:
+        raise ValueError(f"method={method!r} is not linear: it has no ray weights")
+    return entry.weights(valid, order, length, opacity, normalize)
 
 
 def coalesce_rows(index: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
@@ -148,6 +273,11 @@ def coalesce_rows(index: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
     out_index[r, pos] = c
     out_weight[r, pos] = v
     return out_index, out_weight
+
+
+def _names(has: Callable[[RenderingMethod], bool]) -> str:
+    """The methods with a property, quoted and joined with " or " (for error messages)."""
+    return " or ".join(repr(name) for name, m in RENDERING_METHODS.items() if has(m))
 
 
 class Renderer(nn.Module):
@@ -185,8 +315,7 @@ class Renderer(nn.Module):
         super().__init__()
         if not isinstance(rig, Rig):
             raise ValueError(f"rig must be a torchstereo.render.Rig, got {type(rig).__name__}")
-        if method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        entry = rendering_method(method)
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if interpolation is None:
@@ -211,15 +340,19 @@ class Renderer(nn.Module):
         samples_per_voxel = as_int(samples_per_voxel)
         depth = rig.volume_shape[0]
         if slice_index is not None:
-            if method != "slice":
+            if not entry.reads_one_slice:
                 raise ValueError(
-                    f"slice_index applies only to method='slice', got method={method!r}"
+                    f"slice_index applies only to method={_names(lambda m: m.reads_one_slice)}, "
+                    f"got method={method!r}"
                 )
             if as_int(slice_index) is None or not 0 <= as_int(slice_index) < depth:
                 raise ValueError(f"slice_index must be an int in [0, {depth}), got {slice_index!r}")
             slice_index = as_int(slice_index)
-        if normalize and method != "absorption":
-            raise ValueError(f"normalize applies only to method='absorption', got {method!r}")
+        if normalize and not entry.normalizable:
+            raise ValueError(
+                f"normalize applies only to method={_names(lambda m: m.normalizable)}, "
+                f"got {method!r}"
+            )
         if chunk_bytes is not None:
             if as_int(chunk_bytes) is None or as_int(chunk_bytes) < 1:
                 raise ValueError(f"chunk_bytes must be a positive int, got {chunk_bytes!r}")
@@ -227,25 +360,26 @@ class Renderer(nn.Module):
 
         self.rig = rig
         self.method = method
+        self.rendering_method = entry
         self.alpha = alpha
         self.backend = backend
         self.interpolation = interpolation
         self.samples_per_voxel = samples_per_voxel
-        if method == "slice" and slice_index is None:
+        if entry.reads_one_slice and slice_index is None:
             slice_index = depth // 2
         self.slice_index = slice_index
         self.normalize = bool(normalize)
         self.chunk_bytes = chunk_bytes
-        self._sampled = interpolation != "exact" and method not in ("slice", "volume")
+        self._sampled = interpolation != "exact" and not entry.reads_slices
         self._opacity = sample_opacity(alpha, samples_per_voxel) if self._sampled else alpha
         _, camera_map = unique_rotations(rig)
         self.register_buffer("_camera_map", camera_map, persistent=False)
         self._n_unique = int(camera_map.max()) + 1
         self._depth_indices: Tensor | None = None
-        if method == "slice":
-            self._depth_indices = torch.tensor([slice_index])
-        elif method == "volume":
+        if entry.all_slices:
             self._depth_indices = torch.arange(depth)
+        elif entry.reads_slices:
+            self._depth_indices = torch.tensor([slice_index])
         self._plan: RayPlan | None = None
         self._cast_cache: dict[tuple, Tensor] = {}
         if backend == "plan":
@@ -257,12 +391,41 @@ class Renderer(nn.Module):
     @property
     def is_linear(self) -> bool:
         """True for the methods with a matrix (all but MIP and MinIP)."""
-        return self.method in LINEAR_METHODS
+        return self.rendering_method.is_linear
 
     @property
     def views_per_camera(self) -> int:
         """Images per camera: D for ``"volume"`` (one per slice), else 1."""
-        return self.rig.volume_shape[0] if self.method == "volume" else 1
+        return self.rig.volume_shape[0] if self.rendering_method.all_slices else 1
+
+    @property
+    def views_identical(self) -> bool:
+        """All views are equal pixel for pixel: two or more cameras at β = 0 (Ω3) see the cube
+        along the same rays, and a method that reduces each ray renders them alike.
+
+        Exactly ``n_cameras >= 2``, ``β == 0`` and a method that walks its rays (not
+        ``slice``/``volume``, which are never declared identical). An observer may then
+        accumulate the moments of one view only.
+        """
+        rig = self.rig
+        return (
+            rig.n_cameras >= 2 and float(rig.beta) == 0.0 and not self.rendering_method.reads_slices
+        )
+
+    @property
+    def selects_voxels(self) -> bool:
+        """Each pixel reads one voxel with weight 1 (``slice`` and ``volume``, read at the
+        voxel containing the point: interpolation ``"exact"`` or ``"nearest"``), so iid voxels
+        give identically distributed pixels, independent wherever distinct pixels read
+        distinct voxels (a pixel whose point lies outside the cube is :data:`BACKGROUND`).
+        False with ``"trilinear"``, whose points mix up to eight voxels."""
+        return self.rendering_method.reads_slices and self.interpolation != "trilinear"
+
+    @property
+    def views_are_slices(self) -> bool:
+        """The views are the volume's slices, D per camera (``volume``): what the volumetric
+        CHOs (Platiša) and a 3-D region of interest read."""
+        return self.rendering_method.all_slices
 
     def output_shape(self, volume_shape: tuple[int, int, int]) -> tuple[int, int, int]:
         """``(views, H′, W′)`` for volumes of shape ``(D, H, W)`` (must be the rig's)."""
@@ -479,7 +642,8 @@ class Renderer(nn.Module):
         return int(min(batch, max(1, budget // max(per_volume, 1))))
 
     def _reduce_along(self, samples: Tensor, dim: int) -> Tensor:
-        return samples.amax(dim=dim) if self.method == "mip" else samples.amin(dim=dim)
+        """The non-linear reduction x of the samples along each ray (the method's extremum)."""
+        return self.rendering_method.extremum.reduce(samples, dim=dim)
 
     def _expanded(self, n_volumes: int, stride: int, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
         """Bag indices and weights of ``n_volumes`` volumes stacked in one table of ``stride``
@@ -565,9 +729,9 @@ class Renderer(nn.Module):
         s = s.view(c, self._n_unique, self._n_samples, hp, wp)
         if self.is_linear:
             return (s * self._cast("_sample_weight", s.dtype)).sum(dim=2)
-        fill = -math.inf if self.method == "mip" else math.inf
-        s = s.masked_fill(~self._sample_valid, fill)
-        return s.amax(dim=2) if self.method == "mip" else s.amin(dim=2)
+        extremum = self.rendering_method.extremum
+        s = s.masked_fill(~self._sample_valid, extremum.loses)
+        return extremum.reduce(s, dim=2)
 
     def forward(self, volumes: Tensor) -> Tensor:
         """Render ``(B, D, H, W)`` volumes to ``(B, views, H′, W′)`` images (input dtype,
