@@ -1,17 +1,26 @@
 """The visualization operator S (Eq. 8–16): known answers for every method and backend."""
 
 import math
+import re
 
 import pytest
 import torch
 
 from torchstereo.render import (
     LINEAR_METHODS,
+    MAXIMUM,
+    METHODS,
+    MINIMUM,
+    RENDERING_METHODS,
     Renderer,
+    RenderingMethod,
     Rig,
+    ray_weights,
     render_reference,
+    rendering_method,
     traverse,
 )
+from torchstereo.render.renderer import absorption_weights, unit_weights
 
 # (backend, interpolation) pairs; k = 1 sample per voxel unless a test says otherwise.
 CONFIGS = [
@@ -447,3 +456,124 @@ def test_bad_calls_raise():
         Renderer(rig=Rig(size=(4, 3, 5)), method="sum").adjoint(torch.zeros(1, 1, 3, 5))
     with pytest.raises(ValueError, match="volume_shape"):
         r.output_shape((4, 3, 6))
+
+
+# --------------------------------------------------------------------------- declarations
+# (cameras, β): one camera sits at θ = 0; -0.0 is β = 0 too, 1e-9 is not.
+CAMERAS_BETA = [(1, 0.0)] + [(c, b) for c in (2, 3) for b in (0.0, -0.0, 1e-9, 30.0)]
+
+
+@pytest.mark.parametrize("n_cameras, beta", CAMERAS_BETA)
+@pytest.mark.parametrize("kwargs", METHOD_KWARGS, ids=METHOD_IDS)
+def test_declared_view_properties_for_every_method_and_beta(kwargs, n_cameras, beta):
+    shape = (4, 3, 5)
+    method = kwargs["method"]
+    for backend, interpolation in CONFIGS:
+        r = Renderer(
+            rig=Rig(size=shape, n_cameras=n_cameras, beta=beta),
+            backend=backend,
+            interpolation=interpolation,
+            **kwargs,
+        )
+        reads_slices = method in ("slice", "volume")
+        assert r.views_identical == (n_cameras >= 2 and beta == 0.0 and not reads_slices)
+        assert r.selects_voxels == (reads_slices and interpolation != "trilinear")
+        assert r.views_are_slices == (method == "volume")
+        assert r.is_linear == (method in LINEAR_METHODS)
+        if r.views_identical:  # declared identical: they are, pixel for pixel
+            out = r(volumes(shape, seed=11, batch=2))
+            assert all(torch.equal(out[:, 0], out[:, k]) for k in range(n_cameras))
+
+
+@pytest.mark.parametrize("rig_name", ["rows", "axis110", "ratio0.6"])
+@pytest.mark.parametrize("method", ["slice", "volume"])
+def test_selected_voxels_have_weight_one(rig_name, method):
+    """selects_voxels: every row of A holds at most one weight, and it is 1; trilinear
+    points mix several voxels and are not declared."""
+    shape = (5, 4, 6)
+    rig = Rig(size=shape, **RIGS[rig_name])
+    for backend, interpolation in CONFIGS:
+        r = Renderer(rig=rig, method=method, backend=backend, interpolation=interpolation)
+        a = r.matrix().coalesce()
+        per_row = torch.bincount(a.indices()[0], minlength=a.shape[0])
+        if r.selects_voxels:
+            assert int(per_row.max()) == 1 and torch.equal(a.values(), torch.ones_like(a.values()))
+        else:
+            assert interpolation == "trilinear" and int(per_row.max()) > 1
+
+
+def test_every_method_is_one_entry_of_the_table():
+    assert METHODS == tuple(RENDERING_METHODS)
+    assert METHODS == ("mip", "minip", "sum", "absorption", "slice", "volume")
+    for name, entry in RENDERING_METHODS.items():
+        assert rendering_method(name) is entry and entry.name == name
+        assert entry.is_linear == (entry.weights is not None) == (entry.extremum is None)
+        assert entry.is_linear == (name in LINEAR_METHODS)
+    assert RENDERING_METHODS["mip"].extremum is MAXIMUM
+    assert RENDERING_METHODS["minip"].extremum is MINIMUM
+    with pytest.raises(ValueError, match="exactly one of extremum and weights"):
+        RenderingMethod("both", extremum=MAXIMUM, weights=unit_weights)
+    with pytest.raises(ValueError, match="exactly one of extremum and weights"):
+        RenderingMethod("neither")
+
+
+def test_unknown_method_raises_naming_the_allowed_values():
+    allowed = "method must be one of ('mip', 'minip', 'sum', 'absorption', 'slice', 'volume')"
+    for call in (
+        lambda: Renderer(rig=Rig(size=(4, 3, 5)), method="xray"),
+        lambda: render_reference(torch.zeros(4, 3, 5), Rig(size=(4, 3, 5)), method="xray"),
+        lambda: rendering_method("xray"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(allowed + ", got 'xray'")):
+            call()
+    with pytest.raises(ValueError, match="not linear"):
+        valid, order, length = torch.ones(1, 2, dtype=torch.bool), torch.arange(2)[None], None
+        ray_weights("mip", valid, order, length, opacity=1.0)
+
+
+def test_a_new_method_is_one_table_entry(monkeypatch):
+    """A linear method (the first voxel hit) and a non-linear one (MIP again), each added as
+    one entry, render on every backend and agree with the reference renderer."""
+    first_hit = RenderingMethod(
+        "first_hit",
+        weights=lambda valid, order, length, opacity, normalize: (valid & (order == 0)).double(),
+    )
+    monkeypatch.setitem(RENDERING_METHODS, "first_hit", first_hit)
+    monkeypatch.setitem(RENDERING_METHODS, "brightest", RenderingMethod("brightest", MAXIMUM))
+    shape = (5, 4, 6)
+    rig = Rig(size=shape, beta=30.0)
+    v = volumes(shape, seed=12, batch=2, dtype=torch.float64)
+    new = Renderer(rig=rig, method="first_hit")
+    assert new.is_linear and not new.views_identical and not new.selects_voxels
+    # the front voxel: absorption with α = 1 has the same weights
+    assert torch.equal(new(v), Renderer(rig=rig, method="absorption", alpha=1.0)(v))
+    assert torch.equal(Renderer(rig=rig, method="brightest")(v), Renderer(rig=rig)(v))
+    for method in ("first_hit", "brightest"):
+        reference = render_reference(v[0], rig, method=method)
+        torch.testing.assert_close(Renderer(rig=rig, method=method)(v)[0], reference)
+        nearest = dict(rig=rig, method=method, interpolation="nearest")
+        grid = Renderer(backend="grid_sample", **nearest)(v)
+        torch.testing.assert_close(grid, Renderer(**nearest)(v))
+
+
+@pytest.mark.parametrize("alpha", [1.0, 0.3, 1e-3])
+@pytest.mark.parametrize("normalize", [False, True])
+def test_absorption_weights_are_the_front_to_back_recursion(alpha, normalize):
+    """Eq. (15)–(16) read literally: C += τ·a·c, τ *= 1 − a from the camera, over 0; with
+    normalize divided by the accumulated opacity 1 − τ."""
+    values = torch.randn(4, 7, generator=torch.Generator().manual_seed(13), dtype=torch.float64)
+    hits = torch.tensor([7, 3, 1, 0])
+    order = torch.arange(7).expand(4, 7)
+    valid = order < hits[:, None]
+    weights = absorption_weights(
+        valid, order, torch.ones(4, 7, dtype=torch.float64), alpha, normalize
+    )
+    for ray in range(4):
+        color, transmittance = 0.0, 1.0
+        for v in values[ray, : hits[ray]].tolist():
+            color += transmittance * alpha * v
+            transmittance *= 1.0 - alpha
+        if normalize and hits[ray] > 0:
+            color /= 1.0 - transmittance
+        got = float((weights[ray] * values[ray]).sum())
+        assert got == pytest.approx(color, rel=1e-12, abs=1e-15)
