@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from omegaconf import OmegaConf
 
-from torchstereo.config import CONF_DIR, ConfigError, compose
+from torchstereo.config import ConfigError, compose, conf_files
 from torchstereo.runner import build_pipeline
 
-EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
-OBSERVERS = sorted(p.stem for p in (CONF_DIR / "observer").glob("*.yaml"))
+
+def _options(group: str) -> list[str]:
+    files = (conf_files() / group).iterdir()
+    return sorted(f.name.removesuffix(".yaml") for f in files if f.name.endswith(".yaml"))
+
+
+EXPERIMENTS = _options("experiment")
+OBSERVERS = _options("observer")
 
 
 def test_config_folder_lists_the_paper_experiments():
@@ -106,7 +110,3 @@ def test_unknown_group_option_is_a_hydra_error():
 
     with pytest.raises(MissingConfigException):
         compose(["background=plaid"])
-
-
-def test_conf_dir_is_the_checkout_conf():
-    assert CONF_DIR == Path(__file__).resolve().parent.parent / "conf"

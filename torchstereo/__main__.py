@@ -1,10 +1,14 @@
 """``python -m torchstereo [overrides]``: run one observer experiment (Hydra command line).
 
+The installed command ``torchstereo`` is the same (and the one Hydra's shell tab completion
+works with: ``eval "$(torchstereo -sc install=bash)"``). The configs are the packaged
+``torchstereo.conf`` (``conf/`` of the checkout).
+
 Examples::
 
     python -m torchstereo experiment=stereo_v_lumpy
     python -m torchstereo -m experiment=stereo_v_lumpy render.beta=0,10,20,30
-    python -m torchstereo observer=ideal2d_t background=lumpy
+    torchstereo observer=ideal2d_t background=lumpy
 """
 
 from __future__ import annotations
@@ -14,10 +18,10 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from torchstereo.config import CONF_DIR, ConfigError
+from torchstereo.config import CONFIG_PATH, ConfigError
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+@hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")
 def main(cfg: DictConfig) -> float | None:
     """Run ``cfg`` in Hydra's run folder; returns the SNR (for sweepers) of a single run."""
     from hydra.core.hydra_config import HydraConfig

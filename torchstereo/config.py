@@ -14,14 +14,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import torch
 
 from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
 
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+#: The package the Hydra configs install as (``conf/`` of the checkout, see pyproject.toml).
+CONF_PACKAGE = "torchstereo.conf"
+#: Hydra's search path of the packaged configs, for ``@hydra.main`` and the compose API.
+CONFIG_PATH = f"pkg://{CONF_PACKAGE}"
 ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
 SIGNAL_KINDS = ("gaussian3d", "gaussian2d")
 SIGNAL_UNITS = ("display", "data")
@@ -42,15 +44,28 @@ def compose(overrides: Sequence[str] = ()):
         result["snr"], result["ci_low"], result["ci_high"]
     """
     from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
+    from hydra import initialize_config_module
 
-    if not CONF_DIR.is_dir():
-        raise ConfigError(
-            f"the configuration folder {CONF_DIR} is missing; install torchstereo "
-            "from a checkout with `pip install -e .`"
-        )
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+    conf_files()  # a readable error when the configs are not installed
+    with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
         return hydra_compose(config_name="config", overrides=list(overrides))
+
+
+def conf_files():
+    """The installed config folder, an :mod:`importlib.resources` ``Traversable``.
+
+    ``conf_files() / "experiment"`` lists the experiments, in a wheel install as in a checkout
+    (``pip install -e .``). Use ``importlib.resources.as_file`` for a path on disk.
+    """
+    from importlib.resources import files
+
+    try:
+        return files(CONF_PACKAGE)
+    except ModuleNotFoundError:
+        raise ConfigError(
+            f"the configuration package {CONF_PACKAGE} is not installed; reinstall torchstereo "
+            "(`pip install .` or `pip install -e .` from a checkout)"
+        ) from None
 
 
 def make_renderer(
