@@ -1,6 +1,6 @@
-"""Tests for the lumpy background: analytic moments (DESIGN), empirical moments at interior,
-face and corner voxels, the finite-count correction, count laws and the truncation bound.
-Statistical tolerances are 4 standard errors computed from the sample size."""
+"""Tests for the lumpy background: analytic moments (docs/design.md, Lumpy), empirical moments
+at interior, face and corner voxels, the finite-count correction, count laws and the truncation
+bound. Statistical tolerances are 4 standard errors computed from the sample size."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def coords(shape, v):
 
 
 def stationary_poisson_cov(lumpy: Lumpy, r, s):
-    """DESIGN: K(r, r′) = (n̄/V)·a²·(πσ²)^(3/2)·exp(-|r - r′|²/(4σ²))."""
+    """docs/design.md, Lumpy: K(r, r′) = (n̄/V)·a²·(πσ²)^(3/2)·exp(-|r - r′|²/(4σ²))."""
     v = lumpy.lump_variance
     density = lumpy.n_lumps / lumpy.box_volume
     return (

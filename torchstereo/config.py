@@ -1,7 +1,7 @@
 """Factories that Hydra instantiates, and the checks that run before any work.
 
 Every config node under ``conf/`` names a ``_target_`` in this module (or a torchstereo class
-directly), so a config is a description of the pipeline stages of DESIGN.md:
+directly), so a config is a description of the pipeline stages (docs/design.md, Pipeline):
 volumes → S (render) → T (display) → moments → estimator. An *observer* (paper Eq. 18–21, 28) is
 a choice of these stages, never a separate code path.
 
@@ -160,7 +160,8 @@ def make_signal(
 ) -> SignalSpec:
     """The signal from config keys; ``amplitude`` is the paper's a′ when ``units == "display"``.
 
-    Example: a′ = 0.05 on the display scale is 0.05·255/32 ≈ 0.398 data units (DESIGN.md, Units).
+    Example: a′ = 0.05 on the display scale is 0.05·255/32 ≈ 0.398 data units
+    (docs/design.md, Units).
     """
     if kind not in SIGNAL_KINDS:
         raise ConfigError(f"signal.kind must be one of {SIGNAL_KINDS}, got {kind!r}")
@@ -184,7 +185,7 @@ def make_signal(
 
 @dataclass(frozen=True)
 class EstimatorSpec:
-    """Which Hotelling SNR estimator to use (DESIGN.md, Statistics 1–3).
+    """Which Hotelling SNR estimator to use (docs/design.md, Statistics 1–3).
 
     ``theoretical``: K and Δ known (Ideal2D_T; needs a linear S and T and an analytic background
     covariance). ``known_difference``: Δ known, K estimated from the signal-absent images, or pooled

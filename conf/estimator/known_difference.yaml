@@ -1,5 +1,5 @@
 # Δ known, K estimated (Ideal2D_E, Stereo_2D, Ideal3D): γ·sqrt(T) and the exact χ² interval
-# (DESIGN.md, Statistics 2).
+# (docs/design.md, Known mean difference).
 _target_: torchstereo.config.EstimatorSpec
 name: known_difference
 pooled: false            # known_difference: pool both classes with adjusted means

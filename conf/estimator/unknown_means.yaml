@@ -1,5 +1,5 @@
 # Δ is the difference of the class means (Stereo_V with MIP): unbiased SNR² and the exact
-# noncentral-F interval (DESIGN.md, Statistics 3).
+# noncentral-F interval (docs/design.md, Unknown means).
 _target_: torchstereo.config.EstimatorSpec
 name: unknown_means
 pooled: false            # known_difference: pool both classes with adjusted means

@@ -22,7 +22,7 @@ Coordinates are voxel-index units, as for the signals of ``torchstereo.volumes``
 (``Gaussian2D``, ``Gaussian3D``): the pixel (voxel) with index ``k`` sits at ``k``, so the
 same ``center`` puts channels and signal at one place. ``center`` is ``(y, x)`` in 2D and
 ``(z, y, x)`` in 3D, and defaults to the image (cube) centre ``(n − 1)/2`` per axis (the
-world origin of DESIGN.md, between pixels when ``n`` is even).
+world origin of docs/design.md, Geometry conventions; between pixels when ``n`` is even).
 
 For a Gaussian ``A·exp(−|r − r₀|²/(2s²))`` centred on the channels, the channel response is
 

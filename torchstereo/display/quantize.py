@@ -1,7 +1,7 @@
 """Quantisation to integer gray levels: the float → integer step of the paper's GPU pipeline.
 
 The paper's display shows data x (data units, white noise N(0, 1)) as gray levels
-``G = 128 + 32·x`` on an 8-bit range (DESIGN.md, "Units") and notes that "quantization issues
+``G = 128 + 32·x`` on an 8-bit range (docs/design.md, Units) and notes that "quantization issues
 can also add numerical errors depending on the float to int conversions" (Section 2.1).
 :class:`Quantize` models that step: ``G = clamp(offset + scale·x, 0, 2ᵇ − 1)`` is rounded to
 an integer level and returned in data units, ``x_q = (round(G) − offset)/scale``, so that it

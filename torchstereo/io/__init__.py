@@ -1,6 +1,7 @@
 """Results, checkpoints and TensorBoard logging for observer runs.
 
-- :mod:`torchstereo.io.results`: ``results.h5`` (schema in DESIGN.md), written atomically.
+- :mod:`torchstereo.io.results`: ``results.h5`` (schema: docs/design.md, Results file),
+  written atomically.
 - :mod:`torchstereo.io.checkpoint`: atomic, versioned run checkpoints for resume.
 - :mod:`torchstereo.io.tensorboard`: a thin rank-zero TensorBoard logger.
 """

@@ -1,4 +1,4 @@
-"""The results file ``results.h5`` (schema in DESIGN.md, "Results file").
+"""The results file ``results.h5`` (schema: docs/design.md, Results file).
 
 Layout::
 

@@ -11,16 +11,16 @@ A :class:`Rig` fixes everything that decides *where* each pixel's ray goes:
   y = (0, 1, 0);
 - ``projection``: orthographic rays (Eq. 13) or perspective rays (Eq. 12).
 
-Geometry (DESIGN.md). The volume ``(D, H, W)`` = ``(z, y, x)`` is a cube of unit voxels centred
-on the origin. A camera looks along −z of its own frame; a camera-frame point q maps to the
-world point R(θ)·q, with R the right-handed rotation by θ about the axis (Rodrigues' formula;
-about y it is R_y(θ) = [[cos θ, 0, sin θ], [0, 1, 0], [−sin θ, 0, cos θ]]). Pixel (row j,
-column i) of the H′ × W′ image, H′ = round(Ω1·H) and W′ = round(Ω1·W), has camera-plane
-coordinates
+Geometry (docs/design.md, Geometry conventions). The volume ``(D, H, W)`` = ``(z, y, x)`` is a
+cube of unit voxels centred on the origin. A camera looks along −z of its own frame; a
+camera-frame point q maps to the world point R(θ)·q, with R the right-handed rotation by θ
+about the axis (Rodrigues' formula; about y it is
+R_y(θ) = [[cos θ, 0, sin θ], [0, 1, 0], [−sin θ, 0, cos θ]]). Pixel (row j, column i) of the
+H′ × W′ image, H′ = round(Ω1·H) and W′ = round(Ω1·W), has camera-plane coordinates
 
     u = (i + 0.5 − W′/2) / Ω1,    v = (j + 0.5 − H′/2) / Ω1,
 
-which is DESIGN.md's ``((i + 0.5)/Ω1 − W/2, (j + 0.5)/Ω1 − H/2)`` whenever Ω1·W and Ω1·H are
+which is ``((i + 0.5)/Ω1 − W/2, (j + 0.5)/Ω1 − H/2)`` whenever Ω1·W and Ω1·H are
 integers (always at Ω1 = 1), and keeps the image centred on the cube when they are not.
 
 Orthographic ray (Eq. 13): direction w = (0, 0, −1) in the camera frame, through the point

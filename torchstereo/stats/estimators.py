@@ -1,6 +1,6 @@
 """Hotelling SNR estimators with exact intervals (paper Section 2.2, Eq. 4, 22–23).
 
-Three situations (DESIGN statistics §1–3; N = m + n, m signal-absent and n signal-present
+Three situations (docs/design.md, Statistics 1–3; N = m + n, m signal-absent and n signal-present
 images; r = effective rank of the covariance used, which replaces p everywhere):
 
 ``snr_theoretical``

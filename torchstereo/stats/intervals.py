@@ -1,6 +1,6 @@
 """Bias constants, exact confidence intervals and figures of merit derived from the SNR.
 
-Sources (DESIGN statistics §2–4): Wunderlich & Noo, IEEE TNS 60:182 (2013) for a known mean
+Sources (docs/design.md, Statistics 2–4): Wunderlich & Noo, IEEE TNS 60:182 (2013) for a known mean
 difference; Wunderlich, Noo, Gallas & Heilbrun, IEEE TMI 34:1101 (2015) for unknown means.
 Gamma functions never appear directly (they overflow at the paper's N = 60,000): ratios go
 through ``scipy.special.poch`` (Γ(a + 1/2)/Γ(a)) or ``betaln``.
@@ -110,7 +110,7 @@ def chi2_interval_rootfind(t: float, k: int, r: int, level: float = 0.95) -> tup
 def ncf_interval(
     t: float, n_absent: int, n_present: int, r: int, level: float = 0.95
 ) -> tuple[float, float]:
-    """Exact interval for unknown means by inverting the noncentral F in λ (DESIGN statistics §3).
+    """Unknown-means interval: invert the noncentral F in λ (docs/design.md, Unknown means).
 
     ``x = T·(N − r − 1)·m·n / (r·(N − 2)·N) ~ F(r, N − r − 1; λ)`` with ``λ = (mn/N)·SNR²``. With
     ``F(λ) = ncf.cdf(x, r, N − r − 1, λ)`` (decreasing in λ) the limits solve ``F(λ_L) = 1 − α/2``

@@ -103,7 +103,7 @@ def batch_moments(x: Tensor) -> Moments:
 
 
 def merge_moments(a: Moments, b: Moments) -> Moments:
-    """Chan merge of two summaries (DESIGN statistics §5), returning a new :class:`Moments`.
+    """Chan merge of two summaries into a new :class:`Moments` (docs/design.md, Streaming moments).
 
     ``δ = μ_b − μ_a``, ``n = n_a + n_b``, ``μ = μ_a + δ·n_b/n``, ``M = M_a + M_b + δδᵀ·n_a n_b/n``.
     """

@@ -1,4 +1,4 @@
-"""Voxel geometry shared by backgrounds and signals (DESIGN "Geometry conventions").
+"""Voxel geometry shared by backgrounds and signals (docs/design.md, Geometry conventions).
 
 The cube is centred on the origin and voxels are unit cubes: voxel ``(k, j, i)`` of a
 ``(D, H, W)`` volume has its centre at ``(z, y, x) = (k + 0.5 - D/2, j + 0.5 - H/2,

@@ -6,7 +6,7 @@ installed) and serves them through the background interface (``shape``, ``sample
 ``g = b + s``: the signal-absent class is the stored volumes, the signal-present class the
 stored volumes with the signal added by the run.
 
-Supported layouts (volume axes ``(z, y, x) = (D, H, W)``, DESIGN.md):
+Supported layouts (volume axes ``(z, y, x) = (D, H, W)``; docs/design.md, Geometry conventions):
 
 - ``.npy``: an array ``(N, D, H, W)`` (N volumes) or ``(D, H, W)`` (one volume); read
   memory-mapped;
@@ -18,11 +18,11 @@ Supported layouts (volume axes ``(z, y, x) = (D, H, W)``, DESIGN.md):
   ``(i, j, k, t)``, read in stored voxel order with the scale factors applied; axes are mapped
   to ``(x, y, z)`` (no reorientation), volumes along t.
 
-Independence of the classes. DESIGN.md asks for independent signal-absent and signal-present
-images; the same stored volume in both classes would pair them. ``streams`` (default 2)
-splits the file into that many disjoint blocks of ``N // streams`` volumes: stream s,
-index i reads volume ``s·(N // streams) + i``. ``streams=1`` lets every stream read the
-same volumes (paired classes, for estimators that allow it).
+Independence of the classes (docs/design.md, Reproducibility). The signal-absent and
+signal-present images must be independent; the same stored volume in both classes would pair
+them. ``streams`` (default 2) splits the file into that many disjoint blocks of ``N // streams``
+volumes: stream s, index i reads volume ``s·(N // streams) + i``. ``streams=1`` lets every
+stream read the same volumes (paired classes, for estimators that allow it).
 
 Moments are empirical: ``mean_value()`` is the mean over every voxel of every stored volume,
 ``mean(voxels)`` the per-voxel mean and ``covariance(voxels)`` the sample covariance

@@ -1,4 +1,4 @@
-"""Rolland–Barrett lumpy background in 3D (paper section 2.4; DESIGN "Backgrounds")."""
+"""Rolland–Barrett lumpy background in 3D (paper section 2.4; docs/design.md, Lumpy)."""
 
 from __future__ import annotations
 
@@ -117,7 +117,7 @@ class Lumpy(Background):
     side, the default here). A fixed number ``n`` of lumps (the paper) or a Poisson number of
     mean ``n`` (``poisson=True``, Rolland & Barrett's model).
 
-    Moments (DESIGN), for a padding much wider than σ:
+    Moments (docs/design.md, Lumpy), for a padding much wider than σ:
     mean ``μ = (n/V)·a·(2πσ²)^(3/2)``; Poisson
     ``K(r, r′) = (n/V)·a²·(πσ²)^(3/2)·exp(-|r - r′|²/(4σ²))``; fixed count
     ``K_fixed = K - (n/V²)·L(r)·L(r′)`` with ``L(r) = ∫_V l(r - c) dc``.
@@ -544,7 +544,7 @@ class Lumpy(Background):
     # ------------------------------------------------------------------ moments
 
     def mean_value(self) -> float:
-        """``μ = (n/V)·a·(2πσ²)^(3/2)`` (DESIGN): the mean of every voxel for the full model."""
+        """``μ = (n/V)·a·(2πσ²)^(3/2)`` (docs/design.md, Lumpy): every voxel's mean, full model."""
         return (
             self.n_lumps
             / self.box_volume

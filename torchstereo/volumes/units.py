@@ -1,4 +1,4 @@
-"""The paper's display amplitudes a′ and data units (DESIGN "Units").
+"""The paper's display amplitudes a′ and data units (docs/design.md, Units).
 
 The paper renders on an 8-bit display after mapping the data to N(128, 32) (mean 128, standard
 deviation 32 grey levels) and quotes amplitudes a′ on a 0–1 scale of that range (1 = full
