@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import accumulate
 
 import torch
 
@@ -104,6 +106,172 @@ class _Scratch:
     def view(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
         """A contiguous float32 ``shape`` view of the buffer ``name`` (contents undefined)."""
         return self.get(name, math.prod(shape))[: math.prod(shape)].view(shape)
+
+
+@dataclass(frozen=True)
+class _SlabLayout:
+    """The slabs of one slab evaluation (:meth:`Lumpy._evaluate_slabs`) and its constants."""
+
+    #: z-planes per slab (``SLAB``, or D when fewer).
+    planes: int
+    #: slabs per volume.
+    count: int
+    #: ``count · planes``: the last slab may reach past the cube (those planes are dropped).
+    padded_depth: int
+    #: GEMM rows per slab: ``(plane, y)``, ``planes · H``.
+    rows: int
+    #: first and last plane of each slab inside the cube, float64 ``(count,)``.
+    first: torch.Tensor
+    last: torch.Tensor
+    #: the reach ``d`` along z, a hair wider for round-off.
+    reach: float
+    #: voxel indices along z (padded), y and x, float32.
+    grids: list[torch.Tensor]
+    #: ``1/(2σ²)`` and the lump amplitude ``a``.
+    scale: float
+    amplitude: float
+
+
+@dataclass(frozen=True)
+class _SlabChunks:
+    """The slabs of a block laid out as GEMM chunks (:func:`_slab_chunks`).
+
+    A slot is one lump of one slab's run, padded to its chunk's longest run with the
+    zero-amplitude lump ``n``; a chunk's slots are contiguous.
+    """
+
+    #: per slot: the lump (row of the y and x tables; ``n`` for padding), int64.
+    lump: torch.Tensor
+    #: per slot: the row ``lump · slabs + s`` of the z table (the slab's planes of that lump).
+    z_row: torch.Tensor
+    #: per chunk: its padded run length K, and where its slots and slabs end.
+    widths: list[int]
+    slot_cuts: list[int]
+    tile_cuts: list[int]
+    #: where each group of ``SLAB_GROUP`` volumes' slabs starts (and the total at the end).
+    group_cuts: list[int]
+    #: slab order ← sorted order, int64 ``(volumes · slabs,)``.
+    unsort: torch.Tensor
+    #: slabs per group, ``SLAB_GROUP · slabs``.
+    per_group: int
+
+
+def _slab_factor_tables(
+    slabs: _SlabLayout, whole: torch.Tensor, fraction: torch.Tensor, scratch: _Scratch
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Per-axis factors ``exp(-(i - c)²/(2σ²))`` of the ``n`` lumps, and a zero lump (row n).
+
+    Returns ``gz`` ``(n + 1) · slabs × SLAB`` (times ``a``; row ``lump · slabs + s``: the
+    planes of slab ``s``), ``gy`` ``(n + 1) × H`` and ``gx`` ``(n + 1) × W``; the zero lump has
+    ``gz = 0`` and ``gy = gx = 1``. Floored at ``FLUSH``, as in the dense evaluation (no
+    float32 subnormals). In the scratch buffers of the calling thread.
+    """
+    n = whole.shape[0]
+    tables = []
+    for axis, grid in enumerate(slabs.grids):
+        table = scratch.view(f"table{axis}", (n + 1, grid.numel()))
+        diff = torch.sub(grid[None, :], whole[:, axis, None], out=table[:n])
+        diff.sub_(fraction[:, axis, None]).square_().mul_(-slabs.scale)
+        diff.clamp_min_(_LOG_FLUSH).exp_()
+        table[n].fill_(0.0 if axis == 0 else 1.0)
+        tables.append(table)
+    gz = tables[0].mul_(slabs.amplitude).view(-1, slabs.planes)  # row (lump, slab)
+    return gz, tables[1], tables[2]
+
+
+def _slab_chunks(run_lo: torch.Tensor, run_len: torch.Tensor, n: int, n_slabs: int) -> _SlabChunks:
+    """Slabs sorted by (group, run length); chunks of ``SLAB_CHUNK`` within each group.
+
+    ``run_lo``, ``run_len``: each slab's run into the block's ``n`` sorted lumps, slab order
+    (volume-major). Sorting by run length within a group of ``SLAB_GROUP`` volumes keeps the
+    padding of a chunk to its longest run short; each slab gets ``K`` slots, its run's lumps
+    then the zero lump ``n``.
+    """
+    device = run_len.device
+    n_tiles = run_len.numel()
+    per_group = SLAB_GROUP * n_slabs
+    local = torch.arange(n_tiles, device=device)
+    group = torch.div(local, per_group, rounding_mode="floor")
+    _, sort = torch.sort(group * (int(run_len.max()) + 1) + run_len)
+    length = run_len[sort]
+    rank = local - group * per_group  # position within the group once sorted
+    chunk = group * -(-per_group // SLAB_CHUNK) + torch.div(rank, SLAB_CHUNK, rounding_mode="floor")
+    is_last = torch.ones(n_tiles, dtype=torch.bool, device=device)
+    is_last[:-1] = chunk[1:] != chunk[:-1]
+    width_of = length[is_last].clamp_min(1)  # per chunk: its longest run
+    chunk_sizes = torch.diff(
+        torch.nonzero(is_last).squeeze(1), prepend=torch.tensor([-1], device=device)
+    )
+    slot_run = torch.repeat_interleave(width_of, chunk_sizes)  # padded run per slab
+    slot_tile = torch.repeat_interleave(local, slot_run)
+    first_slot = slot_run.cumsum(0) - slot_run
+    step = torch.arange(slot_tile.numel(), device=device) - first_slot[slot_tile]
+    tile = sort[slot_tile]
+    lump = torch.where(step < length[slot_tile], run_lo[tile] + step, n)
+    z_row = lump * n_slabs + (tile - torch.div(tile, n_slabs, rounding_mode="floor") * n_slabs)
+    chunk_first = first_slot[torch.nonzero(is_last).squeeze(1) - chunk_sizes + 1]
+    unsort = torch.empty_like(sort)
+    unsort[sort] = local
+    return _SlabChunks(
+        lump=lump,
+        z_row=z_row,
+        widths=width_of.tolist(),
+        slot_cuts=chunk_first.tolist() + [slot_tile.numel()],
+        tile_cuts=(torch.nonzero(is_last).squeeze(1) + 1).tolist(),
+        group_cuts=list(range(0, n_tiles, per_group)) + [n_tiles],
+        unsort=unsort,
+        per_group=per_group,
+    )
+
+
+def _multiply_slab_chunks(
+    slabs: _SlabLayout,
+    chunks: _SlabChunks,
+    tables: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    target_rows: torch.Tensor,
+    scratch: _Scratch,
+) -> None:
+    """One batched GEMM ``(SLAB·H × K) @ (K × W)`` per chunk: ``b = Σ (gz ⊗ gy) · gx``.
+
+    The factors of each chunk's slots are gathered from the tables, the ``m`` slabs of the
+    chunk multiplied at once, and each group's slabs put back into slab order, straight into
+    ``target_rows`` ``(volumes · slabs, SLAB·H·W)``.
+    """
+    gz, gy, gx = tables
+    height, width = slabs.grids[1].numel(), slabs.grids[2].numel()
+    n_tiles = chunks.unsort.numel()
+    result = scratch.view("result", (min(chunks.per_group, n_tiles), slabs.rows, width))
+    cuts, widths = chunks.tile_cuts, chunks.widths
+    c, tile_start = 0, 0
+    for g0, g1 in zip(chunks.group_cuts[:-1], chunks.group_cuts[1:], strict=True):
+        while c < len(widths) and cuts[c] <= g1:
+            k, q0, q1 = widths[c], chunks.slot_cuts[c], chunks.slot_cuts[c + 1]
+            m, q = cuts[c] - tile_start, q1 - q0
+            lump = chunks.lump[q0:q1]
+            fz = torch.index_select(
+                gz, 0, chunks.z_row[q0:q1], out=scratch.view("fz", (q, slabs.planes))
+            )
+            fy = torch.index_select(gy, 0, lump, out=scratch.view("fy", (q, height)))
+            fx = torch.index_select(gx, 0, lump, out=scratch.view("fx", (q, width)))
+            factors = torch.mul(
+                fz[:, :, None],
+                fy[:, None, :],
+                out=scratch.view("factors", (q, slabs.planes, height)),
+            )
+            torch.bmm(
+                factors.view(m, k, slabs.rows).transpose(1, 2),
+                fx.view(m, k, width),
+                out=result[tile_start - g0 : cuts[c] - g0],
+            )
+            tile_start = cuts[c]
+            c += 1
+        # back to slab order, straight into the volumes
+        torch.index_select(
+            result[: g1 - g0].view(g1 - g0, slabs.rows * width),
+            0,
+            chunks.unsort[g0:g1] - g0,
+            out=target_rows[g0:g1],
+        )
 
 
 class Lumpy(Background):
@@ -397,141 +565,39 @@ class Lumpy(Background):
         it evaluates (per-axis factors floored at ``FLUSH`` as in :meth:`_evaluate_dense`), so
         the two differ by float32 summation order and the omitted lumps only. CPU threads as
         in the dense evaluation.
+
+        Steps, per block of ``SLAB_BLOCK`` volumes (:meth:`_evaluate_slab_block`): the lumps
+        sorted along z and each slab's run (:meth:`_slab_runs`), the per-axis factor tables
+        (:func:`_slab_factor_tables`), the slabs laid out in chunks (:func:`_slab_chunks`) and
+        one GEMM per chunk (:func:`_multiply_slab_chunks`).
         """
         depth, height, width = self.shape
         batch = len(counts)
         device = out.device
-        n_lumps = sum(counts)
-        if n_lumps == 0:
+        if sum(counts) == 0:
             return out.zero_()
-        slab = min(SLAB, depth)
-        n_slabs = -(-depth // slab)
-        padded_depth = n_slabs * slab
-        rows = slab * height  # GEMM rows per slab: (plane, y)
+        slabs = self._slab_layout(device)
         flat = flat.to(device=device, dtype=torch.float64)
         offsets = [0]
         for c in counts:
             offsets.append(offsets[-1] + c)
-        scale = 1.0 / (2.0 * self.lump_variance)
-        amplitude = float(self.lump_amplitude)
-        reach = self.reach * (1 + 1e-9) + 1e-6  # a hair wider for round-off
-        first = torch.arange(n_slabs, dtype=torch.float64, device=device) * slab
-        last = (first + slab - 1).clamp_max(depth - 1)
-        grids = [
-            torch.arange(n, dtype=torch.float32, device=device)
-            for n in (padded_depth, height, width)
-        ]
-        ragged = padded_depth != depth
-        target = torch.empty((batch, padded_depth, height, width), device=device) if ragged else out
-        target_rows = target.view(batch * n_slabs, rows * width)
+        ragged = slabs.padded_depth != depth
+        target = (
+            torch.empty((batch, slabs.padded_depth, height, width), device=device)
+            if ragged
+            else out
+        )
+        target_rows = target.view(batch * slabs.count, slabs.rows * width)
 
         def run(lo: int, hi: int) -> None:
             scratch = _Scratch(device)
             for v0, v1 in _blocks(lo, hi, SLAB_BLOCK):
+                rows = target_rows[v0 * slabs.count : v1 * slabs.count]
                 if offsets[v1] > offsets[v0]:
-                    evaluate_block(v0, v1, scratch)
+                    centres = flat[offsets[v0] : offsets[v1]]
+                    self._evaluate_slab_block(slabs, centres, counts[v0:v1], rows, scratch)
                 else:
-                    target_rows[v0 * n_slabs : v1 * n_slabs].zero_()
-
-        def evaluate_block(v0: int, v1: int, scratch: _Scratch) -> None:
-            """Volumes [v0, v1): lumps sorted, factor tables, slots of every chunk, GEMMs."""
-            a, n = offsets[v0], offsets[v1] - offsets[v0]
-            nv = v1 - v0
-            count = torch.tensor(counts[v0:v1], dtype=torch.int64, device=device)
-            start = torch.tensor(offsets[v0:v1], dtype=torch.int64, device=device) - a
-            # Each volume's lumps sorted by c_z (index units), in a (nv, J_max) table padded
-            # with inf; then the run of each slab (b, s): the lumps within reach of its
-            # planes [k0, k1] along z.
-            volume = torch.repeat_interleave(torch.arange(nv, device=device), count)
-            uz = torch.full((nv, max(counts[v0:v1])), math.inf, dtype=torch.float64, device=device)
-            uz[volume, torch.arange(n, device=device) - start[volume]] = flat[a : a + n, 0] + (
-                depth / 2 - 0.5
-            )
-            uz, rank = torch.sort(uz, dim=1)
-            order = (rank + start[:, None])[rank < count[:, None]] + a
-            whole, fraction = self._split_centres(flat[order], device)
-            run_lo = torch.searchsorted(uz, (first - reach).expand(nv, n_slabs).contiguous())
-            run_hi = torch.searchsorted(
-                uz, (last + reach).expand(nv, n_slabs).contiguous(), right=True
-            )
-            run_len = (run_hi.minimum(count[:, None]) - run_lo).view(-1)
-            run_lo = (run_lo + start[:, None]).view(-1)  # into this block's sorted lumps
-            # per-axis factor tables of these lumps + a zero-amplitude lump (row n)
-            tables = []
-            for axis, size in enumerate((padded_depth, height, width)):
-                table = scratch.view(f"table{axis}", (n + 1, size))
-                diff = torch.sub(grids[axis][None, :], whole[:, axis, None], out=table[:n])
-                diff.sub_(fraction[:, axis, None]).square_().mul_(-scale)
-                # Floored at FLUSH, as in the dense evaluation (no float32 subnormals).
-                diff.clamp_min_(_LOG_FLUSH).exp_()
-                table[n].fill_(0.0 if axis == 0 else 1.0)
-                tables.append(table)
-            gz = tables[0].mul_(amplitude).view(-1, slab)  # row (lump, slab)
-            gy, gx = tables[1], tables[2]
-
-            # Slabs sorted by (group, run length); chunks of SLAB_CHUNK within each group.
-            t0, n_tiles = v0 * n_slabs, nv * n_slabs
-            per_group = SLAB_GROUP * n_slabs
-            local = torch.arange(n_tiles, device=device)
-            group = torch.div(local, per_group, rounding_mode="floor")
-            length = run_len
-            _, sort = torch.sort(group * (int(length.max()) + 1) + length)
-            length = length[sort]
-            rank = local - group * per_group  # position within the group once sorted
-            chunk = group * -(-per_group // SLAB_CHUNK) + torch.div(
-                rank, SLAB_CHUNK, rounding_mode="floor"
-            )
-            is_last = torch.ones(n_tiles, dtype=torch.bool, device=device)
-            is_last[:-1] = chunk[1:] != chunk[:-1]
-            width_of = length[is_last].clamp_min(1)  # per chunk: its longest run
-            chunk_sizes = torch.diff(
-                torch.nonzero(is_last).squeeze(1), prepend=torch.tensor([-1], device=device)
-            )
-            slot_run = torch.repeat_interleave(width_of, chunk_sizes)  # padded run per slab
-            slot_tile = torch.repeat_interleave(local, slot_run)
-            first_slot = slot_run.cumsum(0) - slot_run
-            step = torch.arange(slot_tile.numel(), device=device) - first_slot[slot_tile]
-            tile = sort[slot_tile]
-            lump = torch.where(step < length[slot_tile], run_lo[tile] + step, n)
-            z_row = lump * n_slabs + (
-                tile - torch.div(tile, n_slabs, rounding_mode="floor") * n_slabs
-            )
-            chunk_first = first_slot[torch.nonzero(is_last).squeeze(1) - chunk_sizes + 1]
-            widths = width_of.tolist()
-            slot_cuts = chunk_first.tolist() + [slot_tile.numel()]
-            tile_cuts = (torch.nonzero(is_last).squeeze(1) + 1).tolist()
-            group_cuts = list(range(0, n_tiles, per_group)) + [n_tiles]
-            unsort = torch.empty_like(sort)
-            unsort[sort] = local
-            result = scratch.view("result", (min(per_group, n_tiles), rows, width))
-            c, tile_start = 0, 0
-            for g in range(len(group_cuts) - 1):
-                g0, g1 = group_cuts[g], group_cuts[g + 1]
-                while c < len(widths) and tile_cuts[c] <= g1:
-                    k, q0, q1 = widths[c], slot_cuts[c], slot_cuts[c + 1]
-                    m, q = tile_cuts[c] - tile_start, q1 - q0
-                    fz = torch.index_select(gz, 0, z_row[q0:q1], out=scratch.view("fz", (q, slab)))
-                    fy = torch.index_select(gy, 0, lump[q0:q1], out=scratch.view("fy", (q, height)))
-                    fx = torch.index_select(gx, 0, lump[q0:q1], out=scratch.view("fx", (q, width)))
-                    factors = torch.mul(
-                        fz[:, :, None],
-                        fy[:, None, :],
-                        out=scratch.view("factors", (q, slab, height)),
-                    )
-                    torch.bmm(
-                        factors.view(m, k, rows).transpose(1, 2),
-                        fx.view(m, k, width),
-                        out=result[tile_start - g0 : tile_cuts[c] - g0],
-                    )
-                    tile_start = tile_cuts[c]
-                    c += 1
-                # back to slab order, straight into the volumes
-                torch.index_select(
-                    result[: g1 - g0].view(g1 - g0, rows * width),
-                    0,
-                    unsort[g0:g1] - g0,
-                    out=target_rows[t0 + g0 : t0 + g1],
-                )
+                    rows.zero_()
 
         if device.type == "cpu":
             parallel_chunks(run, batch, min_per_worker=SLAB_GROUP)
@@ -540,6 +606,84 @@ class Lumpy(Background):
         if ragged:
             out.copy_(target[:, :depth])
         return out
+
+    def _slab_layout(self, device: torch.device) -> _SlabLayout:
+        """The slabs of ``SLAB`` z-planes that cover the cube, and what every block shares."""
+        depth, height, width = self.shape
+        slab = min(SLAB, depth)
+        count = -(-depth // slab)
+        padded_depth = count * slab
+        first = torch.arange(count, dtype=torch.float64, device=device) * slab
+        return _SlabLayout(
+            planes=slab,
+            count=count,
+            padded_depth=padded_depth,
+            rows=slab * height,
+            first=first,
+            last=(first + slab - 1).clamp_max(depth - 1),
+            reach=self.reach * (1 + 1e-9) + 1e-6,
+            grids=[
+                torch.arange(n, dtype=torch.float32, device=device)
+                for n in (padded_depth, height, width)
+            ],
+            scale=1.0 / (2.0 * self.lump_variance),
+            amplitude=float(self.lump_amplitude),
+        )
+
+    def _evaluate_slab_block(
+        self,
+        slabs: _SlabLayout,
+        centres: torch.Tensor,
+        counts: list[int],
+        target_rows: torch.Tensor,
+        scratch: _Scratch,
+    ) -> None:
+        """One block of volumes: lumps sorted, factor tables, slots of every chunk, GEMMs.
+
+        ``centres``: the block's lumps ``(n, 3)`` float64, volume after volume (``counts``);
+        ``target_rows``: its slabs ``(volumes · slabs, SLAB·H·W)``, written in place.
+        """
+        whole, fraction, run_lo, run_len = self._slab_runs(slabs, centres, counts)
+        tables = _slab_factor_tables(slabs, whole, fraction, scratch)
+        chunks = _slab_chunks(run_lo, run_len, centres.shape[0], slabs.count)
+        _multiply_slab_chunks(slabs, chunks, tables, target_rows, scratch)
+
+    def _slab_runs(
+        self, slabs: _SlabLayout, centres: torch.Tensor, counts: list[int]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The block's lumps sorted by ``c_z`` within each volume, and the run of each slab.
+
+        Each volume's lumps are sorted by ``c_z`` (index units) in a ``(volumes, J_max)``
+        table padded with inf; the run of slab ``(b, s)`` is then the lumps within reach of its
+        planes ``[k₀, k₁]`` along z: a start and a length into the sorted lumps.
+
+        Returns:
+            ``whole``, ``fraction``: the sorted centres split as :meth:`_split_centres` does,
+            float32 ``(n, 3)``; ``run_lo``, ``run_len``: int64 ``(volumes · slabs,)``.
+        """
+        device = centres.device
+        n, nv = centres.shape[0], len(counts)
+        count = torch.tensor(counts, dtype=torch.int64, device=device)
+        start = torch.tensor(
+            list(accumulate(counts[:-1], initial=0)), dtype=torch.int64, device=device
+        )
+        volume = torch.repeat_interleave(torch.arange(nv, device=device), count)
+        uz = torch.full((nv, max(counts)), math.inf, dtype=torch.float64, device=device)
+        uz[volume, torch.arange(n, device=device) - start[volume]] = centres[:, 0] + (
+            self.shape[0] / 2 - 0.5
+        )
+        uz, rank = torch.sort(uz, dim=1)
+        order = (rank + start[:, None])[rank < count[:, None]]
+        whole, fraction = self._split_centres(centres[order], device)
+        run_lo = torch.searchsorted(
+            uz, (slabs.first - slabs.reach).expand(nv, slabs.count).contiguous()
+        )
+        run_hi = torch.searchsorted(
+            uz, (slabs.last + slabs.reach).expand(nv, slabs.count).contiguous(), right=True
+        )
+        run_len = (run_hi.minimum(count[:, None]) - run_lo).view(-1)
+        run_lo = (run_lo + start[:, None]).view(-1)  # into this block's sorted lumps
+        return whole, fraction, run_lo, run_len
 
     # ------------------------------------------------------------------ moments
 
