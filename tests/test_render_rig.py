@@ -139,3 +139,32 @@ def test_zero_axis_allowed_only_without_rotation():
 def test_bad_rig_raises_naming_parameter(kwargs, name):
     with pytest.raises(ValueError, match=name):
         Rig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "size, shape",
+    [(5, (5, 5, 5)), ((3, 4, 5), (3, 4, 5)), ([3, 4, 5], (3, 4, 5)), (torch.tensor(4), (4,) * 3)],
+)
+def test_every_stage_reads_sizes_alike(tmp_path, size, shape):
+    """Rig, backgrounds, signals, stored volumes and the configuration share one size parser."""
+    import functools
+
+    import numpy as np
+    from omegaconf import OmegaConf
+
+    from torchstereo.config import ConfigError, make_signal
+    from torchstereo.volumes import FileVolumes, Gaussian3D, WhiteNoise
+
+    path = tmp_path / "v.npy"
+    np.save(path, np.zeros((2, *shape), dtype=np.float32))
+    assert Rig(size=size).volume_shape == shape
+    assert WhiteNoise(size=size).shape == Gaussian3D(size=size).shape == shape
+    assert FileVolumes(path=path, size=size).shape == shape
+    listed = OmegaConf.create({"size": list(shape)}).size if isinstance(size, list) else size
+    assert make_signal(size=listed).size == shape
+    for bad in (0, (4, 4), (4, 4, 2.5), True, "16", 2.0, (1, True, 3)):
+        for build in (Rig, WhiteNoise, Gaussian3D, functools.partial(FileVolumes, path=path)):
+            with pytest.raises(ValueError, match=r"size must be (a )?positive"):
+                build(size=bad)
+        with pytest.raises(ConfigError, match=r"size must be (a )?positive"):
+            make_signal(size=bad)

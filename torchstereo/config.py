@@ -371,9 +371,11 @@ class PlatisaSpec:
 
 
 def _size(size: Any) -> tuple[int, int, int]:
-    if isinstance(size, int):
-        return (size, size, size)
-    values = tuple(int(s) for s in size)
-    if len(values) != 3:
-        raise ConfigError(f"size must be an int or a (D, H, W) triple, got {size!r}")
-    return values
+    """The volume shape ``(D, H, W)`` of ``size`` (an int or ``[D, H, W]``), by the one parser
+    of sizes (``torchstereo.volumes._checks.as_size``); a bad size is a ConfigError."""
+    from torchstereo.volumes._checks import as_size
+
+    try:
+        return as_size(size)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None

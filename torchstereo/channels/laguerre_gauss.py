@@ -43,16 +43,12 @@ import torch
 from scipy import special
 from torch import Tensor
 
+from torchstereo.volumes._checks import as_size
+
 
 def _shape(shape: int | Sequence[int], ndim: int, name: str = "shape") -> tuple[int, ...]:
-    if isinstance(shape, int):
-        shape = (shape,) * ndim
-    shape = tuple(int(s) for s in shape)
-    if len(shape) != ndim or any(s < 1 for s in shape):
-        raise ValueError(
-            f"{name} must be a positive int or a {ndim}-tuple of positive ints; got {shape}"
-        )
-    return shape
+    """``shape`` as ``ndim`` positive ints (an int: the same on every axis), as volume sizes."""
+    return as_size(shape, ndim=ndim, name=name)
 
 
 def _center(center: Sequence[float] | None, shape: Sequence[int]) -> tuple[float, ...]:

@@ -42,11 +42,13 @@ Example:
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor
+
+# One parser of integers and volume sizes for every stage (renderer.py imports as_int here).
+from torchstereo.volumes._checks import as_int, as_size
 
 PROJECTIONS = ("orthographic", "perspective")
 
@@ -56,32 +58,6 @@ DEFAULT_DISTANCE_FACTOR = 4.0
 # Direction components smaller than this are rounding residue of the rotation: a ray that moves
 # less than 1e-12 voxel across a 1000-voxel cube is parallel to that axis.
 _DIRECTION_EPS = 1e-15
-
-
-def as_int(value: object) -> int | None:
-    """``value`` as a Python int if it is an integer (int, NumPy or 0-d torch integer), else
-    None. Booleans are not integers here."""
-    if isinstance(value, bool) or (isinstance(value, Tensor) and value.is_floating_point()):
-        return None
-    try:
-        return operator.index(value)
-    except TypeError:
-        return None
-
-
-def _volume_shape(size: int | Sequence[int]) -> tuple[int, int, int]:
-    message = f"size must be a positive int or a (D, H, W) tuple of them, got {size!r}"
-    n = as_int(size)
-    if n is not None:
-        dims: tuple = (n, n, n)
-    else:
-        try:
-            dims = tuple(as_int(d) for d in size)
-        except TypeError:
-            raise ValueError(message) from None
-    if len(dims) != 3 or not all(d is not None and d >= 1 for d in dims):
-        raise ValueError(message)
-    return dims
 
 
 def cos_sin_degrees(theta: float) -> tuple[float, float]:
@@ -171,7 +147,7 @@ class Rig:
             ) from None
         if not (math.isfinite(pixel_ratio) and pixel_ratio > 0.0):
             raise ValueError(f"pixel_ratio must be a finite number > 0, got {pixel_ratio!r}")
-        shape = _volume_shape(size)
+        shape = as_size(size)
         image = (round(pixel_ratio * shape[1]), round(pixel_ratio * shape[2]))
         if min(image) < 1:
             raise ValueError(

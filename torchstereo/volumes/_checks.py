@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import operator
 from collections.abc import Sequence
 
 import torch
@@ -19,6 +20,7 @@ __all__ = [
     "UINT64_LIMIT",
     "as_center",
     "as_indices",
+    "as_int",
     "as_real",
     "as_size",
     "as_uint64",
@@ -26,21 +28,40 @@ __all__ = [
 ]
 
 
+def as_int(value: object) -> int | None:
+    """``value`` as a Python int if it is an integer (int, NumPy or one-element torch integer),
+    else ``None``. Booleans are not integers here."""
+    if isinstance(value, bool) or (
+        isinstance(value, torch.Tensor) and (value.is_floating_point() or value.dtype == torch.bool)
+    ):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
 def as_size(size: int | Sequence[int], *, ndim: int = 3, name: str = "size") -> tuple[int, ...]:
-    """``size`` as a tuple of ``ndim`` positive ints: an int means a cube (square for 2D)."""
-    axes = "(D, H, W)" if ndim == 3 else "(H, W)"
-    if isinstance(size, numbers.Integral) and not isinstance(size, bool):
-        dims = (int(size),) * ndim
-    elif isinstance(size, Sequence) and not isinstance(size, str):
-        if len(size) != ndim or not all(
-            isinstance(s, numbers.Integral) and not isinstance(s, bool) for s in size
-        ):
-            raise ValueError(
-                f"{name} must be a positive int or a {axes} tuple of ints, got {size!r}"
-            )
-        dims = tuple(int(s) for s in size)
+    """``size`` as a tuple of ``ndim`` positive ints: an int means a cube (square for 2D).
+
+    The one parser of volume (and image) sizes: backgrounds, signals, the rig of S, stored
+    volumes and the configuration all read ``int | (D, H, W)`` here.
+    """
+    axes = {3: "a (D, H, W) tuple", 2: "an (H, W) tuple"}.get(ndim, f"a {ndim}-tuple")
+    message = f"{name} must be a positive int or {axes} of ints, got {size!r}"
+    n = as_int(size)
+    if n is not None:
+        dims = (n,) * ndim
+    elif isinstance(size, (str, bytes)):
+        raise ValueError(message)
     else:
-        raise ValueError(f"{name} must be a positive int or a {axes} tuple of ints, got {size!r}")
+        try:
+            parts = tuple(as_int(s) for s in size)
+        except TypeError:
+            raise ValueError(message) from None
+        if len(parts) != ndim or any(s is None for s in parts):
+            raise ValueError(message)
+        dims = parts
     if any(s < 1 for s in dims):
         raise ValueError(f"{name} must be positive (>= 1 voxel per axis), got {size!r}")
     return dims

@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchstereo.volumes._checks import as_indices, as_uint64
+from torchstereo.volumes._checks import as_indices, as_size, as_uint64
 from torchstereo.volumes.base import Background
 
 _HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")
@@ -227,9 +227,7 @@ class FileVolumes(Background):
         super().__init__(self._source.volume_shape)
         found = self._source.volume_shape
         if size is not None:
-            want = (int(size),) * 3 if isinstance(size, int) else tuple(int(s) for s in size)
-            if len(want) != 3:
-                raise ValueError(f"size must be an int or (D, H, W); got {size}")
+            want = as_size(size)
             if want != found:
                 raise ValueError(
                     f"{self.path}: volumes have shape (D, H, W) = {found} but size expects "
