@@ -18,6 +18,7 @@ from typing import Any
 
 import torch
 
+from torchstereo.channels.platisa import DESIGNS, TWO_STAGE_DESIGNS
 from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
 
 #: The package the Hydra configs install as (``conf/`` of the checkout, see pyproject.toml).
@@ -27,6 +28,22 @@ CONFIG_PATH = f"pkg://{CONF_PACKAGE}"
 ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
 SIGNAL_KINDS = ("gaussian3d", "gaussian2d")
 SIGNAL_UNITS = ("display", "data")
+
+#: Top-level keys that change how a run is executed or logged, never its numbers. The run
+#: fingerprint (``torchstereo.runner.fingerprint``, which decides whether a run folder's
+#: finished result or checkpoint belongs to a configuration) is the hash of the configuration
+#: without these keys, so switching them resumes or reuses a run. Changing this tuple changes
+#: every fingerprint: finished runs would then be refused as another configuration.
+#:
+#: Relation with ``hydra.job.config.override_dirname.exclude_keys`` in ``conf/config.yaml``
+#: (the overrides left out of a command-line run's folder name): that list holds these keys,
+#: except ``output_dir`` (a command-line run's folder is Hydra's, never ``output_dir``), and in
+#: addition keys that do enter the fingerprint: ``batch_size`` (round-off only), the device
+#: and process layout ``fabric``/``fabric.*`` (round-off of the merges) and
+#: ``checkpoint_every``. A run that changes one of those goes to the same folder, and the
+#: fingerprint makes it recompute (or refuse a finished run) rather than mix results.
+#: ``tests/test_config_constants.py`` checks the YAML list against this tuple.
+NON_SEMANTIC_KEYS = ("force", "resume", "tensorboard", "output_dir", "progress", "log_every")
 
 
 class ConfigError(ValueError):
@@ -278,7 +295,11 @@ def _internal_noise(outputs: int, std: float):
     return InternalNoise(std=torch.full((int(outputs),), float(std)), key=1)
 
 
-PLATISA_DESIGNS = ("ss", "msa", "msb", "msc", "v")
+#: The Platiša CHO designs (``torchstereo.channels.PlatisaCHO``; ``channels.design``), and
+#: those with a template-training pass first. The config options of ``conf/channels`` name
+#: them ``sscho``, ``mscho_a``, ``mscho_b``, ``mscho_c``, ``vcho`` (each file sets its design).
+PLATISA_DESIGNS = DESIGNS
+PLATISA_TWO_STAGE_DESIGNS = TWO_STAGE_DESIGNS
 #: Class streams of the training images of the two-stage designs (the run's are 0 and 1).
 TRAINING_STREAMS = (2, 3)
 

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from torchstereo.config import NON_SEMANTIC_KEYS, PLATISA_DESIGNS, PLATISA_TWO_STAGE_DESIGNS
 from torchstereo.volumes import data_to_display
 
 Z95 = 1.959963984540054
@@ -164,8 +165,8 @@ def _channels_label(run: Run) -> str:
     design = _cho_design(run)
     if design is None:
         return f"{channels.kind} × {channels.n_channels}"
-    label = f"{CHO_LABELS[CHO_DESIGNS.index(design)].replace('$_', '_').replace('$', '')}"
-    if design in ("msa", "msb"):
+    label = CHO_LABELS[design].replace("$_", "_").replace("$", "")
+    if design in PLATISA_TWO_STAGE_DESIGNS:
         label += f" (n_train={int(channels.n_train)})"
     return label
 
@@ -441,9 +442,6 @@ def plot_displays(runs: list[Run], out: Path) -> Path | None:
     return _save(fig, out / "fig_displays.png")
 
 
-_IGNORED_KEYS = ("output_dir", "force", "progress", "tensorboard", "resume", "log_every")
-
-
 def _flat(config: Any) -> dict[str, Any]:
     from omegaconf import OmegaConf
 
@@ -488,7 +486,7 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
         varying = [
             k
             for k in sorted(keys)
-            if k not in _IGNORED_KEYS and len({str(flat.get(k)) for _, flat in members}) > 1
+            if k not in NON_SEMANTIC_KEYS and len({str(flat.get(k)) for _, flat in members}) > 1
         ]
         if len(varying) != 1 or (observer == "Stereo_V" and varying[0] == "render.beta"):
             continue
@@ -520,8 +518,14 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
     return written
 
 
-CHO_DESIGNS = ("ss", "msa", "msb", "msc", "v")
-CHO_LABELS = ("ssCHO", "msCHO$_a$", "msCHO$_b$", "msCHO$_c$", "vCHO")
+#: Figure label of each Platiša design (mathtext; summary.csv drops the ``$``).
+CHO_LABELS = {
+    "ss": "ssCHO",
+    "msa": "msCHO$_a$",
+    "msb": "msCHO$_b$",
+    "msc": "msCHO$_c$",
+    "v": "vCHO",
+}
 
 
 def _cho_design(run: Run) -> str | None:
@@ -555,15 +559,15 @@ def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
     fig, axes = _figure(len(panels))
     for ax, (panel, series) in zip(axes[0], sorted(panels.items())):
         for offset, (name, items) in enumerate(sorted(series.items())):
-            items.sort(key=lambda item: CHO_DESIGNS.index(item[1]))
-            x = np.array([CHO_DESIGNS.index(d) for _, d in items]) + 0.12 * offset
+            items.sort(key=lambda item: PLATISA_DESIGNS.index(item[1]))
+            x = np.array([PLATISA_DESIGNS.index(d) for _, d in items]) + 0.12 * offset
             snr = np.array([run.snr["snr"] for run, _ in items])
             if name == "exact":
                 ax.plot(x, snr, "o", mfc="none", ms=9, label=name)
                 continue
             ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in items]), fmt="s", capsize=3,
                         label=name)  # fmt: skip
-        ax.set_xticks(range(len(CHO_DESIGNS)), CHO_LABELS)
+        ax.set_xticks(range(len(PLATISA_DESIGNS)), [CHO_LABELS[d] for d in PLATISA_DESIGNS])
         ax.set_ylabel("SNR (95% exact interval)")
         ax.set_title(panel)
         ax.grid(alpha=0.3)
@@ -577,8 +581,8 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
     lines: dict[str, list[Run]] = {}
     for run in runs:
         design = _cho_design(run)
-        if design in ("msa", "msb") and run.config.estimator.name != "theoretical":
-            label = f"{CHO_LABELS[CHO_DESIGNS.index(design)]}, {run.background}"
+        if design in PLATISA_TWO_STAGE_DESIGNS and run.config.estimator.name != "theoretical":
+            label = f"{CHO_LABELS[design]}, {run.background}"
             lines.setdefault(label, []).append(run)
     lines = {k: v for k, v in lines.items() if len({r.config.channels.n_train for r in v}) > 1}
     if not lines:

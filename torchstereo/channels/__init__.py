@@ -31,6 +31,7 @@ from .laguerre_gauss import (
 )
 from .platisa import (
     DESIGNS,
+    TWO_STAGE_DESIGNS,
     PlatisaCHO,
     separable_channels,
     single_slice_channels,
@@ -44,6 +45,7 @@ __all__ = [
     "Channelizer",
     "InternalNoise",
     "PlatisaCHO",
+    "TWO_STAGE_DESIGNS",
     "dense_dog_2d",
     "gaussian_energy",
     "gaussian_response",

@@ -36,7 +36,7 @@ image streams (``torchstereo.config.PlatisaSpec``).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Literal, get_args
 
 import torch
 from torch import Tensor
@@ -53,7 +53,12 @@ from .laguerre_gauss import (
 )
 
 Design = Literal["ss", "msa", "msb", "msc", "v"]
-DESIGNS = ("ss", "msa", "msb", "msc", "v")
+TwoStageDesign = Literal["msa", "msb"]
+#: The five designs, in the order of the module docstring (``torchstereo.config`` and the
+#: report read them here; ``conf/channels`` has one option per design).
+DESIGNS: tuple[str, ...] = get_args(Design)
+#: The two-stage designs, whose slice templates are fitted before the final stage.
+TWO_STAGE_DESIGNS: tuple[str, ...] = get_args(TwoStageDesign)
 
 
 def single_slice_channels(channels: Tensor, n_slices: int, slice_index: int) -> Tensor:
@@ -78,7 +83,7 @@ def slice_templates(
     covariance: Tensor,
     *,
     n_channels: int,
-    variant: Literal["msa", "msb"],
+    variant: TwoStageDesign,
     slice_index: int | None = None,
     rtol: float = 1e-4,
 ) -> Tensor:
@@ -210,7 +215,7 @@ class PlatisaCHO:
     @property
     def needs_training(self) -> bool:
         """True for the two-stage designs (``"msa"``, ``"msb"``)."""
-        return self.design in ("msa", "msb")
+        return self.design in TWO_STAGE_DESIGNS
 
     @property
     def p(self) -> int:
