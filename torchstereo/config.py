@@ -255,6 +255,11 @@ class ChannelSpec:
     width: float = 8.0
     internal_noise_std: float = 0.0
 
+    #: Per-view channels read any views; only the volumetric CHOs need the slices.
+    reads_slices = False
+    #: Single stage: nothing to fit before the run.
+    needs_training = False
+
     def __post_init__(self) -> None:
         if self.kind not in CHANNEL_KINDS:
             raise ConfigError(f"channels.kind must be one of {CHANNEL_KINDS}, got {self.kind!r}")
@@ -313,12 +318,13 @@ class PlatisaSpec:
     (per-slice 2D CHO scores, then a Hotelling observer on the D scores, p = D), ``msc`` (the
     concatenated per-slice channel outputs, p = n·D), ``v`` (3D LG channels, p = n).
 
-    The two-stage designs ``msa`` / ``msb`` need their slice templates. ``run()`` fits them
-    before the main pass: on ``n_train`` images per class drawn from their own class streams
-    (:data:`TRAINING_STREAMS`, independent of the images that measure the SNR; moments and
-    results under ``<run dir>/train``), or on the analytic moments with
-    ``estimator=theoretical``; the fitted templates are then part of the configuration
-    (``templates``), so a run is fully described by its config and resumes as any other.
+    The two-stage designs ``msa`` / ``msb`` need their slice templates. Given as
+    ``templates`` (``[slices, n_channels]``) they are used as they are; otherwise the run fits
+    them before the main pass (:mod:`torchstereo.engine.training`): on ``n_train`` images per
+    class drawn from their own class streams (:data:`TRAINING_STREAMS`, independent of the
+    images that measure the SNR), or on the analytic moments with ``estimator=theoretical``.
+    The fit is a deterministic function of the configuration, so the configuration still
+    describes the run; the fitted templates are stored in its results (``slice_templates``).
     """
 
     design: str = "v"
@@ -343,10 +349,20 @@ class PlatisaSpec:
         if isinstance(self.n_train, bool) or int(self.n_train) < 2:
             raise ConfigError(f"channels.n_train must be an integer >= 2, got {self.n_train!r}")
 
+    #: The views must be the volume's slices (``render=volume``).
+    reads_slices = True
+
     @property
     def needs_training(self) -> bool:
         """True for the two-stage designs, whose slice templates are fitted first."""
-        return self.design in ("msa", "msb")
+        return self.design in PLATISA_TWO_STAGE_DESIGNS
+
+    def first_stage(self, views: int, shape: tuple[int, int]):
+        """The first-stage channelizer of a two-stage design: the same 2D LG channels on
+        every slice, without internal noise (its moments train the slice templates)."""
+        return ChannelSpec(
+            kind="laguerre_gauss", n_channels=int(self.n_channels), width=float(self.width)
+        ).build(views, shape)
 
     def observer(self, views: int, shape: tuple[int, int]):
         """The :class:`torchstereo.channels.PlatisaCHO` for volumes of ``views`` slices."""
@@ -368,7 +384,7 @@ class PlatisaSpec:
             return cho.stage1
         if self.templates is None:
             raise ConfigError(
-                f"channels.design={self.design} needs fitted slice templates; run() fits them "
+                f"channels.design={self.design} needs fitted slice templates; the run fits them "
                 "on channels.n_train training images per class before the main pass"
             )
         try:
@@ -400,3 +416,18 @@ def _size(size: Any) -> tuple[int, int, int]:
         return as_size(size)
     except ValueError as error:
         raise ConfigError(str(error)) from None
+
+
+def instantiate_node(node: Any) -> Any:
+    """``hydra.utils.instantiate`` with a constructor's ``ValueError`` surfaced as ConfigError."""
+    from hydra.utils import instantiate
+
+    try:
+        return instantiate(node, _convert_="all")
+    except ConfigError:
+        raise
+    except Exception as error:  # instantiate wraps constructor errors; surface the cause
+        cause = error
+        while cause.__cause__ is not None:
+            cause = cause.__cause__
+        raise ConfigError(f"invalid configuration: {cause}") from error

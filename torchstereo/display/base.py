@@ -34,8 +34,10 @@ class DisplayOperator(nn.Module):
     #: True when the operator draws random numbers (it then uses indices/seed/stream).
     is_random: bool = False
     #: True when identical input views give identical output views (β = 0 stereo pairs stay
-    #: pairs of equal images, so a run may accumulate one view; see ``torchstereo.run``).
+    #: pairs of equal images, so an observer may accumulate one view; ``Observer.views_identical``).
     preserves_identical_views: bool = False
+    #: True when the operator returns its input unchanged (the paper's Eq. 17).
+    is_identity: bool = False
 
     def forward(
         self, images: Tensor, *, indices: IndexLike = None, seed: int = 0, stream: int = 0
@@ -102,6 +104,7 @@ class Identity(DisplayOperator):
 
     is_linear = True
     preserves_identical_views = True
+    is_identity = True
 
     def forward(
         self, images: Tensor, *, indices: IndexLike = None, seed: int = 0, stream: int = 0
@@ -158,6 +161,10 @@ class Compose(DisplayOperator):
     @property
     def preserves_identical_views(self) -> bool:  # type: ignore[override]
         return all(op.preserves_identical_views for op in self.ops)
+
+    @property
+    def is_identity(self) -> bool:  # type: ignore[override]
+        return all(op.is_identity for op in self.ops)
 
     def forward(
         self, images: Tensor, *, indices: IndexLike = None, seed: int = 0, stream: int = 0

@@ -7,7 +7,8 @@ in data units on a ``(D, H, W)`` = ``(z, y, x)`` voxel grid centred on the origi
 - :class:`Lumpy`: Rolland–Barrett Gaussian lumps in a padded cube (the paper's lumpy
   background), fixed or Poisson count, analytic mean and covariance.
 - :class:`ClusteredLumpy`: Bochud–Abbey–Eckstein clustered lumpy texture extended to 3D.
-- :class:`Gaussian3D`, :class:`Gaussian2D`: the paper's Gaussian spot signals.
+- :class:`Gaussian3D`, :class:`Gaussian2D`: the paper's Gaussian spot signals;
+  :class:`GivenSignal`: any other lesion, given as a volume or image.
 - :func:`display_to_data`, :func:`data_to_display`: the paper's 0–1 display amplitudes a′.
 - :class:`FileVolumes`: stored (user) volumes as a background; :func:`save_volumes` writes
   any background's volumes to HDF5 (``python -m torchstereo.volumes``).
@@ -23,7 +24,7 @@ from torchstereo.volumes.clustered import ClusteredLumpy
 from torchstereo.volumes.from_file import FileVolumes, save_volumes
 from torchstereo.volumes.lumpy import Lumpy
 from torchstereo.volumes.random import volume_generator, volume_generators
-from torchstereo.volumes.signals import Gaussian2D, Gaussian3D
+from torchstereo.volumes.signals import Gaussian2D, Gaussian3D, GivenSignal
 from torchstereo.volumes.units import DATA_PER_DISPLAY, data_to_display, display_to_data
 from torchstereo.volumes.white_noise import WhiteNoise
 
@@ -33,6 +34,7 @@ __all__ = [
     "Background",
     "ClusteredLumpy",
     "Gaussian2D",
+    "GivenSignal",
     "Gaussian3D",
     "Lumpy",
     "WhiteNoise",

@@ -8,7 +8,7 @@ import torch
 
 from torchstereo.volumes._checks import as_center, as_real, as_size
 
-__all__ = ["Gaussian2D", "Gaussian3D"]
+__all__ = ["Gaussian2D", "Gaussian3D", "GivenSignal"]
 
 
 def _gaussian(
@@ -129,3 +129,44 @@ class Gaussian2D:
             f"Gaussian2D(size={self.shape}, variance={self.variance}, "
             f"amplitude={self.amplitude}, center={self.center})"
         )
+
+
+class GivenSignal:
+    """A signal given as values: a volume ``(D, H, W)`` added before S, or an image
+    ``(H′, W′)`` added to every view (the :class:`~torchstereo.stages.SignalStage` of a lesion
+    model that is not a Gaussian).
+
+    Example:
+        >>> import torch
+        >>> s = GivenSignal(torch.ones(4, 4, 4))
+        >>> s.space, tuple(s.volume().shape)
+        ('volume', (4, 4, 4))
+    """
+
+    def __init__(self, values: torch.Tensor) -> None:
+        values = torch.as_tensor(values, dtype=torch.float32)
+        if values.ndim not in (2, 3) or not bool(torch.isfinite(values).all()):
+            raise ValueError(
+                "values must be a finite (D, H, W) volume or (H', W') image, got shape "
+                f"{tuple(values.shape)}"
+            )
+        self.values = values.detach().clone()
+
+    @property
+    def space(self) -> str:
+        return "volume" if self.values.ndim == 3 else "image"
+
+    @property
+    def amplitude(self) -> float:
+        """Largest absolute value (data units)."""
+        return float(self.values.abs().max())
+
+    def volume(self, *, device=None) -> torch.Tensor:
+        if self.space != "volume":
+            raise ValueError("this signal is an image, added to the views after S")
+        return self.values.to(device)
+
+    def image(self, shape: tuple[int, int], *, device=None) -> torch.Tensor:
+        if self.space != "image" or tuple(shape) != tuple(self.values.shape):
+            raise ValueError(f"this signal is a {tuple(self.values.shape)} {self.space}")
+        return self.values.to(device)

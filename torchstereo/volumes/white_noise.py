@@ -44,7 +44,8 @@ class WhiteNoise(Background):
 
     def _sample(self, generators: list[torch.Generator], out: torch.Tensor) -> torch.Tensor:
         on_cpu = out.device.type == "cpu"
-        host = out if on_cpu else torch.empty(out.shape, dtype=torch.float32, pin_memory=True)
+        pinned = out.device.type == "cuda"  # page-locked staging only where CUDA copies from it
+        host = out if on_cpu else torch.empty(out.shape, dtype=torch.float32, pin_memory=pinned)
 
         def fill(lo: int, hi: int) -> None:
             for b in range(lo, hi):

@@ -1,0 +1,426 @@
+"""The observer: one chain of stages as a ``torch.nn.Module`` (paper Fig. 4, Eq. 7–8, 18–21).
+
+``g = b (+ s) ─► S (render) ─► T (display) ─► ROI ─► readout (channels, internal noise) ─► v``
+
+An observer of the paper (Ideal2D_E/T, Stereo_2D, Stereo_V, Ideal3D) is a choice of these
+stages, not a code path of its own (docs/design.md, Pipeline). :class:`Observer` owns them:
+``observer.to(device)`` moves every buffer (renderer plans, display tables, channels, the
+signal), ``observer(indices, seed=…, cls=…)`` returns the ``(B, p)`` vectors the moments see,
+and for linear chains :meth:`Observer.delta` and :meth:`Observer.covariance` give Δ and
+K = T A K_b Aᵀ Tᵀ analytically. What the chain can do is read from each stage's declared
+capabilities (:mod:`torchstereo.stages`).
+
+Example:
+    >>> from torchstereo import compose
+    >>> observer = Observer.from_config(compose(["size=8", "render.beta=10"]))
+    >>> observer(range(4), seed=0, cls="present").shape
+    torch.Size([4, 128])
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from torch import Tensor, nn
+
+from torchstereo.config import TRAINING_STREAMS, ConfigError, instantiate_node
+
+#: Random class stream of each image class (docs/design.md, Reproducibility).
+CLASS_STREAMS = {"absent": 0, "present": 1}
+
+
+class Observer(nn.Module):
+    """One observer's chain: background, signal, S, T, region of interest and readout.
+
+    Args:
+        name: the observer's name (``Stereo_V``, …).
+        background: a :class:`~torchstereo.stages.BackgroundStage`.
+        signal: a :class:`~torchstereo.stages.SignalStage` (its amplitude in data units).
+        renderer: S, a :class:`~torchstereo.stages.RendererStage` (an ``nn.Module``).
+        display: T, a :class:`~torchstereo.stages.DisplayStage` (an ``nn.Module``).
+        roi: central region of interest ``(views, rows, cols)``, or ``None`` for all of it.
+        channels: the channel readout U (``Channelizer``), or ``None`` for the pixels.
+        internal_noise: noise added to the channel outputs (``InternalNoise``), or ``None``.
+        trainable: a two-stage volumetric CHO (``PlatisaCHO``) whose final stage
+            :meth:`fit_readout` fits; ``channels`` is its first stage until then, and the
+            observer streams only through :meth:`training_observer`.
+        class_streams: random stream of each class (0 and 1; template training uses others).
+
+    Shapes: ``forward`` returns float ``(B, p_accumulated)``; :meth:`delta` is float64 ``(p,)``
+    and :meth:`covariance` float64 ``(p, p)``, both on the observer's device.
+    """
+
+    def __init__(
+        self,
+        *,
+        name: str,
+        background: Any,
+        signal: Any,
+        renderer: nn.Module,
+        display: nn.Module,
+        roi: tuple[int, int, int] | None = None,
+        channels: nn.Module | None = None,
+        internal_noise: nn.Module | None = None,
+        trainable: Any = None,
+        class_streams: dict[str, int] | None = None,
+    ) -> None:
+        super().__init__()
+        self.name = str(name)
+        self.background = background
+        self.signal = signal
+        self.renderer = renderer
+        self.display = display
+        self.channels = channels
+        self.internal_noise = internal_noise
+        self.trainable = trainable
+        self.class_streams = dict(class_streams or CLASS_STREAMS)
+        self.full_views = tuple(renderer.output_shape(tuple(background.shape)))
+        self.roi = roi
+        views, height, width = roi if roi is not None else self.full_views
+        self.views, self.image_shape = int(views), (int(height), int(width))
+        self.register_buffer("_anchor", torch.empty(0), persistent=False)
+        values = signal.volume() if signal.space == "volume" else signal.image(self.full_views[1:])
+        self.register_buffer("signal_values", values, persistent=False)
+        self._delta: Tensor | None = None
+        self._distinct_voxels: bool | None = None
+        #: The fitted slice templates of a two-stage readout (``None`` otherwise).
+        self.slice_templates: Tensor | None = None
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_config(cls, cfg: DictConfig, **stage_overrides: Any) -> Observer:
+        """Instantiate every stage of ``cfg`` (Hydra nodes) and check that they fit together.
+
+        ``stage_overrides`` replaces an instantiated stage (e.g. ``renderer=`` to share one
+        between the points of a grid). Raises :class:`ConfigError` before any work.
+        """
+        stages = {
+            "background": lambda: instantiate_node(cfg.background),
+            "signal": lambda: instantiate_node(cfg.signal),
+            "renderer": lambda: instantiate_node(cfg.render),
+            "display": lambda: instantiate_node(cfg.display),
+        }
+        built = {key: stage_overrides.get(key) or make() for key, make in stages.items()}
+        full = built["renderer"].output_shape(tuple(built["background"].shape))
+        roi = region_of_interest(cfg.get("roi"), full, built["renderer"].views_are_slices)
+        readout = _readout(cfg, built["renderer"], roi or full)
+        return cls(
+            name=str(cfg.observer.name),
+            roi=roi,
+            class_streams=class_streams(cfg),
+            **built,
+            **readout,
+        )
+
+    def training_observer(self) -> Observer:
+        """The first stage of a two-stage CHO on the training streams, sharing every stage."""
+        if self.trainable is None:
+            raise ValueError(f"{self.name} has no readout to train")
+        return Observer(
+            name=self.name,
+            background=self.background,
+            signal=self.signal,
+            renderer=self.renderer,
+            display=self.display,
+            roi=self.roi,
+            channels=self.channels,
+            class_streams=dict(zip(CLASS_STREAMS, TRAINING_STREAMS)),
+        ).to(self.device)
+
+    def fit_readout(self, delta: Tensor, covariance: Tensor, *, rtol: float) -> Tensor:
+        """Fit the final stage of a two-stage CHO from first-stage moments; returns the slice
+        templates ``w_z = K_zz⁺Δ_z`` (Platiša et al. 2011)."""
+        templates = self.trainable.templates(delta.cpu(), covariance.cpu(), rtol=rtol)
+        self.channels = self.trainable.final_stage(templates).to(self.device)
+        self.trainable = None
+        self._delta = None
+        self.slice_templates = templates
+        return templates
+
+    # ------------------------------------------------------------------ capabilities
+    @property
+    def device(self) -> torch.device:
+        return self._anchor.device
+
+    @property
+    def needs_training(self) -> bool:
+        """A two-stage readout whose final stage is not fitted yet."""
+        return self.trainable is not None
+
+    @property
+    def p(self) -> int:
+        """Length of the data vector: pixels of all views, or the readout's outputs."""
+        if self.trainable is not None:
+            return int(self.trainable.p)
+        if self.channels is not None:
+            return int(self.channels.n_outputs(self.views))
+        return self.views * self.image_shape[0] * self.image_shape[1]
+
+    @property
+    def views_identical(self) -> bool:
+        """The displayed views are equal pixel for pixel (β = 0 stereo, T treats them alike,
+        no independent noise per view): their moments are accumulated for one view."""
+        return bool(
+            self.renderer.views_identical
+            and self.display.preserves_identical_views
+            and self.internal_noise is None
+        )
+
+    @property
+    def accumulated_views(self) -> int:
+        return 1 if self.views_identical else self.views
+
+    @property
+    def p_accumulated(self) -> int:
+        """Length of the vectors that :meth:`forward` returns (one view when identical)."""
+        return self.p if not self.views_identical else self.p // self.views
+
+    @property
+    def is_linear(self) -> bool:
+        """S and T are linear, so the data are a linear map of the voxels (A K Aᵀ applies)."""
+        return bool(self.renderer.is_linear and self.display.is_linear)
+
+    @property
+    def knows_delta(self) -> bool:
+        """Δ = T S s is known without sampling: the signal passes through linear stages only."""
+        through_s = self.signal.space == "image" or self.renderer.is_linear
+        return bool(through_s and self.display.is_linear)
+
+    @property
+    def white_voxel_variance(self) -> float | None:
+        """σ² when the displayed pixels are iid N(·, σ²): white voxels, each pixel a different
+        voxel (:meth:`reads_distinct_voxels`) and T = I. Channels then see K = σ²UᵀU."""
+        variance = self.background.white_variance
+        if variance is None or not self.display.is_identity or not self.reads_distinct_voxels():
+            return None
+        return float(variance)
+
+    def reads_distinct_voxels(self) -> bool:
+        """S is a partial identity: every pixel reads one voxel with weight 1 and no two pixels
+        read the same voxel. A voxel-selecting S can miss it (two cameras, Ω1 > 1, or pixels
+        whose point lies outside the cube), so the matrix is checked once."""
+        if self._distinct_voxels is None:
+            self._distinct_voxels = False
+            if self.renderer.selects_voxels:
+                matrix = self.renderer.matrix().coalesce()
+                rows, voxels = matrix.indices()
+                self._distinct_voxels = bool(
+                    rows.numel() == matrix.shape[0]
+                    and rows.unique().numel() == rows.numel()
+                    and voxels.unique().numel() == voxels.numel()
+                    and bool((matrix.values() == 1).all())
+                )
+        return self._distinct_voxels
+
+    @property
+    def white_data_variance(self) -> float | None:
+        """σ² when the data vector itself has K = σ²I (:attr:`white_voxel_variance`, no
+        channels)."""
+        return self.white_voxel_variance if self.channels is None else None
+
+    # ------------------------------------------------------------------ the chain
+    def sample(self, indices, seed: int, cls: str, *, out: Tensor | None = None) -> Tensor:
+        """Background volumes ``(B, D, H, W)`` of class ``cls`` on the observer's device."""
+        stream = self.class_streams[cls]
+        return self.background.sample(indices, seed, stream=stream, device=self.device, out=out)
+
+    def render(self, volumes: Tensor, cls: str) -> Tensor:
+        """S, with the signal added in its space for the signal-present class."""
+        present = cls == "present"
+        if present and self.signal.space == "volume":
+            volumes = volumes + self.signal_values
+        with _render_threads(volumes.device):
+            views = self.renderer(volumes)
+        if present and self.signal.space == "image":
+            views = views + self.signal_values
+        return views
+
+    def show(self, views: Tensor, indices, seed: int, cls: str) -> Tensor:
+        """T, then the region of interest: the displayed views ``(B, views, H, W)``."""
+        stream = self.class_streams[cls]
+        return crop(self.display(views, indices=indices, seed=seed, stream=stream), self.roi)
+
+    def readout(self, views: Tensor, indices, seed: int, cls: str) -> Tensor:
+        """The vectors ``(B, p_accumulated)`` of displayed views: pixels or channel outputs."""
+        views = views[:, : self.accumulated_views]
+        if self.channels is None:
+            return views.reshape(len(views), -1)
+        outputs = self.channels(views)
+        if self.internal_noise is not None:
+            stream = self.class_streams[cls]
+            outputs = self.internal_noise(outputs, indices=indices, seed=seed, stream=stream)
+        return outputs
+
+    def forward(self, indices, *, seed: int, cls: str = "absent") -> Tensor:
+        """The data vectors of images ``indices`` of class ``cls``: ``(B, p_accumulated)``."""
+        if cls not in self.class_streams:
+            raise ValueError(f"cls must be one of {tuple(self.class_streams)}, got {cls!r}")
+        if self.needs_training:
+            raise ValueError(f"{self.name}: fit the two-stage readout first (fit_readout)")
+        views = self.render(self.sample(indices, seed, cls), cls)
+        return self.readout(self.show(views, indices, seed, cls), indices, seed, cls)
+
+    # ------------------------------------------------------------------ analytic moments
+    def delta(self) -> Tensor:
+        """Δ = U T S s (docs/design.md, Statistics 1–2), float64 ``(p,)``; computed once."""
+        if not self.knows_delta:
+            raise ValueError(f"{self.name}: Δ is not known through a non-linear S or T")
+        if self._delta is None or self._delta.device != self.device:
+            if self.signal.space == "volume":
+                views = self.renderer(self.signal_values[None])
+            else:
+                views = self.signal_values.expand(1, *self.full_views).contiguous()
+            views = crop(self.display(views), self.roi)
+            vector = views.reshape(1, -1) if self.channels is None else self.channels(views)
+            self._delta = vector.reshape(-1).double()
+        return self._delta
+
+    def covariance(self, voxel_covariance: Tensor | None = None) -> Tensor:
+        """K = Uᵀ T A K_b Aᵀ Tᵀ U (+ internal noise), float64 ``(p, p)`` (Eq. 24 known).
+
+        Only the voxels that some pixel reads enter K_b, so a slice renderer needs a 1024-voxel
+        covariance, not the 32,768-voxel one; for white voxels seen through a voxel-selecting S
+        and T = I the pixel covariance is σ²I and the channels see σ²UᵀU.
+        ``voxel_covariance``: the background's full ``(D·H·W, D·H·W)`` K_b, when it is already
+        at hand (several renderers of one background), instead of asking the background.
+        """
+        if not self.is_linear or not self.background.has_analytic_covariance:
+            raise ValueError(
+                f"{self.name}: the covariance is analytic only for a linear S and T and a "
+                "background with a closed-form covariance"
+            )
+        pixel_shape = (self.views, *self.image_shape)
+        if self.channels is not None and self.white_voxel_variance is not None:
+            channels = self.channels.matrix(pixel_shape).double()
+            covariance = self.white_voxel_variance * (channels.T @ channels)
+        else:
+            covariance = self._pixel_covariance(voxel_covariance)
+            if not self.display.is_identity:
+                t = self.display.matrix(pixel_shape).to_dense().double()
+                covariance = t @ covariance @ t.T
+            if self.channels is not None:
+                u = self.channels.matrix(pixel_shape).to_dense().double()
+                covariance = u.T @ covariance @ u
+        if self.internal_noise is not None:
+            covariance = covariance + torch.diag(self.internal_noise.std.double().cpu() ** 2)
+        return covariance.to(self.device)
+
+    def _pixel_covariance(self, voxel_covariance: Tensor | None) -> Tensor:
+        """A K_b Aᵀ over the region of interest, from the voxels the pixels read."""
+        matrix = self.renderer.matrix().coalesce().cpu()
+        index = torch.arange(math.prod(self.full_views)).reshape(self.full_views)
+        rows = crop(index, self.roi).reshape(-1)
+        picked = torch.index_select(matrix, 0, rows).coalesce()
+        voxels, columns = torch.unique(picked.indices()[1], return_inverse=True)
+        a = torch.zeros(rows.numel(), voxels.numel(), dtype=torch.float64)
+        a.index_put_((picked.indices()[0], columns), picked.values().double(), accumulate=True)
+        if voxel_covariance is None:
+            k_voxels = self.background.covariance(voxels)
+        else:
+            k_voxels = voxel_covariance.index_select(0, voxels).index_select(1, voxels).double()
+        return a @ k_voxels @ a.T
+
+    def extra_repr(self) -> str:
+        return (
+            f"name={self.name!r}, p={self.p}, views={self.views}, image_shape={self.image_shape}, "
+            f"views_identical={self.views_identical}, linear={self.is_linear}"
+        )
+
+
+def class_streams(cfg: DictConfig) -> dict[str, int]:
+    """Random stream of each image class: 0 and 1, or ``cfg.class_streams``."""
+    streams = cfg.get("class_streams")
+    if streams is None:
+        return dict(CLASS_STREAMS)
+    values = list(streams)
+    if (
+        len(values) != 2
+        or any(not isinstance(v, int) or isinstance(v, bool) or v < 0 for v in values)
+        or values[0] == values[1]
+    ):
+        raise ConfigError(f"class_streams must be two different integers >= 0, got {streams!r}")
+    return dict(zip(CLASS_STREAMS, values))
+
+
+def _readout(cfg: DictConfig, renderer: Any, shape: tuple[int, int, int]) -> dict[str, Any]:
+    """The channels (or the untrained two-stage CHO) and internal noise of ``cfg.channels``."""
+    if cfg.get("channels") is None:
+        return {}
+    spec = instantiate_node(cfg.channels)
+    if spec.reads_slices and not renderer.views_are_slices:
+        raise ConfigError(
+            f"channels.design={spec.design} (Platiša et al.) reads the volume slice by slice: "
+            f"it needs render=volume, got render.method={renderer.method}"
+        )
+    views, image_shape = shape[0], tuple(shape[1:])
+    if spec.needs_training and spec.templates is None:
+        trainable = spec.observer(views, image_shape)
+        return {
+            "trainable": trainable,
+            "channels": spec.first_stage(views, image_shape),
+            "internal_noise": spec.internal_noise(trainable.p),
+        }
+    channels = spec.build(views, image_shape)
+    return {"channels": channels, "internal_noise": spec.internal_noise(channels.n_outputs(views))}
+
+
+def region_of_interest(
+    roi: Any, shape: tuple[int, int, int], slices: bool
+) -> tuple[int, int, int] | None:
+    """Central region of interest as (views, rows, columns), or ``None`` for everything.
+
+    ``roi: n`` keeps the central n × n pixels of every view, and when the views are the
+    volume's slices (Ideal3D) the central n slices too: a central n³ sub-cube. ``[rows, cols]``
+    or, for slices, ``[slices, rows, cols]`` give each extent.
+    """
+    if roi is None:
+        return None
+    if isinstance(roi, int):
+        values = (roi if slices else shape[0], roi, roi)
+    else:
+        values = tuple(int(r) for r in roi)
+        if len(values) == 2:
+            values = (shape[0], *values)
+        elif len(values) != 3 or not slices:
+            raise ConfigError(
+                f"roi must be an int or [rows, cols] (or [slices, rows, cols] for "
+                f"render.method=volume), got {roi!r}"
+            )
+    if not all(1 <= v <= s for v, s in zip(values, shape)):
+        raise ConfigError(f"roi {roi!r} must lie within the rendered (views, rows, cols) {shape}")
+    return values
+
+
+def crop(views: Tensor, roi: tuple[int, int, int] | None) -> Tensor:
+    """The central ``roi`` of ``(..., views, H, W)``."""
+    if roi is None:
+        return views
+    slices = []
+    for extent, size in zip(roi, views.shape[-3:]):
+        start = (size - extent) // 2
+        slices.append(slice(start, start + extent))
+    return views[(..., *slices)]
+
+
+@contextlib.contextmanager
+def _render_threads(device: torch.device):
+    """Render with one intra-op CPU thread (no-op on other devices).
+
+    The plan renderer's gathers are memory-bound: on 2 cores one thread rendered MIP at 47.6k
+    views/s against 43.7k with two, and with another process busy on one core the two-thread
+    gather collapsed to under 1k views/s (OpenMP barriers waiting on a descheduled thread)
+    while one thread kept 43k.
+    """
+    if device.type != "cpu":
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
