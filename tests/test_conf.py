@@ -6,7 +6,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from torchstereo.config import ConfigError, compose, conf_files
-from torchstereo.runner import build_pipeline
+from torchstereo.engine.grid import build_points
 
 
 def _options(group: str) -> list[str]:
@@ -40,14 +40,14 @@ def test_every_experiment_composes_and_instantiates(experiment, tmp_path):
         overrides += [f"background.path={tmp_path / 'volumes.npy'}", "n_images=32"]
         overrides += ["background.standardize=false"]  # constant data cannot be standardized
     cfg = compose(overrides)
-    pipe = build_pipeline(cfg)
+    pipe = build_points(cfg)[0].observer
     assert pipe.p >= 1
-    assert pipe.observer == cfg.observer.name
+    assert pipe.name == cfg.observer.name
 
 
 @pytest.mark.parametrize("observer", [o for o in OBSERVERS if o != "ideal3d"])
 def test_every_observer_instantiates(observer):
-    pipe = build_pipeline(compose([f"observer={observer}"]))
+    pipe = build_points(compose([f"observer={observer}"]))[0].observer
     expected_views = 2 if observer.startswith("stereo") else 1
     assert pipe.views == expected_views
     assert pipe.p == expected_views * 32 * 32
@@ -60,7 +60,7 @@ def test_paper_defaults():
     assert cfg.render.axis == [0.0, 1.0, 0.0]
     assert cfg.background.n_lumps == 800 and cfg.background.lump_variance == 3.0
     assert cfg.signal.variance == 3.0 and cfg.estimator.rtol == 1e-4
-    pipe = build_pipeline(cfg)
+    pipe = build_points(cfg)[0].observer
     assert pipe.p == 2048
     assert pipe.signal.amplitude == pytest.approx(0.07 * 255 / 32)
 
@@ -69,17 +69,17 @@ def test_short_overrides_reach_the_stages():
     cfg = compose(
         ["n_images=2000", "seed=1", "render.beta=10", "signal.amplitude=0.07", "background=lumpy"]
     )
-    pipe = build_pipeline(cfg)
+    pipe = build_points(cfg)[0].observer
     assert float(pipe.renderer.rig.beta) == 10.0
     assert type(pipe.background).__name__ == "Lumpy"
-    data = build_pipeline(compose(["signal.units=data", "signal.amplitude=0.5"]))
+    data = build_points(compose(["signal.units=data", "signal.amplitude=0.5"]))[0].observer
     assert data.signal.amplitude == 0.5
 
 
 def test_beta_zero_stereo_accumulates_one_view():
-    pipe = build_pipeline(compose(["render.beta=0"]))
+    pipe = build_points(compose(["render.beta=0"]))[0].observer
     assert pipe.accumulated_views == 1 and pipe.p == 2048 and pipe.p_accumulated == 1024
-    assert build_pipeline(compose(["render.beta=10"])).accumulated_views == 2
+    assert build_points(compose(["render.beta=10"]))[0].observer.accumulated_views == 2
 
 
 @pytest.mark.parametrize(
@@ -102,7 +102,7 @@ def test_beta_zero_stereo_accumulates_one_view():
 )
 def test_config_mistakes_fail_before_any_work(overrides, match):
     with pytest.raises(ConfigError, match=match):
-        build_pipeline(compose(overrides))
+        build_points(compose(overrides))
 
 
 def test_unknown_group_option_is_a_hydra_error():

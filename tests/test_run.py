@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from torchstereo.config import ConfigError, compose
+from torchstereo.engine.grid import build_points
+from torchstereo.engine.schedule import Schedule
 from torchstereo.io.results import read_results
-from torchstereo.runner import _Schedule, build_pipeline, run
+from torchstereo.runner import run
 
 SMALL = ["size=16", "progress=false", "batch_size=100", "log_every=0"]
 
@@ -116,19 +118,19 @@ def test_interrupt_and_resume_equals_uninterrupted(tmp_path, monkeypatch):
     ]
     reference = run(tiny(*overrides), output_dir=tmp_path / "reference")
 
-    original = _Schedule.indices
+    original = Schedule.indices
 
     def interrupting(self, step, rank):
         if step == 5:
             os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C in the middle of a step
         return original(self, step, rank)
 
-    monkeypatch.setattr(_Schedule, "indices", interrupting)
+    monkeypatch.setattr(Schedule, "indices", interrupting)
     with pytest.raises(KeyboardInterrupt):
         run(tiny(*overrides), output_dir=tmp_path / "resumed")
     assert not (tmp_path / "resumed" / "results.h5").exists()
     assert (tmp_path / "resumed" / "checkpoints" / "rank0.pt").exists()
-    monkeypatch.setattr(_Schedule, "indices", original)
+    monkeypatch.setattr(Schedule, "indices", original)
 
     steps_seen = []
 
@@ -136,7 +138,7 @@ def test_interrupt_and_resume_equals_uninterrupted(tmp_path, monkeypatch):
         steps_seen.append(step)
         return original(self, step, rank)
 
-    monkeypatch.setattr(_Schedule, "indices", counting)
+    monkeypatch.setattr(Schedule, "indices", counting)
     resumed = run(tiny(*overrides), output_dir=tmp_path / "resumed")
     assert min(steps_seen) == 6  # continued after the interrupted step, not from zero
     assert resumed["snr"] == reference["snr"]  # bit-identical moments
@@ -372,7 +374,7 @@ def test_paired_blocks_leave_the_totals_unchanged(tmp_path):
         block_snr = handle["blocks/snr"][()]
     assert np.all(np.isfinite(block_snr)) and len(block_snr) == 4
     with pytest.raises(ConfigError, match="paired blocks"):
-        build_pipeline(tiny(*base, "paired_blocks=8"))  # 150 images per block: too few
+        build_points(tiny(*base, "paired_blocks=8"))  # 150 images per block: too few
 
 
 def test_command_line_runs_a_sweep(tmp_path):

@@ -11,8 +11,10 @@ import torch
 
 from torchstereo.channels import PlatisaCHO
 from torchstereo.config import TRAINING_STREAMS, ConfigError, compose
+from torchstereo.engine.grid import build_points
+from torchstereo.engine.training import training_point
 from torchstereo.io.results import read_results
-from torchstereo.runner import build_pipeline, run
+from torchstereo.runner import run
 from torchstereo.volumes import display_to_data
 
 SMALL = ["size=16", "progress=false", "batch_size=250", "log_every=0", "tensorboard=false"]
@@ -28,7 +30,7 @@ def tiny(*overrides: str):
 
 def white_exact(design: str) -> float:
     """The library's analytic SNR of the design for the run's signal in N(0, 1) voxels."""
-    signal = build_pipeline(tiny("channels=vcho", "background=white")).signal
+    signal = build_points(tiny("channels=vcho", "background=white"))[0].observer.signal
     delta = signal.volume().double()
     total = float(display_to_data(0.01)) * (2 * math.pi * 3.0) ** 1.5  # a·(2πσ²)^(3/2)
     assert math.isclose(float(delta.sum()), total, rel_tol=1e-3)
@@ -44,7 +46,7 @@ def _name(design: str) -> str:
 
 @pytest.mark.parametrize("name", ["sscho", "mscho_c", "vcho"])
 def test_single_stage_designs_compose_with_their_p(name):
-    pipe = build_pipeline(tiny(f"channels={name}"))
+    pipe = build_points(tiny(f"channels={name}"))[0].observer
     assert pipe.p == pipe.p_accumulated == OUTPUTS[CHANNELS[name]]
     assert pipe.views == 16  # the slices
 
@@ -58,18 +60,22 @@ def test_exact_white_noise_snr_equals_the_library(design, tmp_path):
     assert result["snr"] == pytest.approx(white_exact(design), rel=1e-9)
     if design in ("msa", "msb"):
         assert not (tmp_path / "train").exists()  # fitted on the analytic moments
-        stored = read_results(result.path, datasets=False)
-        assert "templates" in stored["attrs"]["config"]
+        stored = read_results(result.path)
+        assert tuple(stored["slice_templates"].shape) == (16, 4)  # one per slice, in results
+        assert "templates: null" in stored["attrs"]["config"]  # the config is left as given
 
 
 def test_two_stage_design_trains_on_independent_streams_and_resumes(tmp_path):
     overrides = ("channels=mscho_b", "background=white", "display=identity", "n_images=1500",
                  "channels.n_train=600")  # fmt: skip
+    training = training_point(build_points(tiny(*overrides), tmp_path)[0])
+    assert training.observer.class_streams == dict(zip(("absent", "present"), TRAINING_STREAMS))
     result = run(tiny(*overrides), output_dir=tmp_path)
-    train = read_results(tmp_path / "train" / "results.h5")
-    train_cfg = train["attrs"]["config"]
-    assert f"class_streams:\n- {TRAINING_STREAMS[0]}\n- {TRAINING_STREAMS[1]}" in train_cfg
-    assert train["snr"]["p"] == 4 * 16 and train["snr"]["n_absent"] == 600
+    state = torch.load(tmp_path / "checkpoints" / "train-rank0.pt", weights_only=False)["state"]
+    moments = state["accumulators"]
+    assert {acc["p"] for acc in moments.values()} == {4 * 16}  # first stage: 4 LG × 16 slices
+    assert {acc["n"] for acc in moments.values()} == {600}
+    assert tuple(read_results(result.path)["slice_templates"].shape) == (16, 4)
     # The sampled SNR of the trained templates is close to the exact optimum of the design:
     # within the estimate's sampling error (4 SE from its interval) plus the training loss.
     exact = white_exact("msb")
@@ -88,26 +94,28 @@ def test_sampled_single_stage_design_within_interval_of_exact(tmp_path):
 
 def test_platisa_config_errors(tmp_path):
     with pytest.raises(ConfigError, match="render=volume"):
-        build_pipeline(tiny("channels=vcho", "render=mip"))
+        build_points(tiny("channels=vcho", "render=mip"))
     with pytest.raises(ConfigError, match="n_depth_channels applies to design=msc"):
-        build_pipeline(tiny("channels=vcho", "+channels.n_depth_channels=2"))
+        build_points(tiny("channels=vcho", "+channels.n_depth_channels=2"))
     with pytest.raises(ConfigError, match="channels.design must be one of"):
-        build_pipeline(tiny("channels=vcho", "channels.design=w"))
-    with pytest.raises(ConfigError, match="needs fitted slice templates"):
-        build_pipeline(tiny("channels=mscho_a"))
+        build_points(tiny("channels=vcho", "channels.design=w"))
+    untrained = build_points(tiny("channels=mscho_a"))[0].observer
+    assert untrained.needs_training and untrained.p == 16
+    with pytest.raises(ValueError, match="fit the two-stage readout first"):
+        untrained(range(2), seed=0)
     with pytest.raises(ConfigError, match="templates must have shape"):
-        build_pipeline(tiny("channels=mscho_a", "channels.templates=[[1.0, 2.0]]"))
+        build_points(tiny("channels=mscho_a", "channels.templates=[[1.0, 2.0]]"))
     with pytest.raises(ConfigError, match="multirun"):
         run(tiny("channels=mscho_a", "+sweep.amplitude=[0.01,0.02]"), output_dir=tmp_path)
     with pytest.raises(ConfigError, match="n_train"):
-        build_pipeline(tiny("channels=mscho_a", "channels.n_train=1"))
+        build_points(tiny("channels=mscho_a", "channels.n_train=1"))
 
 
 def test_class_streams_are_checked():
     with pytest.raises(ConfigError, match="class_streams"):
-        build_pipeline(tiny("channels=vcho", "+class_streams=[1, 1]"))
+        build_points(tiny("channels=vcho", "+class_streams=[1, 1]"))
     with pytest.raises(ConfigError, match="class_streams"):
-        build_pipeline(tiny("channels=vcho", "+class_streams=[0]"))
+        build_points(tiny("channels=vcho", "+class_streams=[0]"))
 
 
 def test_training_needs_room_in_a_user_volume_file(tmp_path):
@@ -123,7 +131,7 @@ def test_training_needs_room_in_a_user_volume_file(tmp_path):
     cfg = tiny("channels=mscho_a", "background=file", f"background.path={path}", "n_images=40",
                "background.streams=4", "channels.n_train=40", "display=identity")  # fmt: skip
     result = run(cfg, output_dir=tmp_path / "run")
-    assert result["p"] == 16 and (tmp_path / "run" / "train" / "results.h5").is_file()
+    assert result["p"] == 16 and (tmp_path / "run" / "checkpoints" / "train-rank0.pt").is_file()
 
 
 def test_run_is_callable_from_the_package_in_a_fresh_interpreter():

@@ -19,9 +19,10 @@ from torchstereo.io._atomic import atomic_path
 CHECKPOINT_VERSION = 1
 
 
-def checkpoint_path(run_dir: str | os.PathLike, rank: int) -> Path:
-    """Path of rank ``rank``'s checkpoint inside ``run_dir``."""
-    return Path(run_dir) / "checkpoints" / f"rank{rank}.pt"
+def checkpoint_path(run_dir: str | os.PathLike, rank: int, tag: str = "") -> Path:
+    """Path of rank ``rank``'s checkpoint inside ``run_dir`` (``tag`` names a separate pass,
+    such as template training)."""
+    return Path(run_dir) / "checkpoints" / f"{tag}rank{rank}.pt"
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], *, fingerprint: str) -> None:

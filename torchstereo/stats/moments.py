@@ -352,9 +352,12 @@ class CovarianceAccumulator:
         out = self.clone()
         if world == 1:
             return out
-        counts = fabric.all_gather(torch.tensor([self._n], dtype=torch.int64)).reshape(world)
+        # On the state's device: NCCL gathers CUDA tensors only.
+        counts = torch.tensor([self._n], dtype=torch.int64, device=self.device)
+        counts = fabric.all_gather(counts).reshape(world).cpu()
         means = fabric.all_gather(self._mean).reshape(world, self.p).to(self.device)
-        ps = fabric.all_gather(torch.tensor([self.p], dtype=torch.int64)).reshape(world)
+        ps = torch.tensor([self.p], dtype=torch.int64, device=self.device)
+        ps = fabric.all_gather(ps).reshape(world).cpu()
         if bool((ps != self.p).any()):
             raise ValueError(f"ranks hold accumulators of different p: {ps.tolist()}")
         n, mean = int(counts[0]), means[0].clone()

@@ -1,0 +1,205 @@
+"""The Observer: one chain of stages as an nn.Module; its analytic moments and device placement."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from torchstereo import compose
+from torchstereo.engine.grid import build_points
+from torchstereo.engine.loop import StreamingLoop
+from torchstereo.engine.state import StreamState
+from torchstereo.observer import Observer
+from torchstereo.stages import (
+    BackgroundStage,
+    DisplayStage,
+    ReadoutStage,
+    RendererStage,
+    SignalStage,
+)
+
+SMALL = ["size=8", "progress=false", "tensorboard=false", "log_every=0"]
+
+
+def observer_for(*overrides: str) -> Observer:
+    return Observer.from_config(compose([*SMALL, *overrides]))
+
+
+def dense_renderer_matrix(observer: Observer) -> torch.Tensor:
+    """A (pixels × voxels) by rendering every unit voxel: another route than ``matrix()``."""
+    shape = observer.background.shape
+    n = math.prod(shape)
+    basis = torch.eye(n, dtype=torch.float32).reshape(n, *shape)
+    views = torch.cat([observer.renderer(chunk) for chunk in basis.split(128)])
+    return views.reshape(n, -1).T.double()
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["observer=stereo_v", "render.beta=10"],
+        ["observer=ideal2d_e"],
+        ["observer=ideal3d", "roi=4"],
+        ["observer=stereo_v", "channels=laguerre_gauss", "channels.n_channels=3"],
+        ["experiment=platisa_cho", "channels=vcho", "channels.n_channels=2"],
+        ["display=crosstalk", "render.beta=20"],
+    ],
+)
+def test_every_stage_states_its_capabilities(overrides):
+    observer = observer_for(*overrides)
+    assert isinstance(observer.background, BackgroundStage)
+    assert isinstance(observer.signal, SignalStage)
+    assert isinstance(observer.renderer, RendererStage)
+    assert isinstance(observer.display, DisplayStage)
+    assert observer.channels is None or isinstance(observer.channels, ReadoutStage)
+    vectors = observer(torch.arange(3), seed=1, cls="present")
+    assert vectors.shape == (3, observer.p_accumulated)
+
+
+def test_forward_is_the_chain_of_its_stages():
+    observer = observer_for("render.beta=10")
+    indices = torch.tensor([4, 0, 7])
+    volumes = observer.background.sample(indices, 5, stream=1)
+    views = observer.renderer(volumes + observer.signal.volume())
+    expected = views.reshape(3, -1)
+    torch.testing.assert_close(observer(indices, seed=5, cls="present"), expected, rtol=0, atol=0)
+    assert observer.p == observer.p_accumulated == 2 * 8 * 8
+
+
+def test_identical_views_are_read_once():
+    observer = observer_for("render.beta=0")
+    assert observer.views_identical and observer.p == 128 and observer.p_accumulated == 64
+    volumes = observer.background.sample(range(2), 0, stream=0)
+    first_view = observer.renderer(volumes)[:, 0].reshape(2, -1)
+    assert torch.equal(observer(range(2), seed=0), first_view)
+    noisy = observer_for("render.beta=0", "channels=dense_dog", "channels.internal_noise_std=0.1")
+    assert not noisy.views_identical  # independent noise per view
+
+
+def test_delta_is_computed_once_and_equals_the_rendered_signal():
+    observer = observer_for("render=absorption", "render.alpha=0.3", "render.beta=20",
+                            "estimator=known_difference")  # fmt: skip
+    first = observer.delta()
+    assert observer.delta() is first  # cached, not re-rendered at each evaluation
+    a = dense_renderer_matrix(observer)
+    expected = a @ observer.signal.volume().reshape(-1).double()
+    torch.testing.assert_close(first, expected, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["observer=ideal2d_t", "background=lumpy"],
+        ["render=absorption", "render.alpha=0.5", "render.beta=30", "background=lumpy"],
+        ["render=absorption", "render.beta=30", "display=crosstalk", "background=lumpy"],
+        ["observer=ideal2d_t", "channels=laguerre_gauss", "channels.n_channels=3"],
+    ],
+)
+def test_covariance_is_a_k_a_transpose_computed_another_way(overrides):
+    observer = observer_for(*overrides, "estimator=theoretical")
+    n = math.prod(observer.background.shape)
+    k_voxels = observer.background.covariance(torch.arange(n))
+    a = dense_renderer_matrix(observer)
+    expected = a @ k_voxels @ a.T
+    if not observer.display.is_identity:
+        shape = (observer.views, *observer.image_shape)
+        t = observer.display.matrix(shape).to_dense()
+        expected = t @ expected @ t.T
+    if observer.channels is not None:
+        u = observer.channels.matrix((observer.views, *observer.image_shape))
+        expected = u.T @ expected @ u
+    got = observer.covariance()
+    assert got.shape == (observer.p, observer.p) and got.dtype == torch.float64
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-7 * float(expected.abs().max()))
+
+
+def test_analytic_moments_are_refused_for_a_nonlinear_chain():
+    mip = observer_for("render.beta=30")
+    assert not mip.is_linear and not mip.knows_delta
+    with pytest.raises(ValueError, match="linear"):
+        mip.covariance()
+    with pytest.raises(ValueError, match="non-linear"):
+        mip.delta()
+
+
+def _tensors_of(module: torch.nn.Module):
+    yield from module.buffers()
+    yield from module.parameters()
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["render.beta=30"],
+        ["observer=ideal2d_e", "display=stereo_lcd"],
+        ["channels=dense_dog", "channels.internal_noise_std=0.2", "render.beta=10"],
+    ],
+)
+def test_to_moves_every_buffer_and_the_delta(overrides):
+    observer = observer_for(*overrides).to("meta")
+    assert observer.device.type == "meta"
+    assert all(t.device.type == "meta" for t in _tensors_of(observer))
+    assert observer.signal_values.device.type == "meta"
+
+
+class _OneRank(SimpleNamespace):
+    """What the streaming loop needs of a Fabric: one rank on ``device``."""
+
+    def __init__(self, device: str) -> None:
+        super().__init__(global_rank=0, world_size=1, device=torch.device(device))
+
+
+def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch):
+    from torchstereo.stats import moments
+
+    seen = []
+
+    def placed_update_(scatter, n, mean, x, *, chunk_rows):
+        """The Chan update's placement only (meta tensors hold no values to check)."""
+        seen.append({scatter.device.type, mean.device.type, x.device.type})
+        return n + len(x), mean
+
+    monkeypatch.setattr(moments, "chan_update_", placed_update_)
+    cfg = compose([*SMALL, "render.beta=10", "n_images=400", "batch_size=20", "paired_blocks=2"])
+    point = build_points(cfg, tmp_path)[0]
+    point.observer.to("meta")
+    state = StreamState.create({"absent": 10, "present": 10}, device=torch.device("meta"),
+                               max_bytes=1 << 20, paired_blocks=True)  # fmt: skip
+    assert all(t.device.type == "meta" for t in state.tensors())
+    loop = StreamingLoop(_OneRank("meta"), [point], cfg, tmp_path)
+    assert loop.buffer.device.type == "meta"
+    indices = torch.arange(20)
+    loop.process(indices)  # sample → render → display → readout → update, all on meta
+    tensors = list(loop.state.tensors())
+    assert tensors and all(t.device.type == "meta" for t in tensors)
+    assert seen == [{"meta"}, {"meta"}]  # both classes' batches met their moments on meta
+
+
+def test_stream_state_round_trips_through_its_state_dict(tmp_path):
+    cfg = compose([*SMALL, "render.beta=10", "n_images=400", "batch_size=20"])
+    point = build_points(cfg, tmp_path)[0]
+    loop = StreamingLoop(_OneRank("cpu"), [point], cfg, tmp_path)
+    loop.process(torch.arange(20))
+    saved = loop.state.state_dict()
+    again = StreamingLoop(_OneRank("cpu"), [point], cfg, tmp_path).state.load_state_dict(saved)
+    for name, acc in loop.state.accumulators.items():
+        assert torch.equal(again.accumulators[name].scatter, acc.scatter)
+        assert again.accumulators[name].n == acc.n == 20
+    assert torch.equal(again.samples["absent/beta=10"], loop.state.samples["absent/beta=10"])
+
+
+def test_white_shortcut_only_where_pixels_are_distinct_voxels():
+    one_camera = observer_for("observer=ideal2d_t")
+    assert one_camera.reads_distinct_voxels() and one_camera.white_data_variance == 1.0
+    two_cameras = observer_for("observer=ideal2d_t", "render.n_cameras=2")
+    assert two_cameras.renderer.selects_voxels and not two_cameras.reads_distinct_voxels()
+    assert two_cameras.white_data_variance is None
+    # Two identical slice views: K = [[I, I], [I, I]], whose pseudo-inverse halves ΔᵀΔ per view.
+    from torchstereo.stats import snr_theoretical
+
+    result = snr_theoretical(two_cameras.delta(), two_cameras.covariance())
+    single = snr_theoretical(one_camera.delta(), one_camera.covariance())
+    assert result.snr == pytest.approx(single.snr, rel=1e-9) and result.rank == 64

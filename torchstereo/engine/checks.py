@@ -1,0 +1,136 @@
+"""Checks that run before any image is generated: each failure is one ConfigError line."""
+
+from __future__ import annotations
+
+import math
+
+from omegaconf import DictConfig
+
+from torchstereo.config import ConfigError, EstimatorSpec
+from torchstereo.io.results import COVARIANCE_MAX_P
+from torchstereo.observer import Observer
+
+
+def check_counts(cfg: DictConfig) -> None:
+    """Image counts, batch size, checkpoint interval, seed and report points."""
+    for key, minimum in (("n_images", 2), ("batch_size", 1), ("checkpoint_every", 1)):
+        value = cfg.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+            raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {cfg.seed!r}")
+    for count in cfg.get("report_at") or ():
+        if not isinstance(count, int) or not 2 <= count <= cfg.n_images:
+            raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
+
+
+def check_point(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -> None:
+    """The estimator fits the observer, the memory budget holds and the source is big enough."""
+    if estimator.name in ("theoretical", "known_difference") and not observer.knows_delta:
+        raise ConfigError(
+            f"estimator {estimator.name} needs the signal difference Δ known, but Δ passes "
+            f"through a non-linear stage (render.method={observer.renderer.method}, display "
+            f"{type(observer.display).__name__}); use estimator=unknown_means"
+        )
+    if estimator.name == "theoretical":
+        _check_analytic(cfg, observer)
+    else:
+        _check_sampled(cfg, observer, estimator)
+    _check_source(cfg, observer)
+
+
+def _check_analytic(cfg: DictConfig, observer: Observer) -> None:
+    if not observer.renderer.is_linear:
+        raise ConfigError(
+            "estimator theoretical pushes the background covariance through S (A K Aᵀ), which "
+            f"needs a linear renderer; render.method={observer.renderer.method} is not"
+        )
+    if not observer.background.has_analytic_covariance:
+        raise ConfigError(
+            f"background {type(observer.background).__name__} has no analytic covariance; "
+            "use estimator=known_difference or unknown_means"
+        )
+    if not (observer.white_data_variance is not None and observer.p > COVARIANCE_MAX_P):
+        check_memory(cfg, observer, matrices=3, p=observer.p)
+    if observer.channels is not None and observer.white_voxel_variance is None:
+        pixels = observer.views * math.prod(observer.image_shape)
+        check_memory(cfg, observer, matrices=2, p=pixels)  # UᵀKU from the pixel K
+
+
+def _check_sampled(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -> None:
+    from torchstereo.stats import min_images
+
+    blocks = cfg.get("paired_blocks") or 0
+    most = cfg.n_images // cfg.batch_size
+    if blocks and not (isinstance(blocks, int) and 2 <= blocks <= most):
+        raise ConfigError(
+            f"paired_blocks must be 0 or an integer in [2, n_images / batch_size = {most}], "
+            f"got {blocks!r}"
+        )
+    p = observer.p_accumulated
+    check_memory(cfg, observer, matrices=len(estimator.classes) * (2 if blocks else 1), p=p)
+    needed = min_images(min_images_key(estimator), p)
+    per_block = cfg.n_images // blocks if blocks else cfg.n_images
+    if per_block * len(estimator.classes) < needed:
+        per_class = math.ceil(needed / len(estimator.classes))
+        where = f"in each of the {blocks} paired blocks" if blocks else "in all"
+        raise ConfigError(
+            f"estimator {estimator.name} with p = {p} needs at least {needed} images {where} "
+            f"(n_images >= {per_class * max(blocks, 1)} per class); got n_images={cfg.n_images}"
+        )
+
+
+def _check_source(cfg: DictConfig, observer: Observer) -> None:
+    """Finite sources (stored volumes): enough class blocks and volumes per block."""
+    background = observer.background
+    needed = sorted(observer.class_streams.values())
+    if observer.needs_training:
+        from torchstereo.config import TRAINING_STREAMS
+
+        needed = sorted({*needed, *TRAINING_STREAMS})
+    if background.streams is not None and needed[-1] >= background.streams:
+        raise ConfigError(
+            f"class streams {needed} need background.streams >= {needed[-1] + 1} "
+            f"(the file is split into {background.streams} blocks)"
+        )
+    available = background.n_per_stream
+    if available is not None and cfg.n_images > available:
+        raise ConfigError(
+            f"n_images={cfg.n_images} but the background holds {available} volumes per class; "
+            f"set n_images <= {available}"
+        )
+
+
+def min_images_key(estimator: EstimatorSpec) -> str:
+    if estimator.name == "known_difference":
+        return "known_difference_pooled" if estimator.pooled else "known_difference"
+    return estimator.name
+
+
+def check_memory(cfg: DictConfig, observer: Observer, *, matrices: int, p: int) -> None:
+    budget = float(cfg.max_covariance_gb) * 1e9
+    need = matrices * p * p * 8
+    if need > budget:
+        raise ConfigError(
+            f"{observer.name}: p = {p} pixels means {matrices} float64 matrices of "
+            f"{p * p * 8 / 1e9:.1f} GB ({need / 1e9:.1f} GB > max_covariance_gb="
+            f"{cfg.max_covariance_gb}); set a region of interest (e.g. roi=8), use the analytic "
+            "path (estimator=theoretical) where the background allows it, or raise "
+            "max_covariance_gb if the machine has the memory"
+        )
+
+
+def check_sweep_memory(cfg: DictConfig, points: list) -> None:
+    """All accumulators of a sweep together must fit ``max_covariance_gb``."""
+    from torchstereo.engine.grid import stream_sizes
+
+    if len(points) == 1 or not points[0].estimator.classes:
+        return
+    sizes = stream_sizes(points)
+    need = sum(8 * p * p for p in sizes.values()) * (2 if cfg.get("paired_blocks") else 1)
+    if need > float(cfg.max_covariance_gb) * 1e9:
+        raise ConfigError(
+            f"the sweep's {len(sizes)} covariance accumulators need {need / 1e9:.1f} GB > "
+            f"max_covariance_gb={cfg.max_covariance_gb}; sweep fewer points per run or raise "
+            "max_covariance_gb"
+        )

@@ -1,0 +1,107 @@
+"""The points of a run: one, or a β × a′ grid computed in one pass over the images."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchstereo.config import ConfigError, EstimatorSpec, instantiate_node
+from torchstereo.engine import checks
+from torchstereo.observer import Observer
+
+
+@dataclass
+class GridPoint:
+    """One point of a run: its own config, Observer and estimator, and its results folder."""
+
+    name: str
+    cfg: DictConfig
+    observer: Observer
+    estimator: EstimatorSpec
+    out: Path
+
+    @property
+    def beta(self) -> float:
+        return float(self.cfg.render.get("beta", 0.0))
+
+    @property
+    def absent_key(self) -> str:
+        """Signal-absent moments depend on S only: shared by every amplitude of one β."""
+        return f"absent/beta={self.beta:g}"
+
+    @property
+    def present_key(self) -> str:
+        return f"present/{self.name or 'run'}"
+
+
+def sweep_configs(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
+    """The (name, config) of every point of ``cfg.sweep`` (β × a′), or ``[("", cfg)]``.
+
+    A point's config is the run's with ``render.beta`` and ``signal.amplitude`` set and no sweep,
+    so its numbers and fingerprint are those of the equivalent single run.
+    """
+    sweep = cfg.get("sweep")
+    if not sweep:
+        return [("", cfg)]
+    unknown = set(sweep) - {"beta", "amplitude"}
+    if unknown:
+        raise ConfigError(f"sweep may list beta and amplitude only, got {sorted(unknown)}")
+    betas = list(sweep.get("beta") or [cfg.render.beta])
+    amplitudes = list(sweep.get("amplitude") or [cfg.signal.amplitude])
+    points = []
+    for beta in betas:
+        for amplitude in amplitudes:
+            point = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+            point.sweep = None
+            point.render.beta = float(beta)
+            point.signal.amplitude = float(amplitude)
+            points.append((f"beta={float(beta):g},amplitude={float(amplitude):g}", point))
+    return points
+
+
+def build_points(cfg: DictConfig, out: Path | None = None) -> list[GridPoint]:
+    """Every point of the run, checked, each Observer built once (``out``: the run folder).
+
+    The points share one background, one display and one renderer per stereo angle, so a
+    β × a′ grid builds as many ray plans as it has angles.
+    """
+    out = Path("outputs") / str(cfg.observer.name) if out is None else Path(out)
+    checks.check_counts(cfg)
+    named = sweep_configs(cfg)
+    first = named[0][1]
+    shared = {
+        "background": instantiate_node(first.background),
+        "display": instantiate_node(first.display),
+    }
+    renderers: dict[float, object] = {}
+    points = []
+    for name, point_cfg in named:
+        beta = float(point_cfg.render.get("beta", 0.0))
+        observer = Observer.from_config(point_cfg, renderer=renderers.get(beta), **shared)
+        renderers.setdefault(beta, observer.renderer)
+        estimator = instantiate_node(point_cfg.estimator)
+        checks.check_point(point_cfg, observer, estimator)
+        points.append(GridPoint(name, point_cfg, observer, estimator, out / name if name else out))
+    if points[0].observer.needs_training and len(points) > 1:
+        raise ConfigError(
+            "a two-stage channels.design fits its templates for one configuration; run the "
+            "points as a Hydra multirun (-m) instead of a sweep"
+        )
+    if points[0].observer.needs_training:
+        from torchstereo.engine.training import training_point
+
+        training_point(points[0])  # checked now, built again (cheaply) by the rank that trains
+    checks.check_sweep_memory(cfg, points)
+    return points
+
+
+def stream_sizes(points: list[GridPoint]) -> dict[str, int]:
+    """Length of the vectors of each accumulated class stream of the run."""
+    sizes = {}
+    for point in points:
+        sizes.setdefault(point.absent_key, point.observer.p_accumulated)
+        if "present" in point.estimator.classes:
+            sizes[point.present_key] = point.observer.p_accumulated
+    return sizes

@@ -1,0 +1,264 @@
+"""The streaming pass of one rank over every grid point of a run (paper Fig. 4).
+
+Each batch of image indices is generated once per class and shared by every point: the
+signal-absent images by all amplitudes, the background realisations of the signal-present class
+by all amplitudes and angles. A point's moments are therefore exactly those of the equivalent
+single run (volume i depends only on seed, class and i), and differences between points are
+paired. Volumes, views and float64 moments stay on ``fabric.device``; only the exact rank merge
+(:meth:`~torchstereo.stats.CovarianceAccumulator.sync`) crosses processes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+
+from torchstereo.engine.estimate import estimate
+from torchstereo.engine.grid import GridPoint, stream_sizes
+from torchstereo.engine.outputs import fingerprint
+from torchstereo.engine.schedule import Schedule, block_end_steps, evaluation_steps
+from torchstereo.engine.state import StreamState
+from torchstereo.io.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
+from torchstereo.io.tensorboard import RunLogger
+
+log = logging.getLogger("torchstereo")
+
+
+class StreamingLoop:
+    """Generate, render, display, read out and accumulate every batch of one rank.
+
+    Args:
+        fabric: the Lightning Fabric of the run (ranks, device, collectives).
+        points: the grid points, their observers already on ``fabric.device``.
+        cfg: the run's settings (``n_images``, ``batch_size``, ``seed``, checkpointing,
+            ``paired_blocks``, ``report_at``/``log_every``, ``samples_to_save``).
+        out: the run folder; checkpoints go to ``out/checkpoints/<tag>rank<r>.pt``.
+        tag: distinguishes the checkpoints of a training pass from the run's.
+        logger: running estimates go there (rank 0 of a single point only).
+        evaluate: estimate at ``report_at``/``log_every`` (single points, no paired blocks).
+    """
+
+    def __init__(
+        self,
+        fabric: Any,
+        points: list[GridPoint],
+        cfg: DictConfig,
+        out: Path,
+        *,
+        tag: str = "",
+        logger: RunLogger | None = None,
+        evaluate: bool = True,
+    ) -> None:
+        self.fabric, self.points, self.cfg = fabric, points, cfg
+        self.rank, world = fabric.global_rank, fabric.world_size
+        self.device = fabric.device
+        self.classes = points[0].estimator.classes
+        self.schedule = Schedule(cfg.n_images, cfg.batch_size, world)
+        n_blocks = int(cfg.get("paired_blocks") or 0)
+        self.block_ends = block_end_steps(self.schedule, n_blocks)
+        single = len(points) == 1
+        self.evaluations = {}
+        if single and not n_blocks and evaluate:
+            marks = {"report_at": cfg.get("report_at") or (), "log_every": cfg.get("log_every")}
+            self.evaluations = evaluation_steps(self.schedule, **marks)
+        self.state = StreamState.create(
+            stream_sizes(points),
+            device=self.device,
+            max_bytes=int(cfg.max_covariance_gb * 1e9),
+            paired_blocks=bool(n_blocks),
+            points=tuple(point.name for point in points),
+        )
+        self.checkpoint = checkpoint_path(out, self.rank, tag)
+        self.key = f"{fingerprint(cfg)}{tag}-world{world}"
+        self.logger = logger or RunLogger(out, enabled=False)
+        shape = (cfg.batch_size, *points[0].observer.background.shape)
+        self.buffer = torch.empty(shape, device=self.device)  # reused: fresh pages cost faults
+
+    # ------------------------------------------------------------------ one batch
+    def process(self, indices: torch.Tensor) -> None:
+        """Both classes of one batch of indices, for every point."""
+        first = self.points[0].observer
+        t0 = time.perf_counter()
+        volumes = first.sample(indices, self.cfg.seed, "absent", out=self.buffer[: len(indices)])
+        t0 = self._tick("generate_s", t0)
+        for point in self._one_point_per_angle():
+            views = point.observer.render(volumes, "absent")
+            t0 = self._tick("render_s", t0)
+            self._accumulate(point.absent_key, point, views, indices, "absent")
+            t0 = time.perf_counter()
+        if "present" not in self.classes:
+            return
+        volumes = first.sample(indices, self.cfg.seed, "present", out=self.buffer[: len(indices)])
+        t0 = self._tick("generate_s", t0)
+        for point in self.points:
+            views = point.observer.render(volumes, "present")
+            t0 = self._tick("render_s", t0)
+            self._accumulate(point.present_key, point, views, indices, "present")
+            t0 = time.perf_counter()
+
+    def _one_point_per_angle(self) -> list[GridPoint]:
+        unique: dict[str, GridPoint] = {}
+        for point in self.points:
+            unique.setdefault(point.absent_key, point)
+        return list(unique.values())
+
+    def _accumulate(self, key: str, point: GridPoint, views, indices, cls: str) -> None:
+        t0 = time.perf_counter()
+        observer, seed = point.observer, self.cfg.seed
+        shown = observer.show(views, indices, seed, cls)
+        t0 = self._tick("display_s", t0)
+        if indices[0] == 0 and key not in self.state.samples:
+            self.state.samples[key] = shown[: self.cfg.samples_to_save].detach().clone()
+        self.state.current[key].update(observer.readout(shown, indices, seed, cls))
+        self._tick("accumulate_s", t0)
+
+    def _tick(self, name: str, since: float) -> float:
+        now = time.perf_counter()
+        self.state.timing[name] += now - since
+        return now
+
+    # ------------------------------------------------------------------ the pass
+    def run(self) -> dict[str, Any]:
+        """Every step from the checkpoint on; returns the merged moments (on every rank)."""
+        self._resume()
+        progress = self._progress()
+        interrupt = DeferredInterrupt()
+        self._wall = (time.perf_counter(), self.state.timing["total_s"])
+        try:
+            for step in range(self.state.next_step, self.schedule.n_steps):
+                self._step(step)
+                if progress is not None:
+                    progress.update(self.schedule.images_after(step) - progress.n)
+                if interrupt.requested:
+                    self._save(step + 1)
+                    if self.rank == 0:
+                        log.warning("interrupted: checkpoint saved in %s", self.checkpoint.parent)
+                    raise KeyboardInterrupt
+        finally:
+            interrupt.restore()
+            if progress is not None:
+                progress.close()
+        merged = self.merged()
+        self._save(self.schedule.n_steps)
+        return merged
+
+    def _step(self, step: int) -> None:
+        indices = self.schedule.indices(step, self.rank)
+        if indices is not None:
+            self.process(indices)
+        if step in self.block_ends:
+            self._close_block()
+        kind = self.evaluations.get(step)
+        if kind is not None:
+            self._evaluate(self.schedule.images_after(step), keep=kind == "report")
+        if (step + 1) % self.cfg.checkpoint_every == 0 and step + 1 < self.schedule.n_steps:
+            self._save(step + 1)
+
+    def merged(self, which: dict | None = None) -> dict[str, Any]:
+        """The accumulators merged over all ranks (collective)."""
+        which = self.state.accumulators if which is None else which
+        return {name: acc.sync(self.fabric) for name, acc in which.items()}
+
+    def moments_of(self, point: GridPoint, merged: dict) -> tuple[Any, Any]:
+        return merged[point.absent_key], merged.get(point.present_key)
+
+    def _close_block(self) -> None:
+        """Paired blocks (batch means): each block's moments are estimated alone, for every
+        point from the same images, then merged into the totals (which are unchanged)."""
+        merged = self.merged(self.state.blocks)
+        if self.rank == 0:
+            for point in self.points:
+                result = estimate(point, *self.moments_of(point, merged), final=False)
+                record = self.state.block_record[point.name]
+                record["n_images"].append(merged[point.absent_key].n)
+                record["snr"].append(math.nan if result is None else result.snr)
+                record["snr2_unbiased"].append(math.nan if result is None else result.snr2_unbiased)
+        self.state.close_block()
+
+    def _evaluate(self, n_images: int, *, keep: bool) -> None:
+        merged = self.merged()
+        if self.rank == 0:
+            result = estimate(self.points[0], *self.moments_of(self.points[0], merged), final=False)
+            if result is not None:
+                self.record(result, n_images, keep=keep)
+
+    def record(self, result, n_images: int, *, keep: bool) -> None:
+        """A running estimate to TensorBoard, and to ``/convergence`` when ``keep``."""
+        self.logger.snr(result, n_images)
+        elapsed = self.elapsed()
+        rate = n_images * len(self.classes) / max(elapsed, 1e-12)
+        self.logger.scalars({"throughput/images_per_s": rate}, n_images)
+        if keep:
+            values = (n_images, result.snr, result.ci_low, result.ci_high)
+            for name, value in zip(("n_images", "snr", "ci_low", "ci_high"), values):
+                self.state.history[name].append(float(value))
+
+    def elapsed(self) -> float:
+        start, offset = self._wall
+        return offset + time.perf_counter() - start
+
+    # ------------------------------------------------------------------ checkpoints
+    def _resume(self) -> None:
+        if not self.cfg.resume or self.cfg.force:
+            return
+        state = load_checkpoint(self.checkpoint, fingerprint=self.key)
+        if state is not None:
+            self.state.load_state_dict(state)
+            if self.rank == 0:
+                log.info(
+                    "resuming %s from step %d of %d",
+                    self.checkpoint.parent.parent,
+                    self.state.next_step,
+                    self.schedule.n_steps,
+                )
+
+    def _save(self, next_step: int) -> None:
+        self.state.timing["total_s"] = self.elapsed()
+        self.state.next_step = next_step
+        save_checkpoint(self.checkpoint, self.state.state_dict(), fingerprint=self.key)
+
+    def _progress(self):
+        if self.rank != 0 or not self.cfg.get("progress", True):
+            return None
+        from tqdm.auto import tqdm
+
+        start = self.state.next_step
+        first = self.points[0].observer.name
+        return tqdm(
+            total=self.schedule.n_images,
+            initial=self.schedule.images_after(start - 1) if start else 0,
+            unit="img",
+            desc=first if len(self.points) == 1 else f"{first} × {len(self.points)}",
+        )
+
+
+class DeferredInterrupt:
+    """Turn Ctrl-C into a flag checked between steps, so the checkpoint written on interrupt
+    holds whole steps only (a step updates both classes' moments)."""
+
+    def __init__(self) -> None:
+        import signal
+        import threading
+
+        self.requested = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:  # a second Ctrl-C stops at once
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None

@@ -1,0 +1,165 @@
+"""What a finished point leaves in its run folder: results.h5, TensorBoard and one log line."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+import torchstereo
+from torchstereo.config import NON_SEMANTIC_KEYS
+from torchstereo.io.results import COVARIANCE_MAX_P, write_results
+from torchstereo.io.tensorboard import RunLogger
+
+log = logging.getLogger("torchstereo")
+
+
+@dataclass
+class RunResult:
+    """What a run produced: the ``/snr`` attributes, timings and the results file's path."""
+
+    path: Path
+    snr: dict[str, Any]
+    timing: dict[str, float] = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> Any:
+        return self.snr[key]
+
+
+def fingerprint(cfg: DictConfig) -> str:
+    """Hash of everything that determines the numbers (not logging or resume switches)."""
+    container = OmegaConf.to_container(cfg, resolve=True)
+    for key in NON_SEMANTIC_KEYS:
+        container.pop(key, None)
+    text = OmegaConf.to_yaml(OmegaConf.create(container), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def sweep_result(out: Path, outputs: list[RunResult]) -> RunResult:
+    """A sweep's summary: per-point SNRs keyed by point folder, the folder as its path."""
+    snr = {result.path.parent.name: result.snr for result in outputs}
+    return RunResult(path=out, snr=snr, timing=outputs[0].timing)
+
+
+def snr_attrs(result) -> dict[str, Any]:
+    """The ``/snr`` attributes; ``gamma`` is stored as NaN where the estimator defines none."""
+    return {"gamma": None, **result.attrs()}
+
+
+def expand_identical_views(observer, result):
+    """Report a result computed on one of V identical views for the full stereo vector.
+
+    With L = [x, x, …] the covariance is J ⊗ K (J all-ones V × V), whose non-zero eigenvalues are
+    V·λ(K) with the same eigenvectors tiled, so T = ΔᵀK_L⁺Δ, the rank r and every estimator and
+    interval (which depend on r, not p) are unchanged; only p, Δ and the template K_L⁺Δ = w/V
+    (tiled) are restated for the full vector.
+    """
+    if not observer.views_identical:
+        return result
+    tile = observer.views
+    return dataclasses.replace(
+        result,
+        p=observer.p,
+        delta=result.delta.repeat(tile),
+        template=result.template.repeat(tile) / tile,
+    )
+
+
+def sampled_datasets(point, absent, present, result, samples: dict) -> dict[str, Any]:
+    """The arrays of ``results.h5`` for one sampled point, for the full vector (all views)."""
+    from torchstereo.stats import kprime_stereo
+
+    observer = point.observer
+    tile = observer.views // observer.accumulated_views
+    out: dict[str, Any] = {"signal": result.delta, "template": result.template}
+    out["mean_absent"] = absent.mean.repeat(tile)
+    if present is not None:
+        out["mean_present"] = present.mean.repeat(tile)
+    if present is not None and point.estimator.name == "unknown_means":
+        covariance = (absent.scatter + present.scatter) / (absent.n + present.n - 2)
+    else:
+        covariance = absent.covariance
+    if tile > 1:
+        covariance = covariance.repeat(tile, tile)
+    out["covariance"] = covariance if covariance.shape[0] <= COVARIANCE_MAX_P else None
+    if observer.channels is None:  # K′ is a map of pixel offsets; channel outputs have none
+        width, height = observer.image_shape[1], observer.image_shape[0]
+        out["kprime"] = kprime_stereo(covariance, width, height, observer.views)
+    for name, views in samples.items():
+        if views is not None:
+            out[f"samples/{name}"] = views
+    if observer.slice_templates is not None:
+        out["slice_templates"] = observer.slice_templates
+    return out
+
+
+def write_point(point, result, *, datasets, timing, groups=None) -> Path:
+    """``results.h5`` of one point (written atomically)."""
+    root = {
+        "config": OmegaConf.to_yaml(point.cfg, resolve=True),
+        "torchstereo_version": torchstereo.__version__,
+        "observer": point.observer.name,
+        "seed": int(point.cfg.seed),
+        "fingerprint": fingerprint(point.cfg),
+    }
+    return write_results(
+        point.out / "results.h5",
+        root_attrs=root,
+        snr=snr_attrs(result),
+        datasets=datasets,
+        timing=timing,
+        groups=groups,
+    )
+
+
+def log_tensorboard(logger: RunLogger, point, result, datasets) -> None:
+    """Sample views, Δ, K′ and the hparams of one finished point."""
+    for name in ("absent", "present"):
+        views = datasets.get(f"samples/{name}")
+        if views is not None:
+            logger.views(f"samples/{name}", views[0])
+    if point.observer.channels is None:
+        width = point.observer.image_shape[1]
+        logger.heatmap("signal/delta", result.delta.reshape(-1, width).float())
+    if datasets.get("kprime") is not None:
+        logger.heatmap("covariance/kprime", datasets["kprime"])
+    metrics = {
+        "hparam/snr": result.snr,
+        "hparam/ci_low": result.ci_low,
+        "hparam/ci_high": result.ci_high,
+    }
+    logger.hparams(hparams(point.cfg), metrics)
+
+
+def hparams(cfg: DictConfig) -> dict[str, Any]:
+    return {
+        "observer": cfg.observer.name,
+        "background": cfg.background._target_.rsplit(".", 1)[-1],
+        "beta": cfg.render.get("beta", 0.0),
+        "method": cfg.render.get("method"),
+        "amplitude": cfg.signal.get("amplitude"),
+        "n_images": cfg.n_images,
+        "seed": cfg.seed,
+    }
+
+
+def log_result(observer, result, seconds: float, *, images: int) -> None:
+    rate = f", {images / seconds:,.0f} images/s" if images else ""
+    log.info(
+        "%s: SNR = %.4f, %g%% interval [%.4f, %.4f], rank %d of p = %d, %s estimator, %.1f s%s",
+        observer.name,
+        result.snr,
+        100 * result.level,
+        result.ci_low,
+        result.ci_high,
+        result.rank,
+        result.p,
+        result.estimator,
+        seconds,
+        rate,
+    )

@@ -1,0 +1,81 @@
+"""One rank of a sampled run: train the readout if needed, stream, estimate, write."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig
+
+from torchstereo.engine import outputs
+from torchstereo.engine.estimate import estimate
+from torchstereo.engine.grid import GridPoint
+from torchstereo.engine.loop import StreamingLoop
+from torchstereo.io.tensorboard import RunLogger
+
+
+class RunPlan:
+    """What every rank needs: the built grid points, the run's settings and its folder.
+
+    A plain object on purpose: Fabric's launcher walks dataclasses and collections passed to
+    it (to unshare modules) and refuses the frozen dataclasses of the configs inside."""
+
+    def __init__(self, points: list[GridPoint], cfg: DictConfig, out: Path) -> None:
+        self.points, self.cfg, self.out = points, cfg, out
+
+
+def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
+    """The streaming pass of this rank over every point; rank 0 returns the result (a sweep's
+    holds the per-point SNRs), other ranks ``None``."""
+    points, cfg, out = plan.points, plan.cfg, plan.out
+    for point in points:
+        point.observer.to(fabric.device)
+    if points[0].observer.needs_training:
+        from torchstereo.engine.training import fit_streamed
+
+        fit_streamed(fabric, points[0], out)
+    single = len(points) == 1
+    enabled = fabric.global_rank == 0 and single and bool(cfg.tensorboard)
+    logger = RunLogger(out / "tensorboard", enabled=enabled)
+    try:
+        loop = StreamingLoop(fabric, points, cfg, out, logger=logger)
+        merged = loop.run()
+        if fabric.global_rank != 0:
+            return None
+        results = [finish_point(loop, point, merged) for point in points]
+    finally:
+        logger.close()
+    return results[0] if single else outputs.sweep_result(out, results)
+
+
+def finish_point(loop: StreamingLoop, point: GridPoint, merged: dict) -> outputs.RunResult:
+    """The final estimate of one point, its results.h5, TensorBoard and log line."""
+    cfg, state, single = loop.cfg, loop.state, len(loop.points) == 1
+    start = time.perf_counter()
+    absent, present = loop.moments_of(point, merged)
+    result = estimate(point, absent, present, final=True)
+    loop_seconds = state.timing["total_s"]
+    images = cfg.n_images * len(loop.classes) * len(loop.points)
+    timing = dict(state.timing, estimate_s=time.perf_counter() - start)
+    timing["images_per_s"] = images / max(loop_seconds, 1e-12)
+    if single:
+        loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")))
+    result = outputs.expand_identical_views(point.observer, result)
+    samples = {
+        "absent": state.samples.get(point.absent_key),
+        "present": state.samples.get(point.present_key),
+    }
+    datasets = outputs.sampled_datasets(point, absent, present, result, samples)
+    groups = {"convergence": state.history} if single and state.history["n_images"] else {}
+    if state.blocks is not None:
+        groups["blocks"] = state.block_record[point.name]
+    path = outputs.write_point(point, result, datasets=datasets, timing=timing, groups=groups)
+    if single:
+        outputs.log_tensorboard(loop.logger, point, result, datasets)
+    else:
+        with RunLogger(point.out / "tensorboard", enabled=bool(cfg.tensorboard)) as own:
+            own.snr(result, cfg.n_images)
+            outputs.log_tensorboard(own, point, result, datasets)
+    outputs.log_result(point.observer, result, loop_seconds, images=images)
+    return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)
