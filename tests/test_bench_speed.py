@@ -13,7 +13,7 @@ from torchstereo.bench import __main__ as dispatcher
 from torchstereo.bench import peer, speed_vs_error, sve_pipeline, sve_precision
 from torchstereo.render import Renderer, Rig
 from torchstereo.stats import batch_moments
-from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
+from torchstereo.volumes import Gaussian2D, Gaussian3D, GivenSignal, WhiteNoise, display_to_data
 
 TINY = [
     "--quick",
@@ -137,7 +137,8 @@ def test_analytic_snr_front_slice_at_beta_zero():
     renderer = Renderer(rig=rig, method="absorption", alpha=1.0)
     s = Gaussian3D(size=size, variance=3.0, amplitude=1.0, center=(size - 2, 2.5, 2.5)).volume()
     covariance = 4.0 * torch.eye(size**3, dtype=torch.float64)
-    result = sve_pipeline.analytic_snr(renderer, s, covariance)
+    background = WhiteNoise(size=size, std=2.0)
+    result = sve_pipeline.analytic_snr(renderer, background, GivenSignal(s), covariance)
     expected = float(s[-1].double().norm()) / 2.0
     assert result.snr == pytest.approx(expected, rel=1e-9)
     assert result.rank == size * size

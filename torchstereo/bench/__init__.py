@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m torchstereo.bench {volumes,render,stats,e2e,speed-vs-error,peer}``.
+"""Benchmarks: ``python -m torchstereo.bench {volumes,render,stats,e2e,speed-vs-error,peer,gpu}``.
 
 Each benchmark prints its own rates next to a baseline (raw ``torch.randn`` rate, float64
 GEMM rate) measured in the same process, so that ratios survive a noisy shared machine.

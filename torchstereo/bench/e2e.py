@@ -1,19 +1,26 @@
 """``python -m torchstereo.bench e2e``: the paper's Stereo_V configuration end to end.
 
 Runs ``python -m torchstereo experiment=stereo_v_{white,lumpy}`` (30,000 + 30,000 stereo pairs of
-32³ volumes, β = 30°, p = 2048 by default) in a child process each, and prints wall time,
-images per second, the per-stage split and the child's peak resident memory.
+32³ volumes, β = 30°, p = 2048 by default) in a child process, ``--repeats`` times each, and
+prints the median wall time, images per second, the per-stage split and the child's peak
+resident memory. Beside each run, this process measures the floor of the same job on the same
+machine: ``torch.randn`` for every volume and the float64 XᵀX of every data vector. The ratio of
+the median wall time to the median floor is what to compare between versions, since a shared
+machine's speed changes from minute to minute.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import torch
 
 from torchstereo.bench._common import header
 
@@ -35,46 +42,76 @@ def _run_child(args: list[str]) -> tuple[float, float, int, str]:
     return wall, peak_mb, proc.returncode, output
 
 
+def floor_seconds(n_volumes: int, p: int = 2048, numel: int = 32**3, chunk: int = 500) -> float:
+    """Seconds of the job's unavoidable arithmetic: randn for ``n_volumes`` volumes of
+    ``numel`` values, then the float64 scatter XᵀX of ``n_volumes`` vectors of length ``p``."""
+    volumes = torch.empty(chunk, numel)
+    vectors = torch.empty(chunk, p, dtype=torch.float64)
+    scatter = torch.zeros(p, p, dtype=torch.float64)
+    start = time.perf_counter()
+    for first in range(0, n_volumes, chunk):
+        rows = min(chunk, n_volumes - first)
+        torch.randn(rows, numel, out=volumes[:rows])
+        torch.randn(rows, p, out=vectors[:rows], dtype=torch.float64)
+        scatter.addmm_(vectors[:rows].T, vectors[:rows])
+    return time.perf_counter() - start
+
+
+def _arguments(options: argparse.Namespace, background: str, run_dir: Path) -> list[str]:
+    return [
+        f"experiment=stereo_v_{background}",
+        f"n_images={options.n_images}",
+        f"render.beta={options.beta}",
+        f"fabric.accelerator={options.device}",
+        "progress=false",
+        "tensorboard=false",
+        f"hydra.run.dir={run_dir}",
+        *options.overrides,
+    ]
+
+
+def _one_background(options: argparse.Namespace, background: str, tmp: Path) -> None:
+    from torchstereo.io.results import read_results
+
+    images = 2 * options.n_images
+    walls, floors, peaks = [], [], []
+    for repeat in range(options.repeats):
+        run_dir = tmp / f"{background}{repeat}"
+        floors.append(floor_seconds(images))
+        wall, peak_mb, code, output = _run_child(_arguments(options, background, run_dir))
+        if code != 0:
+            print(output)
+            raise SystemExit(f"{background}: run failed with exit code {code}")
+        walls.append(wall)
+        peaks.append(peak_mb)
+    data = read_results(run_dir / "results.h5", datasets=False)
+    timing, snr = data["timing"], data["snr"]
+    stages = ", ".join(
+        f"{key[:-2]} {timing[key]:.1f} s"
+        for key in ("generate_s", "render_s", "display_s", "accumulate_s", "estimate_s")
+        if key in timing
+    )
+    wall, floor = statistics.median(walls), statistics.median(floors)
+    print(
+        f"{background:>6}: {images:,} images in {wall:6.1f} s wall (median of {len(walls)}: "
+        f"{', '.join(f'{w:.1f}' for w in walls)}), {images / wall:,.0f} images/s, "
+        f"{wall / floor:.2f}× the floor of {floor:.1f} s; last run: "
+        f"{timing['total_s']:.1f} s in the loop ({stages}), peak RSS {max(peaks):,.0f} MB; "
+        f"SNR {snr['snr']:.4f} [{snr['ci_low']:.4f}, {snr['ci_high']:.4f}]"
+    )
+
+
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="python -m torchstereo.bench e2e")
     parser.add_argument("--n-images", type=int, default=30000, help="images per class")
     parser.add_argument("--beta", type=float, default=30.0)
     parser.add_argument("--backgrounds", nargs="+", default=["white", "lumpy"])
     parser.add_argument("--device", default="auto", help="fabric accelerator (auto, cpu, gpu)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per background (median)")
     parser.add_argument("overrides", nargs="*", help="extra Hydra overrides")
     options = parser.parse_args(argv)
 
     header("end to end: Stereo_V, 32³, p = 2048")
-    from torchstereo.io.results import read_results
-
     with tempfile.TemporaryDirectory() as tmp:
         for background in options.backgrounds:
-            run_dir = Path(tmp) / background
-            args = [
-                f"experiment=stereo_v_{background}",
-                f"n_images={options.n_images}",
-                f"render.beta={options.beta}",
-                f"fabric.accelerator={options.device}",
-                "progress=false",
-                "tensorboard=false",
-                f"hydra.run.dir={run_dir}",
-                *options.overrides,
-            ]
-            wall, peak_mb, code, output = _run_child(args)
-            if code != 0:
-                print(output)
-                raise SystemExit(f"{background}: run failed with exit code {code}")
-            data = read_results(run_dir / "results.h5", datasets=False)
-            timing, snr = data["timing"], data["snr"]
-            images = 2 * options.n_images
-            stages = ", ".join(
-                f"{key[:-2]} {timing[key]:.1f} s"
-                for key in ("generate_s", "render_s", "accumulate_s", "estimate_s")
-                if key in timing
-            )
-            print(
-                f"{background:>6}: {images:,} images in {wall:6.1f} s wall "
-                f"({timing['total_s']:.1f} s in the loop + start-up), "
-                f"{images / wall:,.0f} images/s, peak RSS {peak_mb:,.0f} MB; {stages}; "
-                f"SNR {snr['snr']:.3f} [{snr['ci_low']:.3f}, {snr['ci_high']:.3f}]"
-            )
+            _one_background(options, background, Path(tmp))

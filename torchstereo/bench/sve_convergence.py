@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from torchstereo.bench._common import markdown
-from torchstereo.bench.sve_pipeline import experiment_pipeline
+from torchstereo.bench.sve_pipeline import experiment_point
 from torchstereo.stats import (
     CovarianceAccumulator,
     min_images,
@@ -36,53 +36,42 @@ CHUNK = 500
 
 @dataclass
 class _Study:
-    """One observer's pipeline, its seed, and where its signal enters: added to the volumes
-    (``signal_volume``) or to the views (``signal_image``, then Δ and the truth ‖Δ‖/σ are known
-    in closed form for white noise)."""
+    """One observer (an experiment's grid point: Observer and estimator) and its seed; for a
+    signal added to the views, Δ and the truth ‖Δ‖/σ are known in closed form (white noise)."""
 
-    pipe: object
+    point: object
     seed: int
-    signal_volume: Tensor | None = None
-    signal_image: Tensor | None = None
     delta: Tensor | None = None
     truth: float | None = None
 
     @classmethod
     def build(cls, name: str, experiment: str, args: argparse.Namespace) -> _Study:
-        cfg, pipe = experiment_pipeline(
+        cfg, point = experiment_point(
             name, experiment, size=args.size, n_images=args.convergence_images, seed=args.seed
         )
-        study = cls(pipe=pipe, seed=cfg.seed)
-        if pipe.signal.space == "volume":
-            study.signal_volume = pipe.signal.volume()
-        else:
-            height, width = pipe.image_shape
-            study.signal_image = pipe.signal.image((height, width))
-            delta = study.signal_image.expand(pipe.views, height, width).reshape(-1).double()
-            study.delta = delta
-            study.truth = float(delta.norm()) / float(pipe.background.std)  # white: K = σ² I
+        study = cls(point=point, seed=cfg.seed)
+        observer = point.observer
+        if observer.signal.space == "image":
+            study.delta = observer.delta()
+            variance = observer.white_data_variance  # white: K = σ² I
+            study.truth = float(study.delta.norm()) / variance**0.5
         return study
 
     @property
+    def p(self) -> int:
+        return self.point.observer.p_accumulated
+
+    @property
     def classes(self):
-        return self.pipe.estimator.classes
+        return self.point.estimator.classes
 
     def update(self, accs: dict[str, CovarianceAccumulator], index: Tensor) -> None:
-        """Render the images ``index`` of every class the estimator needs into its accumulator."""
-        pipe = self.pipe
-        for stream, c in enumerate(("absent", "present")):
-            if c not in self.classes:
-                continue
-            volumes = pipe.background.sample(index, self.seed, stream=stream)
-            if c == "present" and self.signal_volume is not None:
-                volumes = volumes + self.signal_volume
-            views = pipe.renderer(volumes)
-            if c == "present" and self.signal_image is not None:
-                views = views + self.signal_image
-            accs[c].update(views.reshape(len(index), -1))
+        """The images ``index`` of every class the estimator needs into its accumulator."""
+        for c in self.classes:
+            accs[c].update(self.point.observer(index, seed=self.seed, cls=c))
 
     def estimate(self, accs: dict[str, CovarianceAccumulator]):
-        spec = self.pipe.estimator
+        spec = self.point.estimator
         if spec.name == "unknown_means":
             return snr_unknown_means(accs["absent"], accs["present"], spec.level, spec.rtol)
         return snr_known_difference(self.delta, accs["absent"], None, spec.level, spec.rtol)
@@ -103,8 +92,8 @@ def convergence_part(args: argparse.Namespace) -> dict[str, list[dict]]:
             rows=rows,
             truth=study.truth,
             reference=reference,
-            p=study.pipe.p,
-            estimator=study.pipe.estimator.name,
+            p=study.p,
+            estimator=study.point.estimator.name,
             classes=len(study.classes),
         )
         _print_table(name, experiment, n_max, results[name])
@@ -114,7 +103,7 @@ def convergence_part(args: argparse.Namespace) -> dict[str, list[dict]]:
 def _checkpoints(study: _Study, n_max: int) -> list[int]:
     """The images per class at which to estimate: the fractions of ``n_max`` that reach the
     images the covariance estimate needs (p bounds the rank), and ``n_max`` itself."""
-    need = min_images(study.pipe.estimator.name, study.pipe.p)
+    need = min_images(study.point.estimator.name, study.p)
     per_class_min = math.ceil(need / len(study.classes))
     counts = {round(f * n_max) for f in CHECKPOINT_FRACTIONS}
     return sorted({c for c in counts if c >= per_class_min} | {n_max})
@@ -123,7 +112,7 @@ def _checkpoints(study: _Study, n_max: int) -> list[int]:
 def _stream(study: _Study, checkpoints: list[int]) -> list[dict]:
     """One pass over the images, estimating at each checkpoint; the wall time of the loop is
     counted apart from that of the estimates."""
-    accs = {c: CovarianceAccumulator(study.pipe.p) for c in study.classes}
+    accs = {c: CovarianceAccumulator(study.p) for c in study.classes}
     rows, loop_s, done = [], 0.0, 0
     for target in checkpoints:
         t0 = time.perf_counter()

@@ -15,7 +15,7 @@ from torchstereo.bench.sve_pipeline import analytic_snr
 from torchstereo.bench.sve_render import Variant, methods, variants
 from torchstereo.render import Renderer, Rig
 from torchstereo.stats import CovarianceAccumulator, snr_unknown_means
-from torchstereo.volumes import Gaussian3D, Lumpy, WhiteNoise
+from torchstereo.volumes import Gaussian3D, GivenSignal, Lumpy, WhiteNoise
 
 #: Images rendered per streaming step.
 CHUNK = 500
@@ -109,7 +109,8 @@ def _rows(
         if setup.renderers[0].is_linear and background.has_analytic_covariance:
             if covariance is None:
                 covariance = background.covariance(torch.arange(size**3))
-            analytic = [analytic_snr(r, setup.signal, covariance) for r in setup.renderers]
+            signal = GivenSignal(setup.signal)
+            analytic = [analytic_snr(r, background, signal, covariance) for r in setup.renderers]
         for v, est, ana in zip(configs, estimates, analytic, strict=True):
             rows.append(
                 dict(

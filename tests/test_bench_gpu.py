@@ -1,0 +1,27 @@
+"""``bench gpu``: a clear exit without CUDA; its per-stage timing runs the Observer's stages."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+import torch
+
+from torchstereo.bench import gpu
+
+
+def test_without_cuda_it_says_so_and_exits_2(monkeypatch, capsys):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(SystemExit) as stop:
+        gpu.main([])
+    assert stop.value.code == 2
+    assert "no CUDA device" in capsys.readouterr().out
+
+
+def test_per_stage_times_every_stage_of_the_observer():
+    options = argparse.Namespace(
+        background="white", n_images=400, beta=30.0, batch_size=50, overrides=["size=8"]
+    )
+    stages = gpu.per_stage(options, batches=2, device="cpu")
+    assert list(stages) == ["generate", "render", "display", "readout", "accumulate"]
+    assert all(seconds > 0 for seconds in stages.values())
