@@ -5,4 +5,4 @@ design: msb
 n_channels: 10
 width: 8.0
 n_train: 2000
-templates: null          # filled in by the training pass
+templates: null          # null: fitted by the training pass; or your own [slices, n_channels]
