@@ -10,12 +10,15 @@ Layout::
     /timing           attrs: seconds per stage, images per second
     /convergence      optional: SNR and interval at increasing image counts
 
-The file is written to a temporary name and renamed, so a reader never sees a partial file; the
-root attribute ``complete`` is the last thing written.
+The file is built in memory, then written to a temporary name and renamed, so a reader never
+sees a partial file; the root attribute ``complete`` is the last thing written. HDF5 never writes
+to the disk itself: a full disk fails a plain write, reported as one
+:class:`~torchstereo.io.DiskFullError` naming the file, with the previous file left intact.
 """
 
 from __future__ import annotations
 
+import io
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -23,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from torchstereo.io._atomic import atomic_path
+from torchstereo.io._atomic import atomic_write
 
 COVARIANCE_MAX_P = 4096
 
@@ -56,32 +59,35 @@ def write_results(
     ``datasets`` maps names (``"samples/absent"`` creates a group) to arrays or tensors;
     ``covariance`` is skipped when its side exceeds :data:`COVARIANCE_MAX_P`. ``groups`` adds extra
     groups of datasets (e.g. ``"convergence"``). ``None`` attribute values are stored as NaN.
+    Raises :class:`~torchstereo.io.DiskFullError` when the disk is full.
     """
     import h5py
 
     path = Path(path)
-    with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as handle:
-            for key, value in root_attrs.items():
-                handle.attrs[key] = _attr(value)
-            snr_group = handle.create_group("snr")
-            for key, value in snr.items():
-                snr_group.attrs[key] = _attr(value)
-            for name, value in datasets.items():
-                if value is None:
-                    continue
-                array = _as_array(value)
-                if name == "covariance" and array.shape[0] > COVARIANCE_MAX_P:
-                    continue
-                handle.create_dataset(name, data=array, compression="gzip", compression_opts=1)
-            timing_group = handle.create_group("timing")
-            for key, value in timing.items():
-                timing_group.attrs[key] = float(value)
-            for group_name, members in (groups or {}).items():
-                group = handle.create_group(group_name)
-                for name, value in members.items():
-                    group.create_dataset(name, data=_as_array(value))
-            handle.attrs["complete"] = True
+    image = io.BytesIO()
+    # The whole file is built in memory (module docstring).
+    with h5py.File(image, "w") as handle:
+        for key, value in root_attrs.items():
+            handle.attrs[key] = _attr(value)
+        snr_group = handle.create_group("snr")
+        for key, value in snr.items():
+            snr_group.attrs[key] = _attr(value)
+        for name, value in datasets.items():
+            if value is None:
+                continue
+            array = _as_array(value)
+            if name == "covariance" and array.shape[0] > COVARIANCE_MAX_P:
+                continue
+            handle.create_dataset(name, data=array, compression="gzip", compression_opts=1)
+        timing_group = handle.create_group("timing")
+        for key, value in timing.items():
+            timing_group.attrs[key] = float(value)
+        for group_name, members in (groups or {}).items():
+            group = handle.create_group(group_name)
+            for name, value in members.items():
+                group.create_dataset(name, data=_as_array(value))
+        handle.attrs["complete"] = True
+    atomic_write(path, image.getbuffer())
     return path
 
 
