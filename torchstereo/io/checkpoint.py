@@ -2,21 +2,41 @@
 
 A checkpoint holds the accumulator states (float64 moments), the number of batches each rank has
 finished and a fingerprint of the configuration that produced them. It is written with
-:func:`torchstereo.io._atomic.atomic_path`, so a kill during the write leaves the previous
+:func:`torchstereo.io._atomic.atomic_write`, so a kill during the write leaves the previous
 checkpoint intact; a checkpoint whose fingerprint differs from the current run is never loaded.
+
+A checkpoint can neither lie nor run code:
+
+- the file is ``torch.save`` of plain data only (nested dicts, lists and tuples of ints, floats,
+  strings, booleans, ``None`` and CPU tensors), read back with ``torch.load(weights_only=True)``,
+  which refuses anything else, so a planted pickle is never executed;
+- ``checksum`` is the SHA-256 of the version, fingerprint and state (every tensor's dtype, shape
+  and bytes, every key and value; :func:`state_checksum`), verified on load, so a flipped bit in
+  a stored tensor is caught.
+
+A checkpoint that cannot be read or fails its checksum (flipped bytes, truncated, empty, garbage,
+a pickle, an older format) is reported in one warning naming the file, and
+:func:`load_checkpoint` returns ``None``: the run restarts from zero, never from bad state.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
+import logging
 import os
+import struct
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from torchstereo.io._atomic import atomic_path
+from torchstereo.io._atomic import atomic_write, temporary_names
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
+
+log = logging.getLogger("torchstereo")
 
 
 def checkpoint_path(run_dir: str | os.PathLike, rank: int, tag: str = "") -> Path:
@@ -25,19 +45,163 @@ def checkpoint_path(run_dir: str | os.PathLike, rank: int, tag: str = "") -> Pat
     return Path(run_dir) / "checkpoints" / f"{tag}rank{rank}.pt"
 
 
+def _plain(value: Any, where: str) -> Any:
+    """``value`` as plain data a ``weights_only`` load accepts: tensors detached, contiguous and
+    on the CPU; NumPy scalars as Python numbers. Anything else raises ``TypeError``."""
+    if isinstance(value, torch.Tensor):
+        tensor = value.detach().to("cpu")
+        whole = tensor.untyped_storage().nbytes() == tensor.numel() * tensor.element_size()
+        return (
+            tensor
+            if tensor.is_contiguous() and whole
+            else tensor.clone(memory_format=torch.contiguous_format)
+        )  # a view would save its whole storage
+    if value is None or type(value) in (bool, int, float, str):
+        return value
+    for kind in (bool, int, float, str):  # subclasses such as numpy.float64: the plain type
+        if isinstance(value, kind):
+            return kind(value)
+    if isinstance(value, dict):
+        out = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise TypeError(f"checkpoint state {where}: keys must be strings; got {key!r}")
+            out[key] = _plain(item, f"{where}/{key}")
+        return out
+    if isinstance(value, (list, tuple)):
+        items = [_plain(item, f"{where}[{i}]") for i, item in enumerate(value)]
+        return items if isinstance(value, list) else tuple(items)
+    if hasattr(value, "item") and getattr(value, "ndim", None) == 0:  # a NumPy scalar
+        return _plain(value.item(), where)
+    raise TypeError(
+        f"checkpoint state {where} is a {type(value).__name__}: a checkpoint stores only dicts, "
+        "lists, tuples, tensors, numbers, strings and None"
+    )
+
+
+def _digest(value: Any, h: Any) -> None:
+    """Feed ``value`` to the hash ``h`` unambiguously (type tags, lengths, then contents)."""
+    if isinstance(value, torch.Tensor):
+        data = value.detach().to("cpu").contiguous().reshape(-1)
+        h.update(b"T" + str(value.dtype).encode() + b"|" + repr(tuple(value.shape)).encode())
+        h.update(memoryview(data.view(torch.uint8).numpy()))
+    elif value is None:
+        h.update(b"N")
+    elif isinstance(value, bool):
+        h.update(b"B1" if value else b"B0")
+    elif isinstance(value, int):
+        text = str(value).encode()
+        h.update(b"I" + struct.pack("<Q", len(text)) + text)
+    elif isinstance(value, float):
+        h.update(b"F" + struct.pack("<d", value))
+    elif isinstance(value, str):
+        text = value.encode()
+        h.update(b"S" + struct.pack("<Q", len(text)) + text)
+    elif isinstance(value, dict):
+        h.update(b"D" + struct.pack("<Q", len(value)))
+        for key in sorted(value):
+            _digest(key, h)
+            _digest(value[key], h)
+    elif isinstance(value, (list, tuple)):
+        h.update((b"L" if isinstance(value, list) else b"U") + struct.pack("<Q", len(value)))
+        for item in value:
+            _digest(item, h)
+    else:
+        raise TypeError(f"cannot checksum a {type(value).__name__}")
+
+
+def state_checksum(version: int, fingerprint: str, state: Any) -> str:
+    """SHA-256 (hex) of a checkpoint's version, fingerprint and state."""
+    h = hashlib.sha256(b"torchstereo-checkpoint\0")
+    _digest({"version": version, "fingerprint": fingerprint, "state": state}, h)
+    return h.hexdigest()
+
+
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], *, fingerprint: str) -> None:
-    """Write ``state`` atomically, tagged with the run's configuration ``fingerprint``."""
-    payload = {"version": CHECKPOINT_VERSION, "fingerprint": fingerprint, "state": state}
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    """Write ``state`` atomically, tagged with the run's configuration ``fingerprint``.
+
+    Raises :class:`~torchstereo.io.DiskFullError` when the disk is full (the previous
+    checkpoint is then intact), ``TypeError`` when ``state`` holds something other than plain
+    data (module docstring).
+    """
+    plain = _plain(state, "")
+    payload = {
+        "version": CHECKPOINT_VERSION,
+        "fingerprint": fingerprint,
+        "state": plain,
+        "checksum": state_checksum(CHECKPOINT_VERSION, fingerprint, plain),
+    }
+    buffer = io.BytesIO()  # serialised in memory: only a plain write can fail on disk
+    torch.save(payload, buffer)
+    atomic_write(path, buffer.getbuffer())
+
+
+class _Damaged(Exception):
+    """Why a checkpoint cannot be used (one line)."""
+
+
+def _read(path: Path) -> dict[str, Any]:
+    """The verified payload of ``path``; raises :class:`_Damaged` saying why not."""
+    if path.stat().st_size == 0:
+        raise _Damaged("the file is empty")
+    try:
+        with warnings.catch_warnings():  # torch's remarks on a foreign file: the reason says it
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any failure to parse is damage
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        if len(first) > 160:
+            first = first[:157] + "..."
+        raise _Damaged(f"unreadable: {type(err).__name__}: {first}") from err
+    if not isinstance(payload, dict) or not {"version", "fingerprint", "state"} <= set(payload):
+        raise _Damaged("not a torchstereo checkpoint")
+    if payload["version"] != CHECKPOINT_VERSION:
+        raise _Damaged(
+            f"format version {payload['version']!r}, this torchstereo writes {CHECKPOINT_VERSION}"
+        )
+    try:
+        expected = state_checksum(payload["version"], payload["fingerprint"], payload["state"])
+    except TypeError as err:
+        raise _Damaged(f"unexpected content ({err})") from err
+    if payload.get("checksum") != expected:
+        raise _Damaged("its checksum does not match its content (the file was altered)")
+    return payload
 
 
 def load_checkpoint(path: str | os.PathLike, *, fingerprint: str) -> dict[str, Any] | None:
-    """The saved state, or ``None`` when there is none or it belongs to another configuration."""
+    """The saved state, or ``None`` when there is none, it belongs to another configuration or
+    it is damaged (module docstring; a damaged one is reported in one warning)."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         return None
-    payload = torch.load(path, map_location="cpu", weights_only=False)
-    if payload.get("version") != CHECKPOINT_VERSION or payload.get("fingerprint") != fingerprint:
+    try:
+        payload = _read(path)
+    except (_Damaged, OSError) as err:
+        reason = err if isinstance(err, _Damaged) else f"cannot read it: {err}"
+        log.warning("ignoring checkpoint %s (%s); the run restarts from zero", path, reason)
+        return None
+    if payload["fingerprint"] != fingerprint:
+        log.info("checkpoint %s belongs to another configuration; starting from zero", path)
         return None
     return payload["state"]
+
+
+def remove_checkpoints(run_dir: str | os.PathLike) -> list[Path]:
+    """Delete the checkpoints of a finished run: ``run_dir/checkpoints/*.pt`` with the
+    temporary files of their writes, then the folder if that left it empty. Other files are
+    left alone. Returns the files removed (none when there is no such folder)."""
+    folder = Path(run_dir) / "checkpoints"
+    removed: list[Path] = []
+    if not folder.is_dir():
+        return removed
+    temporary = temporary_names(r".+\.pt")
+    for entry in sorted(folder.iterdir()):
+        ours = entry.name.endswith(".pt") or temporary.fullmatch(entry.name)
+        if ours and entry.is_file() and not entry.is_symlink():
+            entry.unlink(missing_ok=True)
+            removed.append(entry)
+    try:
+        folder.rmdir()
+    except OSError:
+        pass  # not empty: something that is not ours
+    return removed
