@@ -129,8 +129,8 @@ def test_indices_beyond_the_file_raise(tmp_path, stack):
     nan = stack.copy()
     nan[4, 0, 0, 0] = np.nan
     np.save(tmp_path / "nan.npy", nan)
-    with pytest.raises(ValueError, match="volume 4 holds non-finite"):
-        FileVolumes(path=tmp_path / "nan.npy").sample([1], 0, stream=1)
+    with pytest.raises(ValueError, match=r"volume 4 \(file position\) holds NaN"):
+        FileVolumes(path=tmp_path / "nan.npy")  # refused by the scan, before any work
     with pytest.raises(ValueError, match="stream must be < streams=2"):
         bg.sample([], 0, stream=2)  # an empty batch is checked too
 

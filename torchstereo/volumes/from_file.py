@@ -28,6 +28,14 @@ Moments are empirical: ``mean_value()`` is the mean over every voxel of every st
 ``mean(voxels)`` the per-voxel mean and ``covariance(voxels)`` the sample covariance
 (denominator N − 1) of those voxels over the N stored volumes; ``has_analytic_covariance``
 is False, so a run must not treat them as known exactly (use an empirical estimator).
+
+Checks, before any work. The constructor reads the file once (whether or not it standardises):
+it refuses complex or non-numeric data, NaN or Inf (naming the first such volume by its file
+position) and constant data (zero variance over all stored volumes), each in one ``ValueError``
+naming the file, and keeps the grand mean and standard deviation for ``standardize``. A volume
+read later is checked again (the file may have changed). :attr:`FileVolumes.content_fingerprint`
+hashes the file's content (:func:`torchstereo.io.files.file_fingerprint`), so that a run's
+identity can cover the data and not just their path.
 """
 
 from __future__ import annotations
@@ -64,6 +72,7 @@ class _Source:
             arr = np.load(path, mmap_mode="r", allow_pickle=False)
             self._array = arr
             self.raw_shape = tuple(arr.shape)
+            self.dtypes = {arr.dtype}
         elif suffix == ".npz":
             self.kind = "npz"
             with np.load(path, allow_pickle=False) as npz:
@@ -75,6 +84,7 @@ class _Source:
                     )
                 self._array = npz[key]
             self.raw_shape = tuple(self._array.shape)
+            self.dtypes = {self._array.dtype}
         elif suffix in _HDF5_SUFFIXES:
             self.kind = "h5"
             self._init_hdf5()
@@ -93,6 +103,14 @@ class _Source:
         self.single = len(self.raw_shape) == 3
         self.n = 1 if self.single else self.raw_shape[0]
         self.volume_shape = tuple(self.raw_shape[-3:])
+        for dtype in self.dtypes:
+            if dtype.kind == "c":
+                raise ValueError(
+                    f"{path}: the volumes are complex ({dtype}); a background must be real: "
+                    "store the magnitude, or the real part, yourself"
+                )
+            if dtype.kind not in "biuf":
+                raise ValueError(f"{path}: the volumes must hold numbers; got dtype {dtype}")
 
     def _init_hdf5(self) -> None:
         import h5py
@@ -108,6 +126,7 @@ class _Source:
                     self._h5_names = None
                     self._h5_path = node[datasets[0]].name
                     self.raw_shape = tuple(node[datasets[0]].shape)
+                    self.dtypes = {node[datasets[0]].dtype}
                     return
                 if not datasets or len(datasets) != len(members):
                     raise ValueError(
@@ -123,10 +142,12 @@ class _Source:
                 self._h5_names = [node[k].name for k in datasets]
                 self._h5_path = node.name
                 self.raw_shape = (len(datasets), *next(iter(shapes)))
+                self.dtypes = {node[k].dtype for k in datasets}
             else:
                 self._h5_names = None
                 self._h5_path = node.name
                 self.raw_shape = tuple(node.shape)
+                self.dtypes = {node.dtype}
 
     def _init_nifti(self) -> None:
         try:
@@ -147,6 +168,7 @@ class _Source:
                 f"got shape {shape}"
             )
         self._nifti = img
+        self.dtypes = {np.dtype(img.get_data_dtype())}
 
     def read(self, file_indices: np.ndarray) -> np.ndarray:
         """Volumes ``[b, D, H, W]`` float32 at the given file indices (any order, repeats ok)."""
@@ -172,7 +194,8 @@ class _Source:
                 block = np.stack(
                     [np.asarray(proxy[..., int(i)], dtype=np.float64).T for i in order]
                 )
-        block = np.asarray(block, dtype=np.float32)
+        with np.errstate(over="ignore"):  # beyond float32: Inf, refused by the finite check
+            block = np.asarray(block, dtype=np.float32)
         position = np.searchsorted(order, file_indices) if not self.single else file_indices * 0
         return block[position]
 
@@ -243,11 +266,10 @@ class FileVolumes(Background):
             )
         self.standardize = bool(standardize)
         self._shift, self._scale = 0.0, 1.0
-        self._grand: tuple[float, float] | None = None
+        self._content_fingerprint: str | None = None
+        self._grand = self._scan()
         if self.standardize:
-            mean, std = self._grand_moments()
-            if not std > 0:
-                raise ValueError(f"{self.path}: the stored data are constant; cannot standardize")
+            mean, std = self._grand
             self._shift, self._scale = mean, 1.0 / std
 
     def __len__(self) -> int:
@@ -298,28 +320,93 @@ class FileVolumes(Background):
         """Read the stored volumes (``seed`` unused), standardized if asked, into ``out``."""
         positions = self._positions(index, stream)
         block = self._source.read(positions)
-        finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
-        if not finite.all():
-            bad = int(positions[np.flatnonzero(~finite)[0]])
-            raise ValueError(f"{self.path}: volume {bad} holds non-finite values")
+        self._check_finite(block, positions)  # the file may have changed since the scan
         volumes = torch.from_numpy(np.ascontiguousarray(block))
         if self.standardize:
             volumes = ((volumes.double() - self._shift) * self._scale).float()
         return out.copy_(volumes)
 
-    def _chunks(self, chunk: int = 64):
+    @property
+    def content_fingerprint(self) -> str:
+        """SHA-256 (hex) of the file's content (:func:`torchstereo.io.files.file_fingerprint`),
+        computed on first use: include it in a run's identity so that other data under the same
+        path never count as the same run."""
+        if self._content_fingerprint is None:
+            from torchstereo.io.files import file_fingerprint
+
+            self._content_fingerprint = file_fingerprint(self.path)
+        return self._content_fingerprint
+
+    def _check_finite(self, block: np.ndarray, positions: np.ndarray) -> None:
+        """Refuse volumes holding NaN or ±Inf, naming the first one's file position."""
+        finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
+        if finite.all():
+            return
+        first = int(np.flatnonzero(~finite)[0])
+        volume = block[first]
+        what = " and ".join(
+            name
+            for name, found in (("NaN", np.isnan(volume).any()), ("Inf", np.isinf(volume).any()))
+            if found
+        )
+        wide = any(d.kind == "f" and d.itemsize > 4 for d in self._source.dtypes)
+        beyond = " (or values beyond the float32 range)" if "Inf" in what and wide else ""
+        raise ValueError(
+            f"{self.path}: volume {int(positions[first])} (file position) holds {what}{beyond}; "
+            "a background must be finite"
+        )
+
+    #: Volumes are scanned in blocks of about this many bytes of float64.
+    CHUNK_BYTES = 64 * 2**20
+
+    def _chunks(self):
+        """The stored volumes in file order, ``(positions, float32 [b, D, H, W])``, in blocks of
+        about :attr:`CHUNK_BYTES` of float64."""
+        chunk = max(1, self.CHUNK_BYTES // (8 * self.numel))
         for start in range(0, self.n_volumes, chunk):
             pos = np.arange(start, min(start + chunk, self.n_volumes))
-            yield self._source.read(pos).reshape(len(pos), -1).astype(np.float64)
+            yield pos, self._source.read(pos)
+
+    # (path, dataset) and the file's os.stat → (mean, std) of its stored data
+    _scanned: dict[tuple, tuple[float, float]] = {}
+
+    def _scan(self) -> tuple[float, float]:
+        """One pass over the stored data, before any work: refuse NaN/Inf (naming the first bad
+        volume) and constant data; return the grand mean and standard deviation (denominator
+        count − 1) of the raw data, merged block by block in float64 (Chan et al.), so that
+        standardising needs no second pass. Stored per file for an unchanged ``os.stat``."""
+        stat = self.path.stat()
+        key = (str(self.path.resolve()), self._source.dataset, stat.st_dev, stat.st_ino,
+               stat.st_size, stat.st_mtime_ns, stat.st_ctime_ns)  # fmt: skip
+        cached = self._scanned.get(key)
+        if cached is not None:
+            return cached
+        count, mean, m2 = 0, 0.0, 0.0
+        low, high = math.inf, -math.inf
+        for positions, block in self._chunks():
+            self._check_finite(block, positions)
+            low, high = min(low, float(block.min())), max(high, float(block.max()))
+            x = block.astype(np.float64).ravel()
+            n_b = x.size
+            mean_b = float(x.mean())
+            m2_b = float(np.square(x - mean_b).sum())
+            total = count + n_b
+            delta = mean_b - mean
+            mean += delta * n_b / total
+            m2 += m2_b + delta * delta * count * n_b / total
+            count = total
+        if low == high:  # exact, where m2 may keep round-off
+            raise ValueError(
+                f"{self.path}: the stored data are constant (every voxel of the {self.n_volumes} "
+                f"volume(s) equals {low:g}): zero variance, nothing for an observer to detect "
+                "against"
+            )
+        moments = (mean, math.sqrt(m2 / max(count - 1, 1)))
+        self._scanned[key] = moments
+        return moments
 
     def _grand_moments(self) -> tuple[float, float]:
-        """Grand mean and standard deviation of the raw stored data (two passes, float64)."""
-        if self._grand is None:
-            count = self.n_volumes * math.prod(self.shape)
-            total = sum(float(x.sum()) for x in self._chunks())
-            mean = total / count
-            ss = sum(float(((x - mean) ** 2).sum()) for x in self._chunks())
-            self._grand = (mean, math.sqrt(ss / max(count - 1, 1)))
+        """Grand mean and standard deviation of the raw stored data (from :meth:`_scan`)."""
         return self._grand
 
     def mean_value(self) -> float:
@@ -347,7 +434,8 @@ class FileVolumes(Background):
     def mean(self, voxels: Tensor | Sequence[int]) -> Tensor:
         """Empirical mean ``float64 [n]`` of each voxel over the N stored volumes."""
         v = self._voxels(voxels)
-        total = sum(c[:, v].sum(axis=0) for c in self._chunks())
+        total = sum(c.reshape(len(c), -1)[:, v].astype(np.float64).sum(axis=0)
+                    for _, c in self._chunks())  # fmt: skip
         return torch.from_numpy((total / self.n_volumes - self._shift) * self._scale)
 
     def covariance(self, voxels: Tensor | Sequence[int]) -> Tensor:
@@ -361,7 +449,12 @@ class FileVolumes(Background):
             raise ValueError(
                 f"{self.path} holds one volume: an empirical covariance needs at least two"
             )
-        x = np.concatenate([c[:, v] for c in self._chunks()]) * self._scale
+        x = (
+            np.concatenate(
+                [c.reshape(len(c), -1)[:, v].astype(np.float64) for _, c in self._chunks()]
+            )
+            * self._scale
+        )
         return torch.from_numpy(np.atleast_2d(np.cov(x, rowvar=False, ddof=1))).to(torch.float64)
 
     def _config(self) -> dict:
@@ -387,10 +480,13 @@ def save_volumes(
 
     The file reads back with ``FileVolumes(path=path, dataset=dataset)``: a stand-in for a
     user's own data set, or a fixed set of simulated volumes to share. Written to a temporary
-    file beside ``path`` and renamed when complete, so an interrupted write leaves no partial
-    file under ``path``. Attributes record the background, seed and stream.
+    file beside ``path`` and renamed when complete (:func:`torchstereo.io._atomic.atomic_path`),
+    so an interrupted write leaves no partial file under ``path``, and a full disk raises
+    :class:`~torchstereo.io.DiskFullError`. Attributes record the background, seed and stream.
     """
     import h5py
+
+    from torchstereo.io._atomic import atomic_path
 
     if isinstance(n_volumes, bool) or int(n_volumes) != n_volumes or n_volumes < 1:
         raise ValueError(f"n_volumes must be a positive integer; got {n_volumes!r}")
@@ -399,19 +495,61 @@ def save_volumes(
     path = Path(path)
     if path.suffix.lower() not in _HDF5_SUFFIXES:
         raise ValueError(f"path must end in one of {_HDF5_SUFFIXES}; got {str(path)!r}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + ".partial")
     shape = tuple(background.shape)
-    with h5py.File(partial, "w") as file:
-        data = file.create_dataset(
-            dataset, shape=(int(n_volumes), *shape), dtype="float32", chunks=(1, *shape)
-        )
-        data.attrs["background"] = type(background).__name__
-        data.attrs["seed"] = int(seed)
-        data.attrs["stream"] = int(stream)
-        for start in range(0, int(n_volumes), int(batch_size)):
-            stop = min(int(n_volumes), start + int(batch_size))
-            volumes = background.sample(range(start, stop), seed, stream=stream)
-            data[start:stop] = volumes.numpy()
-    partial.replace(path)
+    with atomic_path(path) as partial, open(partial, "w+b") as raw:
+        sink = _DeferredWriteErrors(raw)
+        with h5py.File(sink, "w") as file:
+            data = file.create_dataset(
+                dataset, shape=(int(n_volumes), *shape), dtype="float32", chunks=(1, *shape)
+            )
+            data.attrs["background"] = type(background).__name__
+            data.attrs["seed"] = int(seed)
+            data.attrs["stream"] = int(stream)
+            for start in range(0, int(n_volumes), int(batch_size)):
+                if sink.error is not None:
+                    break  # the disk is full: stop drawing volumes
+                stop = min(int(n_volumes), start + int(batch_size))
+                volumes = background.sample(range(start, stop), seed, stream=stream)
+                data[start:stop] = volumes.numpy()
+        sink.raise_first()
     return path
+
+
+class _DeferredWriteErrors:
+    """A binary file for HDF5 that keeps the first failed write (a full disk) to raise once
+    HDF5 has closed the file: HDF5 left with a file it could not flush crashes the process at
+    exit, where this way it closes cleanly and the caller gets the ``OSError``."""
+
+    def __init__(self, raw) -> None:
+        self.raw, self.error = raw, None
+
+    def write(self, data) -> int:
+        if self.error is None:
+            try:
+                return self.raw.write(data)
+            except OSError as err:
+                self.error = err
+        return memoryview(data).nbytes
+
+    def truncate(self, size=None) -> int:
+        if self.error is None:
+            try:
+                return self.raw.truncate(size)
+            except OSError as err:
+                self.error = err
+        return size if size is not None else self.raw.tell()
+
+    def flush(self) -> None:
+        if self.error is None:
+            try:
+                self.raw.flush()
+            except OSError as err:
+                self.error = err
+
+    def __getattr__(self, name):  # seek, tell, read, readinto, ...
+        return getattr(self.raw, name)
+
+    def raise_first(self) -> None:
+        self.flush()
+        if self.error is not None:
+            raise self.error
