@@ -18,6 +18,7 @@ seed: 0                  # volume i of class c depends only on (seed, c, i)
 batch_size: 500          # volumes per batch and rank (changes round-off only)
 roi: null                # central region of interest: n, [rows, cols] or [slices, rows, cols]
 max_covariance_gb: 2.0   # refuse, before any work, to build covariances larger than this in all
+max_memory_gb: null      # refuse runs whose buffers need more (null: 80% of physical memory)
 samples_to_save: 4       # rendered images of each class kept in results.h5 and TensorBoard
 log_every: 10000         # images per class between running-SNR points in TensorBoard
 report_at: []            # image counts at which the estimate is also kept in /convergence
@@ -26,6 +27,7 @@ tensorboard: true
 progress: true
 resume: true             # continue from the run folder's checkpoint when the config matches
 force: false             # recompute even when the run folder holds a finished run
+keep_checkpoints: false  # keep <run dir>/checkpoints once the results are written
 output_dir: null         # run folder when called as run(cfg) outside the command line
 sweep: null              # {beta: [...], amplitude: [...]}: a grid in one pass over the images
 paired_blocks: 0         # > 1: also estimate each of this many blocks of images alone (paired gains)
@@ -34,22 +36,30 @@ hydra:
   run:
     dir: outputs/${observer.name}/${hydra.job.override_dirname}
   sweep:
-    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    # Named by the sweep's own overrides, so the same -m command resumes or reads back.
+    dir: outputs/multirun/${torchstereo_sweep_name:${hydra.overrides.task}}
     subdir: ${hydra.job.override_dirname}
+  callbacks:
+    check_sweep:           # every job of a -m sweep is checked before the first one runs
+      _target_: torchstereo.engine.sweep.CheckSweep
   job:
     chdir: false
     config:
       override_dirname:
-        exclude_keys:
+        exclude_keys:      # exactly the keys that are not in the fingerprint
           - force
           - resume
           - tensorboard
+          - output_dir
           - progress
           - log_every
-          - batch_size
           - checkpoint_every
+          - keep_checkpoints
+          - max_memory_gb
+          - max_covariance_gb
           - fabric
           - fabric.accelerator
           - fabric.devices
           - fabric.strategy
           - fabric.num_nodes
+          - fabric.precision

@@ -36,7 +36,8 @@ def test_every_experiment_composes_and_instantiates(experiment, tmp_path):
     if OmegaConf.is_missing(compose(overrides).background, "path"):
         import numpy as np  # the user's own volumes: a stand-in file
 
-        np.save(tmp_path / "volumes.npy", np.zeros((64, 32, 32, 32), dtype=np.float32) + 1)
+        volumes = np.random.default_rng(0).normal(size=(64, 32, 32, 32)).astype(np.float32)
+        np.save(tmp_path / "volumes.npy", volumes)  # constant data would be refused
         overrides += [f"background.path={tmp_path / 'volumes.npy'}", "n_images=32"]
         overrides += ["background.standardize=false"]  # constant data cannot be standardized
     cfg = compose(overrides)

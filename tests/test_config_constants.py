@@ -17,20 +17,32 @@ from torchstereo.report import CHO_LABELS
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
 
-def test_run_folder_names_leave_out_the_non_semantic_keys():
-    """Keys that never change the numbers never name a different run folder (a switch such
-    as tensorboard=false resumes the same run); the folder-name list may leave out more keys
-    (batch_size, fabric, ...), which the fingerprint still sees (NON_SEMANTIC_KEYS docstring)."""
+def test_run_folder_names_hold_every_key_of_the_fingerprint():
+    """The folder-name exclusions are exactly the keys the fingerprint leaves out (and the
+    sub-keys of fabric): a key that changes the numbers always names a different folder, and
+    a switch such as tensorboard=false resumes the same run (NON_SEMANTIC_KEYS docstring)."""
     node = OmegaConf.load(CONF / "config.yaml").hydra.job.config.override_dirname
     excluded = list(node.exclude_keys)
     assert len(excluded) == len(set(excluded))
-    assert set(NON_SEMANTIC_KEYS) - {"output_dir"} <= set(excluded)
+    top_level = {key for key in excluded if "." not in key}
+    assert top_level == set(NON_SEMANTIC_KEYS)
+    assert all(key.split(".")[0] in NON_SEMANTIC_KEYS for key in excluded)
     cfg = compose()
     missing = object()
     for key in excluded:  # a misspelt key would silently put its value in folder names
         assert OmegaConf.select(cfg, key, default=missing) is not missing, key
     for key in NON_SEMANTIC_KEYS:
         assert key in cfg, key
+
+
+def test_sweep_folder_is_named_by_its_semantic_overrides():
+    from torchstereo.config import sweep_name
+
+    first = sweep_name(["render.beta=0,10", "experiment=stereo_v_white", "progress=false"])
+    again = sweep_name(["experiment=stereo_v_white", "tensorboard=false", "render.beta=0,10"])
+    assert first == again == "experiment=stereo_v_white,render.beta=0,10"
+    assert sweep_name(["fabric.devices=2"]) == "default"
+    assert "/" not in sweep_name(["background.path=/data/v.npy"])
 
 
 def test_platisa_designs_have_one_config_option_each():
@@ -42,6 +54,6 @@ def test_platisa_designs_have_one_config_option_each():
     assert sorted(designs.values()) == sorted(PLATISA_DESIGNS)
     assert set(PLATISA_TWO_STAGE_DESIGNS) < set(PLATISA_DESIGNS)
     two_stage = {name for name, design in designs.items() if design in PLATISA_TWO_STAGE_DESIGNS}
-    for name in two_stage:  # the fitted templates go into the config
+    for name in two_stage:  # templates can be given; null fits them first
         assert "templates" in OmegaConf.load(CONF / "channels" / f"{name}.yaml"), name
     assert set(CHO_LABELS) == set(PLATISA_DESIGNS)

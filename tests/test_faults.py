@@ -7,6 +7,9 @@ import errno
 import logging
 import os
 import pickle
+import signal
+import subprocess
+import sys
 import time
 import warnings
 import zipfile
@@ -19,6 +22,9 @@ import torch
 
 from torchstereo import compose, run
 from torchstereo.config import ConfigError
+from torchstereo.engine.grid import build_points
+from torchstereo.engine.lock import LOCK_NAME, RunFolderBusyError, RunFolderLock
+from torchstereo.engine.memory import check_memory_budget
 from torchstereo.engine.schedule import Schedule
 from torchstereo.engine.state import StreamState
 from torchstereo.io import (
@@ -532,3 +538,139 @@ def test_a_volume_spoilt_after_the_scan_is_refused_when_read(tmp_path):
     assert volumes.sample([0], stream=1).isfinite().all()
     with pytest.raises(ValueError, match=r"data\.h5: volume 4 \(file position\) holds NaN"):
         volumes.sample([1], stream=1)
+
+
+# ==========================================================================================
+# Run folders, sweeps, ranges, memory and several processes (torchstereo.engine, runner):
+# each case gives the correct number or one clear line, before any work where it can.
+# ==========================================================================================
+TINY = ["size=8", "n_images=100", "batch_size=50", "progress=false", "tensorboard=false",
+        "log_every=0"]  # fmt: skip
+
+
+def _command(*overrides: str, cwd=None, new_session=False, **kwargs):
+    env = dict(os.environ, PYTHONUNBUFFERED="1", HYDRA_FULL_ERROR="0")
+    return subprocess.Popen(
+        [sys.executable, "-m", "torchstereo", *overrides],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=new_session,
+        **kwargs,
+    )
+
+
+def test_a_second_run_into_a_busy_folder_names_the_holder_and_leaves_the_first(tmp_path):
+    folder = tmp_path / "run"
+    slow = ["experiment=stereo_v_white", "size=16", "n_images=3000", "batch_size=50",
+            "progress=false", "tensorboard=false", "log_every=0"]  # fmt: skip
+    first = _command(*slow, "render.beta=30", f"hydra.run.dir={folder}")
+    lock = folder / LOCK_NAME
+    deadline = time.monotonic() + 60
+    while not (lock.is_file() and lock.read_text().strip()) and first.poll() is None:
+        assert time.monotonic() < deadline, "the first run never took its lock"
+        time.sleep(0.05)
+    holder = lock.read_text().strip()
+    second = compose([*slow, "render.beta=10"])
+    assert first.poll() is None, "the first run ended before the second one started"
+    with pytest.raises(RunFolderBusyError, match=f"PID {holder}"):
+        run(second, output_dir=folder)
+    out, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    stored = read_results(folder / "results.h5", datasets=False)
+    assert "  beta: 30\n" in stored["attrs"]["config"]  # the first run's result, intact
+
+
+def test_the_lock_is_exclusive_and_released():
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as folder:
+        with RunFolderLock(folder):
+            with pytest.raises(RunFolderBusyError, match=f"PID {os.getpid()}"):
+                RunFolderLock(folder).__enter__()
+        with RunFolderLock(folder):  # released on exit
+            pass
+
+
+def test_a_bad_value_anywhere_in_a_sweep_stops_it_before_the_first_job(tmp_path):
+    sweep = _command("-m", *TINY, "render.beta=0,nan,30", f"hydra.sweep.dir={tmp_path}")
+    out, err = sweep.communicate(timeout=120)
+    assert sweep.returncode == 2
+    assert "sweep job #1" in err and "beta" in err and "Traceback" not in err
+    assert not list(tmp_path.rglob("results.h5"))  # β = 0 did not run either
+
+
+def test_a_sweep_folder_is_found_again_and_every_semantic_key_names_a_job(tmp_path):
+    args = ("-m", *TINY, "batch_size=25,50")
+    first = _command(*args, cwd=tmp_path)
+    _, err = first.communicate(timeout=180)
+    assert first.returncode == 0, err
+    results = sorted(tmp_path.glob("outputs/multirun/*/*/results.h5"))
+    assert len(results) == 2  # batch_size enters the fingerprint, so it names the folder
+    assert results[0].parent.parent == results[1].parent.parent  # one folder for the sweep
+    again = _command(*args, cwd=tmp_path)
+    _, err = again.communicate(timeout=180)
+    assert again.returncode == 0, err
+    logs = "".join(p.read_text() for p in tmp_path.glob("outputs/multirun/*/*/*.log"))
+    assert logs.count("already holds this finished run") == 2  # same folders, read back
+    assert sorted(tmp_path.glob("outputs/multirun/*/*/results.h5")) == results
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (["render.beta=400"], r"beta must be a stereo angle in degrees in \[-90, 90\]"),
+        (["render.beta=360"], r"\[-90, 90\]"),
+        (["render.beta=nan"], r"\[-90, 90\]"),
+        (["batch_size=1000000"], "volume batch"),
+        (["experiment=stereo_cho", "size=192"], "volume batch"),
+        (
+            ["render=absorption", "render.alpha=0.1", "estimator=theoretical", "background=lumpy"],
+            "voxel covariance K_b",
+        ),
+        (["size=64", "render.beta=30", "n_images=8200"], "max_covariance_gb"),
+    ],
+)
+def test_out_of_range_values_and_oversized_runs_fail_before_any_work(overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        cfg = compose(overrides)
+        check_memory_budget(cfg, build_points(cfg))
+
+
+def test_a_finished_run_is_read_back_whatever_the_process_layout(tmp_path):
+    cfg = compose(["experiment=stereo_v_white", *TINY])
+    first = run(cfg, output_dir=tmp_path)
+    layout = compose(["experiment=stereo_v_white", *TINY, "fabric=cpu_processes"])
+    again = run(layout, output_dir=tmp_path)  # not "another configuration", and not rerun
+    assert again["snr"] == first["snr"]
+    assert not (tmp_path / "checkpoints").exists()  # removed after the finished run
+
+
+def test_checkpoints_are_kept_on_request(tmp_path):
+    run(compose(["experiment=stereo_v_white", *TINY, "keep_checkpoints=true"]),
+        output_dir=tmp_path)  # fmt: skip
+    assert (tmp_path / "checkpoints" / "rank0.pt").is_file()
+
+
+def test_two_processes_log_the_snr_line_and_stop_cleanly_on_ctrl_c(tmp_path):
+    folder = tmp_path / "run"
+    args = ("experiment=stereo_v_white", "size=16", "n_images=20000", "batch_size=100",
+            "checkpoint_every=1", "progress=false", "tensorboard=false", "log_every=0",
+            "fabric=cpu_processes", "fabric.devices=2", f"hydra.run.dir={folder}")  # fmt: skip
+    job = _command(*args, new_session=True)
+    deadline = time.monotonic() + 120
+    while not (folder / "checkpoints" / "rank1.pt").is_file() and job.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.1)
+    os.killpg(job.pid, signal.SIGINT)
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 130, err
+    assert "interrupted: checkpoints saved" in err and "Traceback" not in err
+    short = [*args[:2], "n_images=300", *args[3:]]
+    finished = _command(*short)  # a fresh folder of a short run: rank 0 logs the SNR line
+    _, err = finished.communicate(timeout=180)
+    assert finished.returncode == 0, err
+    logs = [p.read_text() for p in folder.glob("*.log")]
+    assert any("SNR = " in text for text in logs) and "SNR = " in err

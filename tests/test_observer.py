@@ -157,7 +157,7 @@ def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch):
 
     seen = []
 
-    def placed_update_(scatter, n, mean, x, *, chunk_rows):
+    def placed_update_(scatter, n, mean, x, *, chunk_rows, **checks):
         """The Chan update's placement only (meta tensors hold no values to check)."""
         seen.append({scatter.device.type, mean.device.type, x.device.type})
         return n + len(x), mean

@@ -12,7 +12,9 @@ import torch
 from torchstereo.channels import PlatisaCHO
 from torchstereo.config import TRAINING_STREAMS, ConfigError, compose
 from torchstereo.engine.grid import build_points
+from torchstereo.engine.outputs import fingerprint
 from torchstereo.engine.training import training_point
+from torchstereo.io.checkpoint import load_checkpoint
 from torchstereo.io.results import read_results
 from torchstereo.runner import run
 from torchstereo.volumes import display_to_data
@@ -70,8 +72,9 @@ def test_two_stage_design_trains_on_independent_streams_and_resumes(tmp_path):
                  "channels.n_train=600")  # fmt: skip
     training = training_point(build_points(tiny(*overrides), tmp_path)[0])
     assert training.observer.class_streams == dict(zip(("absent", "present"), TRAINING_STREAMS))
-    result = run(tiny(*overrides), output_dir=tmp_path)
-    state = torch.load(tmp_path / "checkpoints" / "train-rank0.pt", weights_only=False)["state"]
+    result = run(tiny(*overrides, "keep_checkpoints=true"), output_dir=tmp_path)
+    key = fingerprint(training.cfg) + "train--world1"
+    state = load_checkpoint(tmp_path / "checkpoints" / "train-rank0.pt", fingerprint=key)
     moments = state["accumulators"]
     assert {acc["p"] for acc in moments.values()} == {4 * 16}  # first stage: 4 LG × 16 slices
     assert {acc["n"] for acc in moments.values()} == {600}
@@ -82,7 +85,7 @@ def test_two_stage_design_trains_on_independent_streams_and_resumes(tmp_path):
     se = (result["ci_high"] - result["ci_low"]) / (2 * 1.96)
     assert exact - 4 * se - 0.05 * exact < result["snr"] < exact + 4 * se
     # A second call reads both the training and the main run back: same numbers.
-    again = run(tiny(*overrides), output_dir=tmp_path)
+    again = run(tiny(*overrides, "keep_checkpoints=false"), output_dir=tmp_path)
     assert again["snr"] == result["snr"]
 
 
@@ -131,7 +134,8 @@ def test_training_needs_room_in_a_user_volume_file(tmp_path):
     cfg = tiny("channels=mscho_a", "background=file", f"background.path={path}", "n_images=40",
                "background.streams=4", "channels.n_train=40", "display=identity")  # fmt: skip
     result = run(cfg, output_dir=tmp_path / "run")
-    assert result["p"] == 16 and (tmp_path / "run" / "checkpoints" / "train-rank0.pt").is_file()
+    assert result["p"] == 16
+    assert tuple(read_results(result.path)["slice_templates"].shape) == (16, 4)
 
 
 def test_run_is_callable_from_the_package_in_a_fresh_interpreter():

@@ -26,13 +26,21 @@ def main(cfg: DictConfig) -> float | None:
     """Run ``cfg`` in Hydra's run folder; returns the SNR (for sweepers) of a single run."""
     from hydra.core.hydra_config import HydraConfig
 
-    from torchstereo.runner import run
+    from torchstereo.engine.lock import RunFolderBusyError
+    from torchstereo.io import DiskFullError
+    from torchstereo.runner import RunInterrupted, run
 
     try:
         result = run(cfg, output_dir=HydraConfig.get().runtime.output_dir)
     except ConfigError as error:
         print(f"torchstereo: configuration error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
+    except (RunFolderBusyError, DiskFullError) as error:
+        print(f"torchstereo: {error}", file=sys.stderr)
+        raise SystemExit(1) from None
+    except RunInterrupted as stop:
+        print(f"torchstereo: {stop}", file=sys.stderr)
+        raise SystemExit(130) from None
     if result is None or "snr" not in result.snr:  # other ranks, or a β × a′ sweep
         return None
     return float(result.snr["snr"])

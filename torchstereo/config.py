@@ -29,21 +29,62 @@ ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
 SIGNAL_KINDS = ("gaussian3d", "gaussian2d")
 SIGNAL_UNITS = ("display", "data")
 
-#: Top-level keys that change how a run is executed or logged, never its numbers. The run
-#: fingerprint (``torchstereo.runner.fingerprint``, which decides whether a run folder's
-#: finished result or checkpoint belongs to a configuration) is the hash of the configuration
-#: without these keys, so switching them resumes or reuses a run. Changing this tuple changes
-#: every fingerprint: finished runs would then be refused as another configuration.
-#:
-#: Relation with ``hydra.job.config.override_dirname.exclude_keys`` in ``conf/config.yaml``
-#: (the overrides left out of a command-line run's folder name): that list holds these keys,
-#: except ``output_dir`` (a command-line run's folder is Hydra's, never ``output_dir``), and in
-#: addition keys that do enter the fingerprint: ``batch_size`` (round-off only), the device
-#: and process layout ``fabric``/``fabric.*`` (round-off of the merges) and
-#: ``checkpoint_every``. A run that changes one of those goes to the same folder, and the
-#: fingerprint makes it recompute (or refuse a finished run) rather than mix results.
-#: ``tests/test_config_constants.py`` checks the YAML list against this tuple.
-NON_SEMANTIC_KEYS = ("force", "resume", "tensorboard", "output_dir", "progress", "log_every")
+#: Top-level keys that change how a run is executed or logged, never its numbers beyond
+#: floating-point round-off. The run fingerprint (``torchstereo.engine.outputs.fingerprint``,
+#: which decides whether a run folder's finished result or checkpoint belongs to a
+#: configuration) is the hash of the configuration without these keys, so switching them
+#: resumes or reuses a run. The device and process layout (``fabric``) is among them: a
+#: checkpoint also records the number of processes, and is only resumed with the same number.
+#: ``hydra.job.config.override_dirname.exclude_keys`` in ``conf/config.yaml`` lists exactly
+#: these keys (and the sub-keys of ``fabric``), so every key that enters the fingerprint also
+#: enters a command-line run's folder name (``tests/test_config_constants.py``). Changing this
+#: tuple changes every fingerprint: finished runs would then be refused as another
+#: configuration.
+NON_SEMANTIC_KEYS = (
+    "force",
+    "resume",
+    "tensorboard",
+    "output_dir",
+    "progress",
+    "log_every",
+    "checkpoint_every",
+    "keep_checkpoints",
+    "max_memory_gb",
+    "max_covariance_gb",
+    "fabric",
+)
+
+
+def sweep_name(overrides: Sequence[str]) -> str:
+    """The folder name of a ``-m`` sweep: its command-line overrides without the
+    :data:`NON_SEMANTIC_KEYS`, sorted, so that the same sweep finds its folder again."""
+    kept = sorted(
+        str(o)
+        for o in overrides
+        if str(o).split("=", 1)[0].lstrip("+~") not in NON_SEMANTIC_KEYS
+        and not str(o).split("=", 1)[0].lstrip("+~").startswith("fabric.")
+    )
+    return ",".join(kept).replace("/", "_") or "default"
+
+
+#: The running ``-m`` sweep's folder name, set from the whole sweep's overrides when it starts
+#: (``torchstereo.engine.sweep.CheckSweep``): each job's configuration holds only its own
+#: overrides, and would otherwise name a folder of its own.
+current_sweep_name: str | None = None
+
+
+def _sweep_folder(overrides: Sequence[str]) -> str:
+    return current_sweep_name if current_sweep_name is not None else sweep_name(overrides)
+
+
+def _register_resolvers() -> None:
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("torchstereo_sweep_name"):
+        OmegaConf.register_new_resolver("torchstereo_sweep_name", _sweep_folder)
+
+
+_register_resolvers()
 
 
 class ConfigError(ValueError):

@@ -147,6 +147,13 @@ class Observer(nn.Module):
         return self._anchor.device
 
     @property
+    def content_fingerprint(self) -> str | None:
+        """A hash of the files the stages read (stored volumes, a measured display map), or
+        ``None`` when every stage is simulated."""
+        parts = [self.background.content_fingerprint, self.display.content_fingerprint]
+        return ",".join(part for part in parts if part) or None
+
+    @property
     def needs_training(self) -> bool:
         """A two-stage readout whose final stage is not fitted yet."""
         return self.trainable is not None
@@ -309,14 +316,22 @@ class Observer(nn.Module):
             covariance = covariance + torch.diag(self.internal_noise.std.double().cpu() ** 2)
         return covariance.to(self.device)
 
-    def _pixel_covariance(self, voxel_covariance: Tensor | None) -> Tensor:
-        """A K_b Aᵀ over the region of interest, from the voxels the pixels read."""
+    def read_voxel_count(self) -> int:
+        """Voxels that some pixel of the region of interest reads (the size of K_b needed)."""
+        return int(torch.unique(self._read_matrix().indices()[1]).numel())
+
+    def _read_matrix(self) -> Tensor:
+        """The rows of A (sparse) that the region of interest keeps."""
         matrix = self.renderer.matrix().coalesce().cpu()
         index = torch.arange(math.prod(self.full_views)).reshape(self.full_views)
         rows = crop(index, self.roi).reshape(-1)
-        picked = torch.index_select(matrix, 0, rows).coalesce()
+        return torch.index_select(matrix, 0, rows).coalesce()
+
+    def _pixel_covariance(self, voxel_covariance: Tensor | None) -> Tensor:
+        """A K_b Aᵀ over the region of interest, from the voxels the pixels read."""
+        picked = self._read_matrix()
         voxels, columns = torch.unique(picked.indices()[1], return_inverse=True)
-        a = torch.zeros(rows.numel(), voxels.numel(), dtype=torch.float64)
+        a = torch.zeros(picked.shape[0], voxels.numel(), dtype=torch.float64)
         a.index_put_((picked.indices()[0], columns), picked.values().double(), accumulate=True)
         if voxel_covariance is None:
             k_voxels = self.background.covariance(voxels)

@@ -12,12 +12,15 @@ size beyond round-off. Images are streamed, never all held.
 
 Resume: each rank checkpoints its moments every ``checkpoint_every`` batches (and on Ctrl-C)
 atomically under ``<run dir>/checkpoints``; a restart in the same run folder with the same
-configuration continues from there and ends with bit-identical moments. A run folder that
-already holds a complete ``results.h5`` is returned as it is unless ``force=true``.
+configuration continues from there and ends with bit-identical moments. The checkpoints are
+removed once the results are written, unless ``keep_checkpoints=true``. A run folder that
+already holds a complete ``results.h5`` is returned as it is unless ``force=true``; one run at
+a time holds a folder (:class:`~torchstereo.engine.lock.RunFolderLock`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from pathlib import Path
@@ -26,10 +29,13 @@ from omegaconf import DictConfig
 
 from torchstereo.config import ConfigError, instantiate_node
 from torchstereo.engine.grid import GridPoint, build_points
-from torchstereo.engine.outputs import RunResult, fingerprint, sweep_result
+from torchstereo.engine.lock import RunFolderLock, launches_ranks
+from torchstereo.engine.memory import check_memory_budget
+from torchstereo.engine.outputs import RunResult, fingerprint, log_files, sweep_result
+from torchstereo.io.checkpoint import remove_checkpoints
 from torchstereo.io.results import is_complete, read_results
 
-__all__ = ["RunResult", "fingerprint", "run"]
+__all__ = ["RunInterrupted", "RunResult", "fingerprint", "run"]
 
 log = logging.getLogger("torchstereo")
 
@@ -46,19 +52,50 @@ def run(cfg: DictConfig, *, output_dir: str | os.PathLike | None = None) -> RunR
     """
     out = Path(output_dir or cfg.get("output_dir") or Path("outputs") / str(cfg.observer.name))
     points = build_points(cfg, out)
-    if not cfg.force:
-        finished = [_finished(point) for point in points]
-        if all(finished):
-            log.info("%s already holds this finished run; set force=true to recompute", out)
-            return _summary(out, finished)
-    if not points[0].estimator.classes:
-        from torchstereo.engine.analytic import run_analytic
+    check_memory_budget(cfg, points)
+    with RunFolderLock(out) if launches_ranks() else contextlib.nullcontext():
+        if not cfg.force:
+            finished = [_finished(point) for point in points]
+            if all(finished):
+                log.info("%s already holds this finished run; set force=true to recompute", out)
+                return _summary(out, finished)
+        if not points[0].estimator.classes:
+            from torchstereo.engine.analytic import run_analytic
 
-        return _summary(out, [run_analytic(point) for point in points])
-    from torchstereo.engine.worker import RunPlan, stream_points
+            return _summary(out, [run_analytic(point) for point in points])
+        from torchstereo.engine.worker import RunPlan, stream_points
 
-    fabric = instantiate_node(cfg.fabric)
-    return fabric.launch(stream_points, RunPlan(points, cfg, out))
+        fabric = instantiate_node(cfg.fabric)
+        with interruptible(out):
+            result = fabric.launch(stream_points, RunPlan(points, cfg, out, log_files()))
+        if result is not None and not cfg.get("keep_checkpoints", False):
+            remove_checkpoints(out)
+        return result
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a run after its ranks saved their checkpoints; a rerun resumes."""
+
+
+@contextlib.contextmanager
+def interruptible(out: Path):
+    """Ctrl-C during a run: every rank finishes its step and checkpoints (the loop defers the
+    signal), then one :class:`RunInterrupted` says where, instead of a traceback per rank."""
+    from torchstereo.engine.loop import DeferredInterrupt, StepsInterrupted
+
+    interrupt = DeferredInterrupt()  # this process waits for its ranks to save
+    try:
+        yield
+    except BaseException as error:
+        stopped = isinstance(error, KeyboardInterrupt | StepsInterrupted)
+        if interrupt.requested or stopped or "StepsInterrupted" in str(error):
+            raise RunInterrupted(
+                f"interrupted: checkpoints saved in {out / 'checkpoints'}; run the same "
+                "command again to resume"
+            ) from None
+        raise
+    finally:
+        interrupt.restore()
 
 
 def _summary(out: Path, results: list[RunResult]) -> RunResult:
@@ -72,9 +109,10 @@ def _finished(point: GridPoint) -> RunResult | None:
     if not is_complete(path):
         return None
     stored = read_results(path, datasets=False)
-    if stored["attrs"].get("fingerprint") != fingerprint(point.cfg):
+    if stored["attrs"].get("fingerprint") != point.fingerprint:
         raise ConfigError(
-            f"{point.out} holds a finished run of another configuration; choose another run "
-            "folder (hydra.run.dir=...) or set force=true to overwrite it"
+            f"{point.out} holds a finished run of another configuration or of other input "
+            "data; choose another run folder (hydra.run.dir=...) or set force=true to "
+            "overwrite it"
         )
     return RunResult(path=path, snr=stored["snr"], timing=stored["timing"])

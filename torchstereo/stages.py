@@ -29,6 +29,8 @@ class BackgroundStage(Protocol):
     #: Finite sources only: disjoint class blocks and volumes per block (else ``None``).
     streams: int | None
     n_per_stream: int | None
+    #: A hash of the data a background reads (stored volumes), ``None`` for simulated ones.
+    content_fingerprint: str | None
 
     def sample(self, indices, seed: int, *, stream: int = 0, device=None, out=None) -> Tensor: ...
 
@@ -76,6 +78,8 @@ class DisplayStage(Protocol):
     is_identity: bool
     #: Identical input views give identical output views.
     preserves_identical_views: bool
+    #: A hash of the data read from a file (a measured map), ``None`` otherwise.
+    content_fingerprint: str | None
 
     def matrix(self, image_shape: Sequence[int]) -> Tensor: ...
 

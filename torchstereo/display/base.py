@@ -38,6 +38,9 @@ class DisplayOperator(nn.Module):
     preserves_identical_views: bool = False
     #: True when the operator returns its input unchanged (the paper's Eq. 17).
     is_identity: bool = False
+    #: A hash of the data the operator read from a file (a measured map), else ``None``: part
+    #: of a run's fingerprint, so that a changed file is never read back as the old result.
+    content_fingerprint: str | None = None
 
     def forward(
         self, images: Tensor, *, indices: IndexLike = None, seed: int = 0, stream: int = 0
@@ -165,6 +168,11 @@ class Compose(DisplayOperator):
     @property
     def is_identity(self) -> bool:  # type: ignore[override]
         return all(op.is_identity for op in self.ops)
+
+    @property
+    def content_fingerprint(self) -> str | None:  # type: ignore[override]
+        parts = [op.content_fingerprint for op in self.ops if op.content_fingerprint]
+        return ",".join(parts) or None
 
     def forward(
         self, images: Tensor, *, indices: IndexLike = None, seed: int = 0, stream: int = 0

@@ -113,6 +113,10 @@ class Crosstalk(DisplayOperator):
                 else _coefficient(right_to_left, "right_to_left")
             )
         self.map_path = None if map_path is None else str(map_path)
+        if map_path is not None:
+            from torchstereo.io.files import file_fingerprint
+
+            self.content_fingerprint = file_fingerprint(map_path)
         self.register_buffer("left_to_right", c_lr)
         self.register_buffer("right_to_left", c_rl)
 

@@ -22,6 +22,26 @@ def check_counts(cfg: DictConfig) -> None:
     for count in cfg.get("report_at") or ():
         if not isinstance(count, int) or not 2 <= count <= cfg.n_images:
             raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
+    check_run_settings(cfg)
+
+
+def check_run_settings(cfg: DictConfig) -> None:
+    """The switches and budgets of a run: booleans, counts >= 0, positive memory budgets."""
+    for key in ("force", "resume", "tensorboard", "progress", "keep_checkpoints"):
+        if not isinstance(cfg.get(key, False), bool):
+            raise ConfigError(f"{key} must be true or false, got {cfg.get(key)!r}")
+    for key in ("samples_to_save", "log_every"):
+        value = cfg.get(key) or 0
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise ConfigError(f"{key} must be an integer >= 0, got {cfg.get(key)!r}")
+    for key in ("max_covariance_gb", "max_memory_gb"):
+        value = cfg.get(key)
+        if value is None and key == "max_memory_gb":
+            continue
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key} must be a positive number of GB, got {value!r}")
+        if not (math.isfinite(float(value)) and float(value) > 0):
+            raise ConfigError(f"{key} must be a positive number of GB, got {value!r}")
 
 
 def check_point(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -> None:

@@ -23,6 +23,13 @@ class GridPoint:
     out: Path
 
     @property
+    def fingerprint(self) -> str:
+        """What decides this point's numbers: its config and the data its background reads."""
+        from torchstereo.engine.outputs import fingerprint
+
+        return fingerprint(self.cfg, self.observer.content_fingerprint)
+
+    @property
     def beta(self) -> float:
         return float(self.cfg.render.get("beta", 0.0))
 

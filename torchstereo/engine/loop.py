@@ -75,7 +75,7 @@ class StreamingLoop:
             points=tuple(point.name for point in points),
         )
         self.checkpoint = checkpoint_path(out, self.rank, tag)
-        self.key = f"{fingerprint(cfg)}{tag}-world{world}"
+        self.key = f"{fingerprint(cfg, points[0].observer.content_fingerprint)}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
         shape = (cfg.batch_size, *points[0].observer.background.shape)
         self.buffer = torch.empty(shape, device=self.device)  # reused: fresh pages cost faults
@@ -135,11 +135,11 @@ class StreamingLoop:
                 self._step(step)
                 if progress is not None:
                     progress.update(self.schedule.images_after(step) - progress.n)
-                if interrupt.requested:
+                if self._stop_requested(interrupt):
                     self._save(step + 1)
                     if self.rank == 0:
                         log.warning("interrupted: checkpoint saved in %s", self.checkpoint.parent)
-                    raise KeyboardInterrupt
+                    raise StepsInterrupted(f"rank {self.rank} stopped after step {step}")
         finally:
             interrupt.restore()
             if progress is not None:
@@ -204,10 +204,32 @@ class StreamingLoop:
         return offset + time.perf_counter() - start
 
     # ------------------------------------------------------------------ checkpoints
+    def _stop_requested(self, interrupt: DeferredInterrupt) -> bool:
+        """Ctrl-C seen by any rank stops every rank after the same step, so that their
+        checkpoints resume together (the merges at evaluation points need every rank)."""
+        if self.fabric.world_size == 1:
+            return interrupt.requested
+        flag = torch.tensor([1.0 if interrupt.requested else 0.0], device=self.device)
+        return bool(self.fabric.all_reduce(flag, reduce_op="sum").item() > 0)
+
+    def _agreed(self, state: dict | None) -> dict | None:
+        """The checkpoint to resume from only if every rank has one for the same step; a rank
+        whose checkpoint was missing or damaged restarts all of them from zero."""
+        if self.fabric.world_size == 1:
+            return state
+        step = -1.0 if state is None else float(state["next_step"])
+        steps = self.fabric.all_gather(torch.tensor([step], device=self.device)).reshape(-1)
+        if bool((steps < 0).any()) or bool((steps != steps[0]).any()):
+            if self.rank == 0 and bool((steps >= 0).any()):
+                log.warning("the ranks' checkpoints do not match (steps %s); restarting from "
+                            "zero", steps.tolist())  # fmt: skip
+            return None
+        return state
+
     def _resume(self) -> None:
         if not self.cfg.resume or self.cfg.force:
             return
-        state = load_checkpoint(self.checkpoint, fingerprint=self.key)
+        state = self._agreed(load_checkpoint(self.checkpoint, fingerprint=self.key))
         if state is not None:
             self.state.load_state_dict(state)
             if self.rank == 0:
@@ -236,6 +258,14 @@ class StreamingLoop:
             unit="img",
             desc=first if len(self.points) == 1 else f"{first} × {len(self.points)}",
         )
+
+
+class StepsInterrupted(Exception):
+    """Ctrl-C stopped the loop after a whole step, with the checkpoint saved.
+
+    Not a ``KeyboardInterrupt`` on purpose: a spawned rank that ends with one exits as if it
+    had succeeded (``torch.multiprocessing`` treats it as the parent's doing), and the parent
+    would then wait for a result forever; this exception reaches the parent instead."""
 
 
 class DeferredInterrupt:

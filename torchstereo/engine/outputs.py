@@ -31,12 +31,17 @@ class RunResult:
         return self.snr[key]
 
 
-def fingerprint(cfg: DictConfig) -> str:
-    """Hash of everything that determines the numbers (not logging or resume switches)."""
+def fingerprint(cfg: DictConfig, content: str | None = None) -> str:
+    """Hash of everything that determines the numbers: the configuration without the keys
+    that only change how a run is executed or logged, and the ``content`` fingerprint of the
+    data it reads (a user file's bytes, so that changed data are never read back as the old
+    result)."""
     container = OmegaConf.to_container(cfg, resolve=True)
     for key in NON_SEMANTIC_KEYS:
         container.pop(key, None)
     text = OmegaConf.to_yaml(OmegaConf.create(container), sort_keys=True)
+    if content is not None:
+        text += f"\ncontent: {content}"
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -105,7 +110,7 @@ def write_point(point, result, *, datasets, timing, groups=None) -> Path:
         "torchstereo_version": torchstereo.__version__,
         "observer": point.observer.name,
         "seed": int(point.cfg.seed),
-        "fingerprint": fingerprint(point.cfg),
+        "fingerprint": point.fingerprint,
     }
     return write_results(
         point.out / "results.h5",
@@ -163,3 +168,22 @@ def log_result(observer, result, seconds: float, *, images: int) -> None:
         seconds,
         rate,
     )
+
+
+def log_files() -> list[str]:
+    """The files the root logger writes (Hydra's job log), for ranks started in new processes."""
+    handlers = logging.getLogger().handlers
+    return [h.baseFilename for h in handlers if isinstance(h, logging.FileHandler)]
+
+
+def attach_logs(files: list[str], rank: int) -> None:
+    """In a spawned rank 0, log to the parent's files and to stderr as the parent does: a new
+    process starts without the handlers Hydra set up, and the SNR line would be lost."""
+    root = logging.getLogger()
+    if rank != 0 or root.handlers:
+        return
+    form = logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
+    for handler in [logging.StreamHandler(), *(logging.FileHandler(f) for f in files)]:
+        handler.setFormatter(form)
+        root.addHandler(handler)
+    root.setLevel(logging.INFO)

@@ -11,7 +11,7 @@ from omegaconf import DictConfig
 from torchstereo.engine import outputs
 from torchstereo.engine.estimate import estimate
 from torchstereo.engine.grid import GridPoint
-from torchstereo.engine.loop import StreamingLoop
+from torchstereo.engine.loop import DeferredInterrupt, StepsInterrupted, StreamingLoop
 from torchstereo.io.tensorboard import RunLogger
 
 
@@ -21,31 +21,42 @@ class RunPlan:
     A plain object on purpose: Fabric's launcher walks dataclasses and collections passed to
     it (to unshare modules) and refuses the frozen dataclasses of the configs inside."""
 
-    def __init__(self, points: list[GridPoint], cfg: DictConfig, out: Path) -> None:
+    def __init__(
+        self, points: list[GridPoint], cfg: DictConfig, out: Path, log_files: list[str] = ()
+    ) -> None:
         self.points, self.cfg, self.out = points, cfg, out
+        self.log_files = list(log_files)
 
 
 def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     """The streaming pass of this rank over every point; rank 0 returns the result (a sweep's
     holds the per-point SNRs), other ranks ``None``."""
     points, cfg, out = plan.points, plan.cfg, plan.out
-    for point in points:
-        point.observer.to(fabric.device)
-    if points[0].observer.needs_training:
-        from torchstereo.engine.training import fit_streamed
+    outputs.attach_logs(plan.log_files, fabric.global_rank)
+    guard = DeferredInterrupt()  # a Ctrl-C before the loop starts ends this rank cleanly too
+    try:
+        for point in points:
+            point.observer.to(fabric.device)
+        if points[0].observer.needs_training:
+            from torchstereo.engine.training import fit_streamed
 
-        fit_streamed(fabric, points[0], out)
+            fit_streamed(fabric, points[0], out)
+        if guard.requested:
+            raise StepsInterrupted(f"rank {fabric.global_rank} stopped before the main pass")
+    finally:
+        guard.restore()
     single = len(points) == 1
     enabled = fabric.global_rank == 0 and single and bool(cfg.tensorboard)
     logger = RunLogger(out / "tensorboard", enabled=enabled)
     try:
         loop = StreamingLoop(fabric, points, cfg, out, logger=logger)
         merged = loop.run()
-        if fabric.global_rank != 0:
-            return None
-        results = [finish_point(loop, point, merged) for point in points]
+        results = [finish_point(loop, point, merged) for point in points] if loop.rank == 0 else []
     finally:
         logger.close()
+    fabric.barrier()  # every rank has saved its last checkpoint and rank 0 its results
+    if fabric.global_rank != 0:
+        return None
     return results[0] if single else outputs.sweep_result(out, results)
 
 

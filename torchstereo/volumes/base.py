@@ -45,6 +45,10 @@ class Background(abc.ABC):
     #: ``None`` for a simulated background (any index in ``[0, 2**63)``).
     n_per_stream: int | None = None
 
+    #: A hash of the data the background reads (stored volumes): part of a run's fingerprint,
+    #: so that changed data are recomputed. ``None`` for a simulated background.
+    content_fingerprint: str | None = None
+
     def __init__(self, shape: tuple[int, int, int]):
         self._shape = tuple(int(s) for s in shape)
 
@@ -168,6 +172,11 @@ class Background(abc.ABC):
 
     def _covariance(self, voxels: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"{type(self).__name__} has no analytic covariance")
+
+    def covariance_bytes(self, n_voxels: int) -> int:
+        """Peak bytes :meth:`covariance` needs for ``n_voxels`` voxels (the result and its
+        temporaries), for the memory estimate made before any work."""
+        return 2 * 8 * n_voxels * n_voxels
 
     def __repr__(self) -> str:
         fields = ", ".join(f"{k}={v!r}" for k, v in self._config().items())

@@ -740,6 +740,11 @@ class Lumpy(Background):
             cov = cov - self.n_lumps / self.box_volume**2 * integral[:, None] * integral[None, :]
         return cov
 
+    def covariance_bytes(self, n_voxels: int) -> int:
+        """Peak bytes of :meth:`covariance`: the pairwise offsets, midpoints and erf factors
+        (three float64 values per pair each) beside the result, about ten n² float64."""
+        return 10 * 8 * n_voxels * n_voxels
+
     def truncation_bound(self, n_outside: float | None = None, n_inside: float = 0) -> float:
         """Largest possible |full - sampled| at any voxel: ``(N_out·ε + N_in·(ε + FLUSH))·|a|``.
 

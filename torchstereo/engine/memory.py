@@ -1,0 +1,110 @@
+"""One estimate of the memory a run needs, made before any work (every large buffer).
+
+The run is refused when the estimate exceeds ``max_memory_gb`` (default: 80% of this
+machine's physical memory), or when its covariance matrices alone exceed
+``max_covariance_gb``; the message gives the number, the largest items and what to change.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from omegaconf import DictConfig
+
+from torchstereo.config import ConfigError
+from torchstereo.io.results import COVARIANCE_MAX_P
+from torchstereo.stats import CovarianceAccumulator
+
+#: p × p float64 matrices the estimator and the results need at once beside the accumulators:
+#: the pooled scatter, its eigendecomposition (vectors and workspace), the covariance written
+#: to results.h5 and K′'s input. Measured: Stereo_V white noise peaked 577 MB higher at
+#: p = 3200 than at p = 1152, 8.1 matrices of the difference with the two accumulators.
+ESTIMATE_MATRICES = 6
+#: Full-vector matrices of the results of identical views (the tiled covariance and K′):
+#: at β = 0, p = 1600 accumulated of 3200, the peak held 3.6 of them beyond the rest.
+TILED_MATRICES = 4
+
+
+def memory_items(cfg: DictConfig, points: list) -> dict[str, int]:
+    """Bytes of every large buffer of the run, by what it holds."""
+    observer = points[0].observer
+    batch = int(cfg.batch_size)
+    voxels = math.prod(observer.background.shape)
+    pixels = math.prod(observer.full_views)
+    renderers = {id(point.observer.renderer): point.observer.renderer for point in points}
+    items = {
+        "volume batch (buffer and volumes + signal)": 2 * 4 * batch * voxels,
+        "rendered and displayed views of a batch": 3 * 4 * batch * pixels
+        + (8 * batch * pixels if observer.channels is not None else 0),
+        "ray plans of the renderers": sum(
+            buffer.numel() * buffer.element_size()
+            for renderer in renderers.values()
+            for buffer in renderer.buffers()
+        ),
+    }
+    if points[0].estimator.classes:
+        items["covariance matrices (moments and estimate)"] = covariance_bytes(cfg, points)
+    else:
+        items.update(analytic_items(observer))
+    return items
+
+
+def covariance_bytes(cfg: DictConfig, points: list) -> int:
+    """The float64 moments of every class stream, doubled with paired blocks, plus the
+    estimate's working set for the largest of them."""
+    from torchstereo.engine.grid import stream_sizes
+
+    sizes = stream_sizes(points).values()
+    blocks = 2 if cfg.get("paired_blocks") else 1
+    moments = blocks * sum(CovarianceAccumulator.bytes_needed(p) for p in sizes)
+    full = max(point.observer.p for point in points)
+    tiled = TILED_MATRICES * 8 * full**2 if full > max(sizes) else 0
+    return moments + ESTIMATE_MATRICES * 8 * max(sizes) ** 2 + tiled
+
+
+def analytic_items(observer) -> dict[str, int]:
+    """Δ and K = U T A K_b Aᵀ Tᵀ U of a linear chain (:meth:`Observer.covariance`)."""
+    rows = observer.views * math.prod(observer.image_shape)
+    if observer.white_data_variance is not None and observer.p > COVARIANCE_MAX_P:
+        return {"signal and template": 3 * 8 * rows}
+    items = {"analytic covariance and its pseudo-inverse": 3 * 8 * observer.p**2}
+    if observer.white_voxel_variance is None:
+        voxels = observer.read_voxel_count()
+        items["voxel covariance K_b"] = observer.background.covariance_bytes(voxels)
+        items["A (pixels × voxels read) and A K_b"] = 2 * 8 * rows * voxels
+        items["pixel covariance A K_b Aᵀ, T and U"] = 3 * 8 * rows * rows
+    return items
+
+
+def default_budget() -> float:
+    """80% of the physical memory (bytes), or ∞ where the platform does not tell."""
+    try:
+        return 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return math.inf
+
+
+def check_memory_budget(cfg: DictConfig, points: list) -> None:
+    """Refuse a run whose buffers would not fit, before any of them is allocated."""
+    items = memory_items(cfg, points)
+    total = sum(items.values())
+    limit = cfg.get("max_memory_gb")
+    budget = default_budget() if limit is None else float(limit) * 1e9
+    if total > budget:
+        largest = sorted(items.items(), key=lambda item: -item[1])[:3]
+        detail = ", ".join(f"{name} {size / 1e9:.1f} GB" for name, size in largest)
+        where = "max_memory_gb" if limit is not None else "80% of this machine's memory"
+        raise ConfigError(
+            f"{points[0].observer.name}: the run needs about {total / 1e9:.1f} GB ({detail}), "
+            f"more than {budget / 1e9:.1f} GB ({where}); lower batch_size, set a region of "
+            "interest (roi=...), or raise max_memory_gb if the machine has the memory"
+        )
+    matrices = items.get("covariance matrices (moments and estimate)", 0)
+    if matrices > float(cfg.max_covariance_gb) * 1e9:
+        raise ConfigError(
+            f"{points[0].observer.name}: the covariance matrices of the moments and the estimate "
+            f"need {matrices / 1e9:.1f} GB > max_covariance_gb={cfg.max_covariance_gb}; set a "
+            "region of interest (e.g. roi=8), sweep fewer points per run, or raise "
+            "max_covariance_gb if the machine has the memory"
+        )
