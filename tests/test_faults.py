@@ -621,7 +621,7 @@ def test_a_sweep_folder_is_found_again_and_every_semantic_key_names_a_job(tmp_pa
 @pytest.mark.parametrize(
     ("overrides", "match"),
     [
-        (["render.beta=400"], r"beta must be a stereo angle in degrees in \[-90, 90\]"),
+        (["render.beta=400"], r"render.beta must be a stereo angle in degrees in \[-90, 90\]"),
         (["render.beta=360"], r"\[-90, 90\]"),
         (["render.beta=nan"], r"\[-90, 90\]"),
         (["batch_size=1000000"], "volume batch"),

@@ -156,7 +156,7 @@ def test_every_stage_reads_sizes_alike(tmp_path, size, shape):
     from torchstereo.volumes import FileVolumes, Gaussian3D, WhiteNoise
 
     path = tmp_path / "v.npy"
-    np.save(path, np.zeros((2, *shape), dtype=np.float32))
+    np.save(path, np.random.default_rng(0).normal(size=(2, *shape)).astype(np.float32))
     assert Rig(size=size).volume_shape == shape
     assert WhiteNoise(size=size).shape == Gaussian3D(size=size).shape == shape
     assert FileVolumes(path=path, size=size).shape == shape

@@ -150,7 +150,17 @@ def make_renderer(
     command line can say ``render.beta=10``.
     """
     from torchstereo.render import Renderer, Rig
+    from torchstereo.render.rig import MAX_BETA
 
+    try:
+        angle = float(beta)
+    except (TypeError, ValueError):
+        angle = math.nan
+    if not (math.isfinite(angle) and abs(angle) <= MAX_BETA):
+        raise ConfigError(
+            f"render.beta must be a stereo angle in degrees in [-{MAX_BETA:g}, {MAX_BETA:g}] "
+            f"(beyond it the views no longer form a stereo pair), got {beta!r}"
+        )
     rig_kwargs: dict[str, Any] = dict(
         n_cameras=int(n_cameras),
         beta=float(beta),

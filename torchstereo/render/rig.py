@@ -4,7 +4,8 @@ A :class:`Rig` fixes everything that decides *where* each pixel's ray goes:
 
 - Ω1, ``pixel_ratio``: output pixels per voxel edge (1 in the paper; above and below 1 allowed);
 - Ω2, ``n_cameras``: number of software cameras (1, 2, or more);
-- Ω3, ``beta``: the stereo angle β in degrees, |β| ≤ :data:`MAX_BETA`. Camera c of Ω2 ≥ 2 sits at
+- Ω3, ``beta``: the stereo angle β in degrees (|β| ≤ 180°; an observer's ≤ :data:`MAX_BETA`).
+  Camera c of Ω2 ≥ 2 sits at
   θ_c = β/2 − c·β/(Ω2 − 1), so the left camera (c = 0) is rotated by +β/2 and the right one
   (c = Ω2 − 1) by −β/2, with the others evenly spread between them;
 - Ω4, ``axis``: the rotation axis through the cube centre, in world (x, y, z) order, default
@@ -51,10 +52,11 @@ from torch import Tensor
 from torchstereo.volumes._checks import as_int, as_size
 
 PROJECTIONS = ("orthographic", "perspective")
-#: Largest stereo angle |β| in degrees. The cameras converge on the cube centre from ±β/2, so
-#: at 90° the outer views look at the volume from directions a right angle apart, the limit of
-#: what fuses as one stereo pair (human stereo angles are 6–10°, the paper sweeps 0–30°).
-#: Beyond it, and at 360° (β = 0 again), an angle is far more likely a typo than a display.
+#: Largest stereo angle |β| in degrees of an observer (``render.beta``). The cameras converge
+#: on the cube centre from ±β/2, so at 90° the outer views look at the volume from directions
+#: a right angle apart, the limit of what fuses as one stereo pair (human stereo angles are
+#: 6–10°, the paper sweeps 0–30°). Beyond it, and at 360° (β = 0 again), an angle is far more
+#: likely a typo than a display. The :class:`Rig` itself takes any |β| ≤ 180° (geometry).
 MAX_BETA = 90.0
 
 #: Default eye distance of perspective cameras, in units of the longest cube edge.
@@ -123,10 +125,10 @@ class Rig:
             beta = float(beta)
         except (TypeError, ValueError):
             raise ValueError(f"beta must be a finite angle in degrees, got {beta!r}") from None
-        if not (math.isfinite(beta) and abs(beta) <= MAX_BETA):
+        if not (math.isfinite(beta) and abs(beta) <= 180.0):
             raise ValueError(
-                f"beta must be a stereo angle in degrees in [-{MAX_BETA:g}, {MAX_BETA:g}], "
-                f"got {beta!r}"
+                f"beta must be an angle in degrees in [-180, 180] (cameras at ±β/2, at most a "
+                f"half-turn apart), got {beta!r}"
             )
         if n_cameras == 1 and beta != 0.0:
             raise ValueError(
