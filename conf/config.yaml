@@ -31,6 +31,7 @@ keep_checkpoints: false  # keep <run dir>/checkpoints once the results are writt
 output_dir: null         # run folder when called as run(cfg) outside the command line
 sweep: null              # {beta: [...], amplitude: [...]}: a grid in one pass over the images
 paired_blocks: 0         # > 1: also estimate each of this many blocks of images alone (paired gains)
+jackknife_blocks: 0      # >= 20: a second pass leaves each of this many blocks out (gain intervals)
 
 hydra:
   run:

@@ -202,8 +202,43 @@ def gains(runs: list[Run]) -> list[dict[str, Any]]:
             "gain_high": ratio * (1 + Z95 * rel) - 1,
         }
         row.update(paired_gain(run, zero))
+        row.update(jackknife_gain(run, zero))
         rows.append(row)
     return rows
+
+
+def jackknife_gain(run: Run, zero: Run) -> dict[str, float]:
+    """The delete-one-block jackknife interval of SNR(β)/SNR(0) − 1 (runs made with
+    ``jackknife_blocks = G`` in one pass over shared images; torchstereo.stats.jackknife).
+
+    Leave-out g estimates both angles on the same (G − 1)/G of the images, so the spread of
+    the leave-out gains carries the covariance between the angles that independent intervals
+    ignore; ``jackknife_over_unpaired_width`` compares it with the unpaired interval
+    (``gain_low``/``gain_high``, from the two exact intervals).
+    """
+    from torchstereo.stats.jackknife import jackknife_interval
+
+    if "jackknife/snr" not in run.data or "jackknife/snr" not in zero.data:
+        return {}
+    beta_out = np.asarray(run.data["jackknife/snr"], dtype=float)
+    zero_out = np.asarray(zero.data["jackknife/snr"], dtype=float)
+    if beta_out.shape != zero_out.shape or not np.array_equal(
+        run.data["jackknife/n_images"], zero.data["jackknife/n_images"]
+    ):
+        return {}
+    gain = run.snr["snr"] / zero.snr["snr"] - 1
+    interval = jackknife_interval(gain, beta_out / zero_out - 1, level=0.95)
+    unpaired = (
+        (run.snr["snr"] / zero.snr["snr"])
+        * Z95
+        * math.hypot(run.se / run.snr["snr"], zero.se / zero.snr["snr"])
+    )
+    return {
+        "jackknife_blocks": interval.n_blocks,
+        "gain_low_jackknife": interval.low,
+        "gain_high_jackknife": interval.high,
+        "jackknife_over_unpaired_width": (interval.high - interval.low) / (2 * unpaired),
+    }
 
 
 def paired_gain(run: Run, zero: Run) -> dict[str, float]:

@@ -23,6 +23,13 @@ def check_counts(cfg: DictConfig) -> None:
         if not isinstance(count, int) or not 2 <= count <= cfg.n_images:
             raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
     check_run_settings(cfg)
+    blocks = cfg.get("jackknife_blocks") or 0
+    most = cfg.n_images // cfg.batch_size
+    if blocks and not (isinstance(blocks, int) and 2 <= blocks <= most):
+        raise ConfigError(
+            f"jackknife_blocks must be 0 or an integer in [2, n_images / batch_size = {most}] "
+            f"(20 or more for a useful interval), got {blocks!r}"
+        )
 
 
 def check_run_settings(cfg: DictConfig) -> None:
@@ -147,7 +154,8 @@ def check_sweep_memory(cfg: DictConfig, points: list) -> None:
     if len(points) == 1 or not points[0].estimator.classes:
         return
     sizes = stream_sizes(points)
-    need = sum(8 * p * p for p in sizes.values()) * (2 if cfg.get("paired_blocks") else 1)
+    doubled = cfg.get("paired_blocks") or cfg.get("jackknife_blocks")
+    need = sum(8 * p * p for p in sizes.values()) * (2 if doubled else 1)
     if need > float(cfg.max_covariance_gb) * 1e9:
         raise ConfigError(
             f"the sweep's {len(sizes)} covariance accumulators need {need / 1e9:.1f} GB > "

@@ -26,6 +26,7 @@ from torchstereo.engine.schedule import Schedule, block_end_steps, evaluation_st
 from torchstereo.engine.state import StreamState
 from torchstereo.io.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from torchstereo.io.tensorboard import RunLogger
+from torchstereo.stats.jackknife import unmerge_moments
 
 log = logging.getLogger("torchstereo")
 
@@ -39,9 +40,12 @@ class StreamingLoop:
         cfg: the run's settings (``n_images``, ``batch_size``, ``seed``, checkpointing,
             ``paired_blocks``, ``report_at``/``log_every``, ``samples_to_save``).
         out: the run folder; checkpoints go to ``out/checkpoints/<tag>rank<r>.pt``.
-        tag: distinguishes the checkpoints of a training pass from the run's.
+        tag: distinguishes the checkpoints of a training or jackknife pass from the run's.
         logger: running estimates go there (rank 0 of a single point only).
         evaluate: estimate at ``report_at``/``log_every`` (single points, no paired blocks).
+        leave_out_of: the merged totals of a finished pass: then this is a jackknife pass over
+            ``cfg.paired_blocks`` blocks, whose block ends estimate every point on the totals
+            without the block (:func:`~torchstereo.stats.jackknife.unmerge_moments`).
     """
 
     def __init__(
@@ -54,6 +58,7 @@ class StreamingLoop:
         tag: str = "",
         logger: RunLogger | None = None,
         evaluate: bool = True,
+        leave_out_of: dict[str, Any] | None = None,
     ) -> None:
         self.fabric, self.points, self.cfg = fabric, points, cfg
         self.rank, world = fabric.global_rank, fabric.world_size
@@ -73,7 +78,9 @@ class StreamingLoop:
             max_bytes=int(cfg.max_covariance_gb * 1e9),
             paired_blocks=bool(n_blocks),
             points=tuple(point.name for point in points),
+            totals=leave_out_of is None,
         )
+        self.leave_out_of = leave_out_of
         self.checkpoint = checkpoint_path(out, self.rank, tag)
         self.key = f"{fingerprint(cfg, points[0].observer.content_fingerprint)}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
@@ -170,8 +177,14 @@ class StreamingLoop:
 
     def _close_block(self) -> None:
         """Paired blocks (batch means): each block's moments are estimated alone, for every
-        point from the same images, then merged into the totals (which are unchanged)."""
+        point from the same images, then merged into the totals (which are unchanged). In a
+        jackknife pass the estimate is of the totals without the block instead."""
         merged = self.merged(self.state.blocks)
+        if self.leave_out_of is not None:
+            merged = {
+                name: unmerge_moments(self.leave_out_of[name], block)
+                for name, block in merged.items()
+            }
         if self.rank == 0:
             for point in self.points:
                 result = estimate(point, *self.moments_of(point, merged), final=False)

@@ -56,7 +56,7 @@ def covariance_bytes(cfg: DictConfig, points: list) -> int:
     from torchstereo.engine.grid import stream_sizes
 
     sizes = stream_sizes(points).values()
-    blocks = 2 if cfg.get("paired_blocks") else 1
+    blocks = 2 if cfg.get("paired_blocks") or cfg.get("jackknife_blocks") else 1
     moments = blocks * sum(CovarianceAccumulator.bytes_needed(p) for p in sizes)
     full = max(point.observer.p for point in points)
     tiled = TILED_MATRICES * 8 * full**2 if full > max(sizes) else 0

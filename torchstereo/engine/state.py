@@ -43,8 +43,10 @@ class StreamState:
         max_bytes: int,
         paired_blocks: bool = False,
         points: tuple[str, ...] = (),
+        totals: bool = True,
     ) -> StreamState:
-        """Empty moments of length ``sizes[name]`` for each stream, on ``device``."""
+        """Empty moments of length ``sizes[name]`` for each stream, on ``device``; without
+        ``totals`` (a jackknife pass, whose totals are known) only the blocks' moments."""
 
         def fresh() -> dict[str, CovarianceAccumulator]:
             return {
@@ -53,7 +55,7 @@ class StreamState:
             }
 
         record = {name: {"n_images": [], "snr": [], "snr2_unbiased": []} for name in points}
-        return cls(fresh(), fresh() if paired_blocks else None, record)
+        return cls(fresh() if totals else {}, fresh() if paired_blocks else None, record)
 
     @property
     def current(self) -> dict[str, CovarianceAccumulator]:
@@ -61,12 +63,13 @@ class StreamState:
         return self.blocks if self.blocks is not None else self.accumulators
 
     def close_block(self) -> None:
-        """Merge the open block into the totals and open an empty one."""
+        """Merge the open block into the totals (where kept) and open an empty one."""
         for name, acc in self.blocks.items():
-            self.accumulators[name].merge(acc)
+            if name in self.accumulators:
+                self.accumulators[name].merge(acc)
         self.blocks = {
             name: CovarianceAccumulator(acc.p, max_bytes=acc.max_bytes, device=acc.device)
-            for name, acc in self.accumulators.items()
+            for name, acc in self.blocks.items()
         }
 
     def tensors(self) -> Iterator[Tensor]:
@@ -96,7 +99,7 @@ class StreamState:
             for name, acc in self.blocks.items():
                 acc.load_state_dict(state["block_accumulators"][name])
             self.block_record = state["block_record"]
-        device = next(iter(self.accumulators.values())).device
+        device = next(iter({**self.accumulators, **(self.blocks or {})}.values())).device
         self.samples = {name: views.to(device) for name, views in state["samples"].items()}
         self.history = state["history"]
         self.timing.update(state["timing"])

@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from torchstereo.engine import outputs
 from torchstereo.engine.estimate import estimate
@@ -51,7 +51,12 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     try:
         loop = StreamingLoop(fabric, points, cfg, out, logger=logger)
         merged = loop.run()
-        results = [finish_point(loop, point, merged) for point in points] if loop.rank == 0 else []
+        jackknife = jackknife_pass(fabric, points, cfg, out, merged)
+        results = (
+            [finish_point(loop, point, merged, jackknife) for point in points]
+            if loop.rank == 0
+            else []
+        )
     finally:
         logger.close()
     fabric.barrier()  # every rank has saved its last checkpoint and rank 0 its results
@@ -60,7 +65,27 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     return results[0] if single else outputs.sweep_result(out, results)
 
 
-def finish_point(loop: StreamingLoop, point: GridPoint, merged: dict) -> outputs.RunResult:
+def jackknife_pass(
+    fabric: Any, points: list[GridPoint], cfg: DictConfig, out: Path, merged: dict
+) -> StreamingLoop | None:
+    """With ``jackknife_blocks = G``: a second pass over the same images, block by block, that
+    estimates every point on the totals without each block (the images are regenerated from
+    (seed, class, index), so nothing of the first pass is kept but its totals)."""
+    blocks = int(cfg.get("jackknife_blocks") or 0)
+    if not blocks:
+        return None
+    settings = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    settings.paired_blocks, settings.report_at = blocks, None
+    second = StreamingLoop(
+        fabric, points, settings, out, tag="jackknife-", evaluate=False, leave_out_of=merged
+    )
+    second.run()
+    return second
+
+
+def finish_point(
+    loop: StreamingLoop, point: GridPoint, merged: dict, jackknife: StreamingLoop | None = None
+) -> outputs.RunResult:
     """The final estimate of one point, its results.h5, TensorBoard and log line."""
     cfg, state, single = loop.cfg, loop.state, len(loop.points) == 1
     start = time.perf_counter()
@@ -81,6 +106,9 @@ def finish_point(loop: StreamingLoop, point: GridPoint, merged: dict) -> outputs
     groups = {"convergence": state.history} if single and state.history["n_images"] else {}
     if state.blocks is not None:
         groups["blocks"] = state.block_record[point.name]
+    if jackknife is not None:
+        groups["jackknife"] = jackknife.state.block_record[point.name]
+        timing["jackknife_s"] = jackknife.state.timing["total_s"]
     path = outputs.write_point(point, result, datasets=datasets, timing=timing, groups=groups)
     if single:
         outputs.log_tensorboard(loop.logger, point, result, datasets)
