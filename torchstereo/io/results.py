@@ -9,6 +9,9 @@ Layout::
     /samples/absent, /samples/present     a few rendered images, (n, views, H, W)
     /timing           attrs: seconds per stage, images per second
     /convergence      optional: SNR and interval at increasing image counts
+    /blocks           optional (paired_blocks): the estimate of each block of images alone
+    /jackknife        optional (jackknife_blocks): the estimate without each block
+    /slice_templates  optional (msCHO_a/b): the fitted slice templates
 
 The file is built in memory, then written to a temporary name and renamed, so a reader never
 sees a partial file; the root attribute ``complete`` is the last thing written. HDF5 never writes
