@@ -288,36 +288,7 @@ def test_chi2_interval_closed_form_equals_root_finding(t, k, r, level):
     assert closed[1] == pytest.approx(roots[1], rel=1e-9)
 
 
-def test_ncf_interval_solves_the_defining_equations():
-    m = n = 30000
-    r, t, level = 2048, 9.5, 0.95
-    low, high = ncf_interval(t, m, n, r, level)
-    total = m + n
-    x = t * (total - r - 1) * m * n / (r * (total - 2) * total)
-    lam = lambda s: m * n / total * s * s  # noqa: E731
-    assert sps.ncf.cdf(x, r, total - r - 1, lam(low)) == pytest.approx(0.975, abs=1e-8)
-    assert sps.ncf.cdf(x, r, total - r - 1, lam(high)) == pytest.approx(0.025, abs=1e-8)
-    point = math.sqrt((total - r - 3) / (total - 2) * t - r * total / (m * n))
-    assert low < point < high and high - low < 0.1
-    # an observed T at the noise level: the lower limit is 0
-    assert ncf_interval(r * total / (m * n) * 0.9, m, n, r, level)[0] == 0.0
-
-
-@pytest.mark.parametrize(
-    "m,n,r", [(4096, 4096, 2048), (30000, 30000, 2048), (30, 30, 6), (3000, 100, 50)]
-)
-def test_ncf_interval_over_a_grid_of_observed_t(m, n, r):
-    # includes T whose bracketing probes the far tails where Boost's ncf.cdf returns NaN
-    total, d2 = m + n, m + n - r - 1
-    for snr in np.linspace(0.0, 5.0, 11):
-        t = (total - 2) / (total - r - 3) * (snr**2 + r * total / (m * n))  # E[T] at this SNR
-        low, high = ncf_interval(t, m, n, r)
-        assert 0.0 <= low <= high and math.isfinite(high)
-        x = t * d2 * m * n / (r * (total - 2) * total)
-        for limit, target in ((low, 0.975), (high, 0.025)):
-            if limit > 0:
-                value = sps.ncf.cdf(x, r, d2, m * n / total * limit**2)
-                assert value == pytest.approx(target, abs=1e-8)
+# the noncentral-F interval against mpmath references: tests/test_stats_ncf.py
 
 
 def test_ncf_interval_survives_nan_in_the_far_tails(monkeypatch):

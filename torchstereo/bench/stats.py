@@ -8,7 +8,10 @@ Prints, next to the float64 GEMM rate measured in the same process:
   a full GEMM's 2·b·p², which is also shown as "GEMM-equivalent"); target ≥ 70% of the GEMM rate;
 - the time of a complete estimate (eigendecomposition, template, exact interval) at p = ``--pixels``
   for ``snr_unknown_means`` and ``snr_known_difference``; target < 2 s;
-- the time of K′ for the stacked stereo pair.
+- the time of K′ for the stacked stereo pair;
+- the time of one unknown-means interval (noncentral-F inversion) at paper size (m = n = 30,000,
+  r = 2048) for SNR 0 to 1e4, and at p = 8192, N = 1e6; target <= 50 ms each
+  (``--only intervals`` runs this part alone).
 
 LAPACK's eigen-solvers are far slower when the cores are oversubscribed (threads waiting at
 barriers); on a shared machine compare ``--threads 1``.
@@ -28,9 +31,32 @@ from torchstereo.bench._common import gemm_flops, header, median_seconds, plain
 from torchstereo.stats import (
     CovarianceAccumulator,
     kprime_stereo,
+    ncf_interval,
     snr_known_difference,
     snr_unknown_means,
 )
+
+INTERVAL_CASES = (  # (m, n, r): the paper's two classes of 30,000 images at p = 2048, the largest
+    (30_000, 30_000, 2048),
+    (500_000, 500_000, 8192),
+)
+INTERVAL_SNRS = (0.0, 1.0, 3.0, 30.0, 900.0, 1e4)
+
+
+def _intervals(repeats: int) -> None:
+    """Median time of one ``ncf_interval`` at the observed T whose expectation is each SNR."""
+    for m, n, r in INTERVAL_CASES:
+        total = m + n
+        for snr in INTERVAL_SNRS:
+            t = (total - 2) / (total - r - 3) * (snr**2 + r * total / (m * n))  # E[T]
+            seconds = median_seconds(
+                lambda t=t, m=m, n=n, r=r: ncf_interval(t, m, n, r), repeats=repeats
+            )
+            low, high = ncf_interval(t, m, n, r)
+            print(
+                f"ncf_interval m = n = {m}, r = {r}, SNR {snr:g}: {seconds * 1e3:7.2f} ms "
+                f"(target <= 50 ms); [{low:.6g}, {high:.6g}]"
+            )
 
 
 def _accumulate(x: torch.Tensor, images: int, p: int) -> CovarianceAccumulator:
@@ -52,9 +78,16 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--batch", type=int, default=4096)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
+    parser.add_argument(
+        "--only", choices=("all", "intervals"), default="all", help="run one part of the benchmark"
+    )
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    if args.only == "intervals":
+        header("stats: intervals")
+        _intervals(args.repeats)
+        return
     p, images, batch = args.pixels, args.images, args.batch
     side = int(round((p // 2) ** 0.5))
 
@@ -108,3 +141,4 @@ def main(argv: list[str]) -> None:
             lambda: kprime_stereo(covariance, side, side), repeats=args.repeats
         )
         print(f"kprime_stereo {side}×{side} × 2 views: {seconds:6.3f} s")
+    _intervals(args.repeats)

@@ -4,7 +4,8 @@
   checkpointable and mergeable over Lightning Fabric ranks.
 - :mod:`.hotelling`: ``Δᵀ K⁺ Δ`` with an eigendecomposition pseudo-inverse (Eq. 4).
 - :mod:`.estimators`: theoretical, known-difference and unknown-means SNR estimators (Eq. 22–23).
-- :mod:`.intervals`: γ, exact χ² and noncentral-F intervals, AUC and M-AFC percent correct.
+- :mod:`.intervals`: γ, exact χ² and noncentral-F intervals (a noncentral-F CDF valid for
+  λ up to 1e14), AUC and M-AFC percent correct.
 - :mod:`.kprime`: the stationary covariance view K′ (Eq. 25–27).
 
 Example:
@@ -35,6 +36,7 @@ from .intervals import (
     gamma2,
     gamma_unbiased,
     mafc_percent_correct,
+    ncf_cdf,
     ncf_interval,
 )
 from .kprime import kprime, kprime_reference, kprime_stereo
@@ -66,6 +68,7 @@ __all__ = [
     "mafc_percent_correct",
     "merge_moments",
     "min_images",
+    "ncf_cdf",
     "ncf_interval",
     "snr_known_difference",
     "snr_theoretical",

@@ -4,21 +4,28 @@ Sources (docs/design.md, Statistics 2–4): Wunderlich & Noo, IEEE TNS 60:182 (2
 difference; Wunderlich, Noo, Gallas & Heilbrun, IEEE TMI 34:1101 (2015) for unknown means.
 Gamma functions never appear directly (they overflow at the paper's N = 60,000): ratios go
 through ``scipy.special.poch`` (Γ(a + 1/2)/Γ(a)) or ``betaln``.
+
+The noncentral-F CDF (:func:`ncf_cdf`) is scipy's ``ncfdtr`` (Boost's Poisson-weighted
+series) where λ is small against the denominator degrees of freedom, and a Gauss quadrature of
+an exact representation where λ is large, there the series costs O(√λ) terms and returns NaN
+across the transition above λ ≈ 1e10 (docs/design.md, Statistics 3).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 import torch
-from scipy import integrate, optimize, special, stats
+from scipy import integrate, linalg, optimize, special, stats
 
 __all__ = [
     "gamma_unbiased",
     "gamma2",
     "chi2_interval",
     "chi2_interval_rootfind",
+    "ncf_cdf",
     "ncf_interval",
     "auc_from_snr",
     "mafc_percent_correct",
@@ -107,15 +114,95 @@ def chi2_interval_rootfind(t: float, k: int, r: int, level: float = 0.95) -> tup
     return solve(alpha / 2), solve(1 - alpha / 2)
 
 
+#: The quadrature of :func:`ncf_cdf` is used from ``λ >= max(NCF_SWITCH_LAMBDA,
+#: NCF_SWITCH_RATIO·d2)`` on, the series of ``scipy.special.ncfdtr`` below.
+NCF_SWITCH_LAMBDA = 1000.0
+NCF_SWITCH_RATIO = 1.0
+_HERMITE_NODES = 64  # normal part: E over Z ~ N(0, 1) (the 44 of weight above 1e-18 are used)
+_CHI2_NODES = 16  # central χ²(d1 − 1) part
+
+
+@functools.lru_cache(maxsize=8)
+def _normal_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Hermite (probabilists') nodes and weights for E[g(Z)], Z ~ N(0, 1).
+
+    Golub–Welsch on the Jacobi matrix of the Hermite polynomials He (zero diagonal,
+    off-diagonal sqrt(k)); the weights are the squared first eigenvector components. Nodes of
+    weight below 1e-18 are dropped (their sum bounds the error, the integrand lying in [0, 1]).
+    """
+    k = np.arange(1, nodes, dtype=np.float64)
+    roots, vectors = linalg.eigh_tridiagonal(np.zeros(nodes), np.sqrt(k))
+    weights = vectors[0] ** 2
+    used = weights > 1e-18
+    return roots[used], weights[used]
+
+
+@functools.lru_cache(maxsize=64)
+def _chi2_rule(dof: int, nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss nodes and weights for E[g(V)], V ~ χ²(dof): generalised Gauss–Laguerre in V/2.
+
+    Golub–Welsch on the Jacobi matrix of the Laguerre polynomials L^(α), α = dof/2 − 1
+    (diagonal 2k + α + 1, off-diagonal sqrt(k(k + α))); the weights are the squared first
+    components of the eigenvectors, which sum to 1 (no Γ(α + 1), which overflows for large α).
+    """
+    if dof == 0:
+        return np.zeros(1), np.ones(1)
+    alpha = dof / 2.0 - 1.0
+    k = np.arange(nodes, dtype=np.float64)
+    diagonal = 2.0 * k + alpha + 1.0
+    off = np.sqrt(k[1:] * (k[1:] + alpha))
+    roots, vectors = linalg.eigh_tridiagonal(diagonal, off)
+    return 2.0 * roots, vectors[0] ** 2
+
+
+def _ncf_cdf_quadrature(x: float, d1: int, d2: int, lam: float) -> float:
+    """P(F ≤ x) for ``F = (Q/d1)/(W/d2)``, ``Q = (Z + √λ)² + V`` (docs/design.md, Statistics 3).
+
+    With Z ~ N(0, 1), V ~ χ²(d1 − 1) and W ~ χ²(d2) independent, Q ~ χ²(d1; λ) and
+
+        P(F ≤ x) = E_{Z,V}[ P(W ≥ Q·d2/(d1·x)) ] = E_{Z,V}[ Γ̄(d2/2, Q·d2/(2·d1·x)) ],
+
+    the regularised upper incomplete gamma Γ̄ carrying W exactly. Over Z the integrand changes on
+    the scale sqrt(λ/(2·d2)) (≥ 0.7 where this is used) and over V on the scale λ·sqrt(2/d2),
+    against a spread sqrt(2(d1 − 1)) (at most 3 times that scale for d1 <= 8192): both are
+    smooth there, and the fixed Gauss rules over Z (64-point Gauss–Hermite) and V (16-point
+    Gauss–Laguerre) agree with the series and with mpmath to about 1e-14.
+    """
+    z, wz = _normal_rule(_HERMITE_NODES)
+    v, wv = _chi2_rule(d1 - 1, _CHI2_NODES)
+    q = (math.sqrt(lam) + z)[:, None] ** 2 + v[None, :]
+    values = special.gammaincc(d2 / 2.0, q * (d2 / (2.0 * d1 * x)))
+    return float(min(1.0, max(0.0, wz @ values @ wv)))
+
+
+def ncf_cdf(x: float, d1: int, d2: int, lam: float) -> float:
+    """CDF of the noncentral F distribution ``F(d1, d2; λ)`` at ``x``, for λ from 0 to 1e14.
+
+    ``scipy.special.ncfdtr`` below ``λ = max(NCF_SWITCH_LAMBDA, NCF_SWITCH_RATIO·d2)``; above,
+    :func:`_ncf_cdf_quadrature`. Where Boost's series returns NaN in the far tails (a value
+    below ~1e-150 or within that of 1), the side of the mean decides the value.
+    """
+    if x <= 0.0:
+        return 0.0
+    if lam >= max(NCF_SWITCH_LAMBDA, NCF_SWITCH_RATIO * d2):
+        return _ncf_cdf_quadrature(x, d1, d2, lam)
+    value = float(special.ncfdtr(d1, d2, lam, x))
+    if math.isnan(value):
+        centre = x * d1 * (d2 - 2) / d2 - d1  # the λ whose mean d2(d1 + λ)/(d1(d2 − 2)) is x
+        return 0.0 if lam > centre else 1.0
+    return value
+
+
 def ncf_interval(
     t: float, n_absent: int, n_present: int, r: int, level: float = 0.95
 ) -> tuple[float, float]:
     """Unknown-means interval: invert the noncentral F in λ (docs/design.md, Unknown means).
 
     ``x = T·(N − r − 1)·m·n / (r·(N − 2)·N) ~ F(r, N − r − 1; λ)`` with ``λ = (mn/N)·SNR²``. With
-    ``F(λ) = ncf.cdf(x, r, N − r − 1, λ)`` (decreasing in λ) the limits solve ``F(λ_L) = 1 − α/2``
-    and ``F(λ_U) = α/2`` (λ = 0 when F(0) is already below the target); ``SNR = sqrt(λ·N/(mn))``.
-    Requires ``m, n >= 1`` and ``N − r − 1 > 0``.
+    ``F(λ) =`` :func:`ncf_cdf` ``(x, r, N − r − 1, λ)`` (decreasing in λ) the limits solve
+    ``F(λ_L) = 1 − α/2`` and ``F(λ_U) = α/2`` (λ = 0 when F(0) is already below the target);
+    ``SNR = sqrt(λ·N/(mn))``. Requires ``m, n >= 1`` and ``N − r − 1 > 0``; valid from SNR 0 to
+    beyond 1e4 at N up to 1e6.
     """
     level = _check_level(level)
     m, n = int(n_absent), int(n_present)
@@ -124,6 +211,9 @@ def ncf_interval(
         raise ValueError(
             f"ncf interval needs m, n >= 1, r >= 1 and N - r - 1 > 0; got m = {m}, n = {n}, r = {r}"
         )
+    t = float(t)
+    if not (math.isfinite(t) and t >= 0.0):
+        raise ValueError(f"ncf interval needs a finite T >= 0; got {t}")
     alpha = 1.0 - level
     d1, d2 = r, total - r - 1
     x = t * d2 * m * n / (r * (total - 2) * total)
@@ -134,15 +224,7 @@ def ncf_interval(
     spread = math.sqrt(2.0 * (d1 + 2.0 * centre)) + x * d1 * math.sqrt(2.0 / d2) + 1.0
 
     def cdf(lam: float) -> float:
-        """``scipy.stats.ncf.cdf(x, d1, d2, lam)`` (its ufunc, without the overhead).
-
-        Boost's series returns NaN in parts of the far tails (value below ~1e-150 or within
-        that of 1); there the side of the transition decides the value.
-        """
-        value = float(special.ncfdtr(d1, d2, lam, x))
-        if math.isnan(value):
-            return 0.0 if lam > centre else 1.0
-        return value
+        return ncf_cdf(x, d1, d2, lam)
 
     f0 = cdf(0.0)
 
