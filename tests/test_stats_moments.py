@@ -155,6 +155,31 @@ def test_bad_input_raises_value_error():
             CovarianceAccumulator(p)
 
 
+def test_overflowing_and_non_finite_batches_are_refused_naming_the_batch():
+    acc = CovarianceAccumulator(4).update(torch.randn(10, 4, dtype=torch.float64))
+    before = acc.state_dict()
+    huge = torch.zeros(6, 4, dtype=torch.float64)
+    huge[3, 1] = 1e300  # finite, summable, but its square overflows the float64 scatter
+    with pytest.raises(ValueError, match=r"batch of 6 images, images 10 to 15 .*overflow.*row 3"):
+        acc.update(huge)
+    with pytest.raises(ValueError, match=r"batch 7 \(6 images\).*\|x\| = 1e\+300"):
+        acc.update(-huge, name="7")
+    bad = torch.zeros(6, 4)
+    bad[4, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"batch indices 60-65 \(6 images\).*NaN.*row 4"):
+        acc.update(bad, name="indices 60-65")
+    after = acc.state_dict()  # refused before any change
+    assert after["n"] == before["n"] == 10
+    assert torch.equal(after["mean"], before["mean"])
+    assert torch.equal(after["scatter"], before["scatter"])
+    # large but safe values are accepted, and float32 batches can never overflow
+    acc.update(torch.full((2, 4), 1e140, dtype=torch.float64))
+    assert bool(torch.isfinite(acc.scatter).all())
+    acc32 = CovarianceAccumulator(3).update(torch.full((5, 3), 3e38, dtype=torch.float32))
+    acc32.update(torch.full((5, 3), -3e38, dtype=torch.float32))
+    assert bool(torch.isfinite(acc32.scatter).all())
+
+
 def test_memory_budget_refused_before_allocating():
     # p = 10**6 would need 8 TB; the check happens before any allocation
     with pytest.raises(ValueError, match=r"max_bytes=.*raise max_bytes or reduce p"):

@@ -129,8 +129,41 @@ def _upper_rank_update_(scatter: Tensor, z: Tensor) -> None:
         scatter[start:stop, start:].addmm_(z[:, start:stop].T, z[:, start:])
 
 
+def _refuse_batch(x: Tensor, n: int, name: str | None, problem: str, *, finite: bool) -> None:
+    """Raise the ``ValueError`` of a refused batch, naming it and its first bad row."""
+    b = int(x.shape[0])
+    label = f"batch {name} ({b} images)" if name else f"batch of {b} images"
+    if finite:  # the row holding the largest magnitude
+        bad = x.abs().amax(dim=1) >= x.abs().amax()
+    else:
+        bad = ~torch.isfinite(x).all(dim=1)
+    row = int(torch.nonzero(bad)[0, 0]) if bool(bad.any()) else 0
+    raise ValueError(
+        f"{label}, images {n} to {n + b - 1} of this accumulator, refused: {problem} "
+        f"(first in row {row}); the accumulator is unchanged"
+    )
+
+
+def _overflow_bound(x: Tensor) -> float | None:
+    """``max |x|`` where the float64 scatter could overflow for this dtype, else ``None``.
+
+    Entries of a float64 scatter are bounded by its diagonal, sums of squares of centred
+    values; a dtype whose largest value squared times 2⁶⁰ images stays far below the float64
+    range (float32, float16, bfloat16, every integer type) cannot overflow it.
+    """
+    if x.dtype.is_floating_point and torch.finfo(x.dtype).max > 1e100:
+        return float(x.abs().amax())
+    return None
+
+
 def chan_update_(
-    scatter: Tensor, n: int, mean: Tensor, x: Tensor, *, chunk_rows: int = 2048
+    scatter: Tensor,
+    n: int,
+    mean: Tensor,
+    x: Tensor,
+    *,
+    chunk_rows: int = 2048,
+    name: str | None = None,
 ) -> tuple[int, Tensor]:
     """Fold the batch ``x`` ``(b, p)`` into ``(n, mean, scatter)``; ``scatter`` is updated in place.
 
@@ -140,8 +173,11 @@ def chan_update_(
     batch's centred scatter C_b); the Chan cross term √(n·b/(n + b))·(x̄_b − μ) rides along as one
     extra row of the first chunk. Returns the new ``(n, mean)``.
 
-    Raises ``ValueError`` if ``x`` contains NaN or ±inf (detected from the float64 batch sum, before
-    any GEMM).
+    Raises ``ValueError``, before any GEMM and with the state unchanged, if ``x`` contains NaN or
+    ±inf (detected from the float64 batch sum) or values so large that the float64 scatter
+    would overflow (float64 input only: the diagonal after the update is bounded by
+    ``max diag + 4·(b + min(n, b))·max(|x|, |mean|)²``, which must stay below 1e300). The
+    message names the batch (``name``, its size and its image numbers in this accumulator).
     """
     b = int(x.shape[0])
     if b == 0:
@@ -149,7 +185,15 @@ def chan_update_(
     device = scatter.device
     batch_mean = x.sum(dim=0, dtype=torch.float64).to(device) / b
     if not bool(torch.isfinite(batch_mean).all()):
-        raise ValueError("x contains NaN or infinite values (or overflows float64 when summed)")
+        problem = "it contains NaN or infinite values (or overflows float64 when summed)"
+        _refuse_batch(x, n, name, problem, finite=bool(torch.isfinite(x).all()))
+    largest = _overflow_bound(x)
+    if largest is not None:
+        scale = max(largest, float(mean.abs().amax()) if n else 0.0)
+        old = float(torch.diagonal(scatter).amax()) if n else 0.0
+        if not old + 4.0 * (b + min(n, b)) * scale * scale < 1e300:
+            problem = f"values up to |x| = {largest:.3g} would overflow the float64 scatter"
+            _refuse_batch(x, n, name, problem, finite=True)
     total = n + b
     delta = batch_mean - mean
     weight = n * b / total
@@ -280,11 +324,16 @@ class CovarianceAccumulator:
             raise ValueError(f"covariance needs at least 2 images; this accumulator has {self._n}")
         return self.scatter.div_(self._n - 1)
 
-    def update(self, x: Tensor) -> CovarianceAccumulator:
-        """Add a batch ``x`` of shape ``(b, p)`` (one flattened image per row); returns ``self``."""
+    def update(self, x: Tensor, *, name: str | None = None) -> CovarianceAccumulator:
+        """Add a batch ``x`` of shape ``(b, p)`` (one flattened image per row); returns ``self``.
+
+        A batch with NaN, ±inf or values that would overflow the float64 scatter is refused with
+        a ``ValueError`` naming it (``name``, e.g. the global image indices) before the state
+        changes (:func:`chan_update_`).
+        """
         _check_batch(x, self.p)
         self._n, self._mean = chan_update_(
-            self._m, self._n, self._mean, x, chunk_rows=self.chunk_rows
+            self._m, self._n, self._mean, x, chunk_rows=self.chunk_rows, name=name
         )
         return self
 
