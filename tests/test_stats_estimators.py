@@ -11,6 +11,7 @@ from scipy import stats as sps
 
 from torchstereo.stats import (
     CovarianceAccumulator,
+    RankTruncationWarning,
     SNRResult,
     auc_from_snr,
     chi2_interval,
@@ -133,12 +134,17 @@ def test_near_duplicates_are_finite_and_stable_under_rtol():
     single = snr_unknown_means(*_gaussian_accumulators(p, m, n, delta, seed=5))
     near = _gaussian_accumulators(p, m, n, delta, seed=5, duplicate=True, perturb=1e-6)
     values = []
-    for rtol in (1e-4, 1e-6, 1e-8):
-        r = snr_unknown_means(*near, rtol=rtol)
-        assert r.rank == p and math.isfinite(r.snr) and math.isfinite(r.ci_high)
+    for rtol in (1e-4, 1e-6, 1e-8):  # cuts the 1e-12 variance of the perturbation
+        with pytest.warns(RankTruncationWarning):  # (N − 2)/p = 6.2 < 10
+            r = snr_unknown_means(*near, rtol=rtol)
+        assert r.rank == p and r.rank_structural == 2 * p
+        assert math.isfinite(r.snr) and math.isfinite(r.ci_high)
         values.append(r.snr)
     assert max(values) == pytest.approx(min(values), rel=1e-6)
     assert values[0] == pytest.approx(single.snr, rel=1e-4)
+    # the structural rule keeps the perturbation: real (tiny) variance, 2p directions
+    kept = snr_unknown_means(*near)
+    assert kept.rank == 2 * p and math.isfinite(kept.snr) and kept.ci_low < kept.ci_high
 
 
 def test_hotelling_form_rejects_bad_input():
@@ -237,7 +243,8 @@ def test_result_fields_and_attrs():
     assert "delta" not in attrs and "template" not in attrs and attrs["gamma"] == r.gamma
     assert set(attrs) == {
         "snr", "snr_biased", "snr2_unbiased", "ci_low", "ci_high", "level", "auc", "auc_ci_low",
-        "auc_ci_high", "gamma", "rank", "p", "n_absent", "n_present", "estimator",
+        "auc_ci_high", "gamma", "rank", "rank_structural", "pinv", "pinv_threshold",
+        "snr_infinite", "p", "n_absent", "n_present", "estimator",
     }  # fmt: skip
     u = snr_unknown_means(absent, present)
     assert "gamma" not in u.attrs() and u.gamma is None

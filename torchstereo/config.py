@@ -259,20 +259,39 @@ class EstimatorSpec:
     covariance). ``known_difference``: Δ known, K estimated from the signal-absent images, or pooled
     with adjusted means over both classes when ``pooled``. ``unknown_means``: Δ is the mean
     difference of the two classes (Stereo_V with MIP).
+
+    ``pinv`` is the pseudo-inverse rule (``torchstereo.stats.PinvRule``; a mapping
+    ``{atol, rtol}`` from the config): by default the structural rank (eigenvalues above
+    λmax·p·eps); ``pinv.atol=1e-4`` is the paper's Matlab ``pinv(K, 1e-4)`` (absolute, data
+    units²), ``pinv.rtol`` a cut relative to λmax. ``rtol``, if given, is the same as
+    ``pinv.rtol`` (the older spelling), and always reads the relative tolerance in force.
     """
 
     name: str = "unknown_means"
     pooled: bool = False
     level: float = 0.95
-    rtol: float = 1e-4
+    pinv: Any = None
+    rtol: float | None = None
 
     def __post_init__(self) -> None:
+        from torchstereo.stats.hotelling import as_pinv_rule
+
         if self.name not in ESTIMATORS:
             raise ConfigError(f"estimator.name must be one of {ESTIMATORS}, got {self.name!r}")
         if not 0.0 < float(self.level) < 1.0:
             raise ConfigError(f"estimator.level must lie in (0, 1), got {self.level!r}")
-        if not 0.0 < float(self.rtol) < 1.0:
-            raise ConfigError(f"estimator.rtol must lie in (0, 1), got {self.rtol!r}")
+        pinv = self.pinv
+        if pinv is not None and not hasattr(pinv, "threshold"):
+            try:
+                pinv = {key: pinv[key] for key in pinv}  # a mapping or a DictConfig
+            except TypeError as error:
+                raise ConfigError(f"estimator.pinv must be a mapping, got {pinv!r}") from error
+        try:
+            rule = as_pinv_rule(pinv, rtol=self.rtol)
+        except ValueError as error:
+            raise ConfigError(f"estimator.pinv: {error}") from error
+        object.__setattr__(self, "pinv", rule)
+        object.__setattr__(self, "rtol", rule.rtol)
 
     @property
     def classes(self) -> tuple[str, ...]:

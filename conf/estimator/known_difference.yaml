@@ -4,4 +4,6 @@ _target_: torchstereo.config.EstimatorSpec
 name: known_difference
 pooled: false            # known_difference: pool both classes with adjusted means
 level: 0.95              # confidence level of the exact interval
-rtol: 1.0e-4             # pseudo-inverse tolerance (the paper's pinv tolerance)
+pinv:                    # pseudo-inverse rule; both null: the structural rank, eigenvalues
+  atol: null             # above λmax·p·eps. atol: keep λ > atol (data units², Matlab's
+  rtol: null             # pinv(K, atol); the paper: 1e-4); rtol: keep λ > rtol·λmax

@@ -29,11 +29,16 @@ def run_analytic(point) -> outputs.RunResult:
         # K = σ² I: SNR² = ΔᵀΔ/σ² without forming a p × p matrix (Ideal3D at full size).
         reduced = snr_theoretical(delta.norm().reshape(1), torch.full((1, 1), variance))
         result = dataclasses.replace(
-            reduced, rank=observer.p, p=observer.p, delta=delta, template=delta / variance
+            reduced,
+            rank=observer.p,
+            rank_structural=observer.p,
+            p=observer.p,
+            delta=delta,
+            template=delta / variance,
         )
     else:
         covariance = observer.covariance().cpu()
-        result = snr_theoretical(delta, covariance, rtol=point.estimator.rtol)
+        result = snr_theoretical(delta, covariance, pinv=point.estimator.pinv)
     seconds = time.perf_counter() - start
     kprime = None
     if covariance is not None and observer.channels is None:

@@ -96,13 +96,16 @@ def _check_sampled(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec
         )
     p = observer.p_accumulated
     check_memory(cfg, observer, matrices=len(estimator.classes) * (2 if blocks else 1), p=p)
+    # the structural rank of the sampled covariance is known only after sampling; p bounds it,
+    # and the estimator itself refuses when the structural rank leaves too few images
     needed = min_images(min_images_key(estimator), p)
     per_block = cfg.n_images // blocks if blocks else cfg.n_images
     if per_block * len(estimator.classes) < needed:
         per_class = math.ceil(needed / len(estimator.classes))
         where = f"in each of the {blocks} paired blocks" if blocks else "in all"
         raise ConfigError(
-            f"estimator {estimator.name} with p = {p} needs at least {needed} images {where} "
+            f"estimator {estimator.name} with p = {p} (the bound of the structural rank) needs "
+            f"at least {needed} images {where} "
             f"(n_images >= {per_class * max(blocks, 1)} per class); got n_images={cfg.n_images}"
         )
 

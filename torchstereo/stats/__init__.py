@@ -2,7 +2,8 @@
 
 - :mod:`.moments`: streaming float64 mean/covariance with exact Chan merges (Eq. 24),
   checkpointable and mergeable over Lightning Fabric ranks.
-- :mod:`.hotelling`: ``Δᵀ K⁺ Δ`` with an eigendecomposition pseudo-inverse (Eq. 4).
+- :mod:`.hotelling`: ``Δᵀ K⁺ Δ`` with an eigendecomposition pseudo-inverse (Eq. 4), the
+  structural rank and the optional truncation (:class:`PinvRule`).
 - :mod:`.estimators`: theoretical, known-difference and unknown-means SNR estimators (Eq. 22–23).
 - :mod:`.intervals`: γ, exact χ² and noncentral-F intervals (a noncentral-F CDF valid for
   λ up to 1e14), AUC and M-AFC percent correct.
@@ -22,13 +23,15 @@ Example:
 
 from .estimators import (
     ESTIMATORS,
+    InfiniteSNRWarning,
+    RankTruncationWarning,
     SNRResult,
     min_images,
     snr_known_difference,
     snr_theoretical,
     snr_unknown_means,
 )
-from .hotelling import HotellingForm, hotelling_form
+from .hotelling import HotellingForm, PinvRule, hotelling_form
 from .intervals import (
     auc_from_snr,
     chi2_interval,
@@ -53,7 +56,10 @@ __all__ = [
     "DEFAULT_MAX_BYTES",
     "ESTIMATORS",
     "HotellingForm",
+    "InfiniteSNRWarning",
     "Moments",
+    "PinvRule",
+    "RankTruncationWarning",
     "SNRResult",
     "auc_from_snr",
     "batch_moments",

@@ -1,7 +1,8 @@
 """Hotelling SNR estimators with exact intervals (paper Section 2.2, Eq. 4, 22–23).
 
 Three situations (docs/design.md, Statistics 1–3; N = m + n, m signal-absent and n signal-present
-images; r = effective rank of the covariance used, which replaces p everywhere):
+images; r = the rank of the pseudo-inverse used, which replaces p everywhere; by default the
+structural rank, the number of eigenvalues above λmax·p·eps):
 
 ``snr_theoretical``
     K and Δ known (Ideal2D_T): ``SNR = sqrt(Δᵀ K⁺ Δ)``; nothing is estimated.
@@ -18,23 +19,32 @@ images; r = effective rank of the covariance used, which replaces p everywhere):
     S = (M₁ + M₂)/(N − 2), ``E[T] = (N − 2)/(N − r − 3)·(SNR² + rN/(mn))``, so
     ``SNR²_u = (N − r − 3)/(N − 2)·T − rN/(mn)`` (may be negative; ``snr = sqrt(max(SNR²_u, 0))``),
     and the exact interval from the noncentral F.
+
+Hard cases (docs/design.md, Statistics): the minimum image counts use the structural rank r_s,
+whatever the pseudo-inverse rule; a truncating rule (``atol``/``rtol``) that cuts below r_s
+while (degrees of freedom)/p < 10 gives a :class:`RankTruncationWarning`; a Δ with a component
+on pixels (directions) that never vary gives ``snr = inf``, ``snr_infinite = True`` and an
+:class:`InfiniteSNRWarning`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import torch
 from torch import Tensor
 
-from .hotelling import as_vector, hotelling_form
+from .hotelling import HotellingForm, as_pinv_rule, as_vector, hotelling_form
 from .intervals import auc_from_snr, chi2_interval, gamma_unbiased, ncf_interval
 from .moments import CovarianceAccumulator
 
 __all__ = [
     "ESTIMATORS",
+    "InfiniteSNRWarning",
+    "RankTruncationWarning",
     "SNRResult",
     "snr_theoretical",
     "snr_known_difference",
@@ -43,6 +53,18 @@ __all__ = [
 ]
 
 ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
+
+#: Below this many degrees of freedom per pixel a truncated rank is warned about: the smallest
+#: sample eigenvalues then fall below a fixed cut by chance, in directions of real variance.
+TRUNCATION_WARNING_RATIO = 10.0
+
+
+class RankTruncationWarning(UserWarning):
+    """A truncating pseudo-inverse rule cut below the structural rank with few images per pixel."""
+
+
+class InfiniteSNRWarning(UserWarning):
+    """Δ has a component on pixels (directions) of zero variance: the SNR is infinite."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,9 +75,14 @@ class SNRResult:
     is sqrt(T) (Eq. 4 on the estimate), ``snr2_unbiased`` the unbiased estimate of SNR² (NaN when
     it does not exist), ``ci_low``/``ci_high`` the exact interval at ``level``, ``auc*`` the same
     mapped through Φ(·/√2), ``gamma`` the Eq. 22 constant (``None`` unless Δ is known and K
-    estimated), ``rank`` the effective rank r, ``p`` the data length, ``n_absent``/``n_present`` the
-    image counts used and ``estimator`` one of :data:`ESTIMATORS`. ``delta`` is the Δ used and
-    ``template`` the Hotelling template K⁺Δ, both float64 ``(p,)``.
+    estimated), ``rank`` the rank r used in T and in every degree of freedom, ``rank_structural``
+    the structural rank r_s (eigenvalues above λmax·p·eps; r = r_s unless ``pinv`` truncates),
+    ``pinv`` the rule (``"structural"``, ``"atol=0.0001"``, ``"rtol=1e-06"``), ``pinv_threshold``
+    the eigenvalue cut it applied, ``snr_infinite`` whether Δ has a component on directions of
+    zero variance (then every SNR field is ``inf`` and the AUCs 1), ``p`` the data length,
+    ``n_absent``/``n_present`` the image counts used and ``estimator`` one of :data:`ESTIMATORS`.
+    ``delta`` is the Δ used and ``template`` the Hotelling template K⁺Δ over the kept
+    eigenvalues, both float64 ``(p,)``.
     """
 
     snr: float
@@ -69,6 +96,10 @@ class SNRResult:
     auc_ci_high: float
     gamma: float | None
     rank: int
+    rank_structural: int
+    pinv: str
+    pinv_threshold: float
+    snr_infinite: bool
     p: int
     n_absent: int
     n_present: int
@@ -88,8 +119,12 @@ class SNRResult:
 
 
 def _result(
-    *, t, snr, snr2_unbiased, ci, level, gamma, rank, delta, template, m, n, estimator
+    *, form: HotellingForm, rule, snr, snr2_unbiased, ci, level, gamma, delta, m, n, estimator
 ) -> SNRResult:
+    t = form.t
+    if form.infinite:
+        t = snr = snr2_unbiased = math.inf
+        ci = (math.inf, math.inf)
     return SNRResult(
         snr=float(snr),
         snr_biased=math.sqrt(t),
@@ -101,14 +136,41 @@ def _result(
         auc_ci_low=auc_from_snr(float(ci[0])),
         auc_ci_high=auc_from_snr(float(ci[1])),
         gamma=gamma,
-        rank=int(rank),
+        rank=int(form.rank),
+        rank_structural=int(form.rank_structural),
+        pinv=str(rule),
+        pinv_threshold=float(form.threshold),
+        snr_infinite=bool(form.infinite),
         p=int(delta.numel()),
         n_absent=int(m),
         n_present=int(n),
         estimator=estimator,
         delta=delta,
-        template=template,
+        template=form.template,
     )
+
+
+def _warn(form: HotellingForm, rule, p: int, *, dof: int | None, estimator: str) -> None:
+    """The warnings of the hard cases (module docstring), once the image counts are known good."""
+    if form.infinite:
+        warnings.warn(
+            f"{estimator}: Δ has a component on directions of zero variance (|Δ| outside the "
+            f"range of the covariance = {form.outside:.3g}·|Δ|, structural rank "
+            f"{form.rank_structural} of p = {p}): the SNR is infinite; snr = inf, "
+            "snr_infinite = True",
+            InfiniteSNRWarning,
+            stacklevel=3,
+        )
+    if dof is not None and form.rank < form.rank_structural and dof < TRUNCATION_WARNING_RATIO * p:
+        warnings.warn(
+            f"{estimator}: pinv {rule} keeps {form.rank} of the {form.rank_structural} "
+            f"structural directions with {dof} degrees of freedom for p = {p} "
+            f"(ratio {dof / p:.2g} < {TRUNCATION_WARNING_RATIO:g}): the sample eigenvalues "
+            "below the cut carry real variance, and the Wishart theory of γ, the bias term and "
+            "the intervals no longer holds; the default structural rule keeps them",
+            RankTruncationWarning,
+            stacklevel=3,
+        )
 
 
 def _check_accumulator(acc, name: str, p: int | None = None) -> CovarianceAccumulator:
@@ -128,39 +190,46 @@ def _check_level(level: float) -> float:
     return level
 
 
-def snr_theoretical(delta, covariance, rtol: float = 1e-4) -> SNRResult:
+def snr_theoretical(
+    delta, covariance, rtol: float | None = None, *, atol: float | None = None, pinv=None
+) -> SNRResult:
     """Hotelling SNR with K and Δ known (Ideal2D_T): ``sqrt(Δᵀ K⁺ Δ)`` (Eq. 4).
 
-    ``delta (p,)``, ``covariance (p, p)`` (rank-deficient allowed: pseudo-inverse with relative
-    tolerance ``rtol``). Nothing is estimated, so the interval is the point itself (``level`` = 1),
-    ``snr = snr_biased``, ``snr2_unbiased = T``, ``gamma = None``, ``n_absent = n_present = 0``.
+    ``delta (p,)``, ``covariance (p, p)`` (rank-deficient allowed: pseudo-inverse by the rule
+    ``pinv`` or ``rtol``/``atol``, by default the structural one). Nothing is estimated, so the
+    interval is the point itself (``level`` = 1), ``snr = snr_biased``, ``snr2_unbiased = T``,
+    ``gamma = None``, ``n_absent = n_present = 0``. Δ outside the range of K gives ``snr = inf``.
 
     Example:
         >>> r = snr_theoretical(torch.tensor([3.0, 4.0]), torch.eye(2))
         >>> r.snr, r.rank, r.ci_low, r.ci_high
         (5.0, 2, 5.0, 5.0)
     """
+    rule = as_pinv_rule(pinv, rtol=rtol, atol=atol)
     delta = as_vector(delta)
-    form = hotelling_form(delta, covariance, rtol=rtol)
+    form = hotelling_form(delta, covariance, pinv=rule)
+    _warn(form, rule, delta.numel(), dof=None, estimator="theoretical")
     snr = math.sqrt(form.t)
     return _result(
-        t=form.t, snr=snr, snr2_unbiased=form.t, ci=(snr, snr), level=1.0, gamma=None,
-        rank=form.rank, delta=delta, template=form.template, m=0, n=0, estimator="theoretical",
+        form=form, rule=rule, snr=snr, snr2_unbiased=form.t, ci=(snr, snr), level=1.0,
+        gamma=None, delta=delta, m=0, n=0, estimator="theoretical",
     )  # fmt: skip
 
 
 def snr_known_difference(
     delta, absent: CovarianceAccumulator, present: CovarianceAccumulator | None = None,
-    level: float = 0.95, rtol: float = 1e-4,
+    level: float = 0.95, rtol: float | None = None, *, atol: float | None = None, pinv=None,
 ) -> SNRResult:  # fmt: skip
     """Unbiased SNR ``γ(k, r)·sqrt(Δᵀ S⁺ Δ)`` (Eq. 22) and exact χ² interval for a known Δ.
 
     ``delta (p,)`` is the known mean difference (signal). The covariance S comes from ``absent``
     alone (k = m − 1) or, when ``present`` is given, from both classes pooled about the adjusted
-    means (k = N − 1). Requires ``k − r > 0``, i.e. at least r + 2 images in the covariance
-    (:func:`min_images`); ``snr2_unbiased = (k − r − 1)/k·T`` is NaN in the one case k = r + 1
-    where no unbiased estimate of SNR² exists.
+    means (k = N − 1). Requires ``k − r_s > 0`` for the structural rank r_s, i.e. at least
+    r_s + 2 images in the covariance (:func:`min_images`), whatever the rule ``pinv``;
+    ``snr2_unbiased = (k − r − 1)/k·T`` is NaN in the one case k = r + 1 where no unbiased
+    estimate of SNR² exists.
     """
+    rule = as_pinv_rule(pinv, rtol=rtol, atol=atol)
     level = _check_level(level)
     delta = as_vector(delta)
     p = delta.numel()
@@ -183,34 +252,37 @@ def snr_known_difference(
         covariance = absent.scatter.add_(present.scatter)
         covariance.add_(torch.outer(error, error), alpha=m * n / count).div_(count - 1)
     k = count - 1
-    form = hotelling_form(delta, covariance, rtol=rtol)
-    r = form.rank
-    if k - r <= 0:
+    form = hotelling_form(delta, covariance, pinv=rule)
+    r, structural = form.rank, form.rank_structural
+    if k - structural <= 0:
         raise ValueError(
-            f"known_difference needs k - r > 0: at least rank + 2 = {r + 2} images in the "
-            f"covariance estimate (at most p + 2 = {p + 2} for full-rank data); got {count} "
-            f"({'signal-absent' if present is None else 'both classes'}), "
-            f"whose estimate has rank {r}"
+            f"known_difference needs k - rank > 0 for the structural rank: at least "
+            f"rank + 2 = {structural + 2} images in the covariance (at most p + 2 = {p + 2}); got "
+            f"{count} ({'signal-absent' if present is None else 'both classes'}), whose estimate "
+            f"has structural rank {structural}"
         )
+    _warn(form, rule, p, dof=k, estimator="known_difference")
     gamma = gamma_unbiased(k, r)
     snr2 = (k - r - 1) / k * form.t if k - r - 1 > 0 else math.nan
     return _result(
-        t=form.t, snr=gamma * math.sqrt(form.t), snr2_unbiased=snr2,
-        ci=chi2_interval(form.t, k, r, level), level=level, gamma=gamma, rank=r, delta=delta,
-        template=form.template, m=m, n=n, estimator="known_difference",
+        form=form, rule=rule, snr=gamma * math.sqrt(form.t), snr2_unbiased=snr2,
+        ci=chi2_interval(form.t, k, r, level), level=level, gamma=gamma, delta=delta, m=m, n=n,
+        estimator="known_difference",
     )  # fmt: skip
 
 
 def snr_unknown_means(
     absent: CovarianceAccumulator, present: CovarianceAccumulator, level: float = 0.95,
-    rtol: float = 1e-4,
+    rtol: float | None = None, *, atol: float | None = None, pinv=None,
 ) -> SNRResult:  # fmt: skip
     """Unbiased SNR² and exact noncentral-F interval when Δ is the observed mean difference.
 
     ``Δ̂ = present.mean − absent.mean``, ``S = (M_absent + M_present)/(N − 2)``, ``T = Δ̂ᵀ S⁺ Δ̂``;
     ``snr2_unbiased = (N − r − 3)/(N − 2)·T − rN/(mn)``, ``snr = sqrt(max(snr2_unbiased, 0))``,
-    interval by inverting ``ncf.cdf`` in λ. Requires m, n >= 1 and ``N >= r + 4``.
+    interval by inverting the noncentral-F CDF in λ (:func:`~.intervals.ncf_interval`). Requires
+    m, n >= 1 and ``N >= r_s + 4`` for the structural rank r_s, whatever the rule ``pinv``.
     """
+    rule = as_pinv_rule(pinv, rtol=rtol, atol=atol)
     level = _check_level(level)
     absent = _check_accumulator(absent, "absent")
     present = _check_accumulator(present, "present", absent.p)
@@ -223,19 +295,21 @@ def snr_unknown_means(
         )
     delta = present.mean - absent.mean
     covariance = absent.scatter.add_(present.scatter).div_(total - 2)
-    form = hotelling_form(delta, covariance, rtol=rtol)
-    r = form.rank
-    if total - r - 3 <= 0:
+    form = hotelling_form(delta, covariance, pinv=rule)
+    r, structural = form.rank, form.rank_structural
+    if total - structural - 3 <= 0:
         raise ValueError(
-            f"unknown_means needs N - r - 3 > 0: at least rank + 4 = {r + 4} images in all "
-            f"(at most p + 4 = {absent.p + 4} for full-rank data); got N = {total} "
-            f"(m = {m}, n = {n}), whose covariance estimate has rank {r}"
+            f"unknown_means needs N - rank - 3 > 0 for the structural rank: at least "
+            f"rank + 4 = {structural + 4} images in all (at most p + 4 = {absent.p + 4}); got "
+            f"N = {total} (m = {m}, n = {n}), whose covariance estimate has structural rank "
+            f"{structural}"
         )
+    _warn(form, rule, absent.p, dof=total - 2, estimator="unknown_means")
     snr2 = (total - r - 3) / (total - 2) * form.t - r * total / (m * n)
+    ci = (math.inf, math.inf) if form.infinite else ncf_interval(form.t, m, n, r, level)
     return _result(
-        t=form.t, snr=math.sqrt(max(snr2, 0.0)), snr2_unbiased=snr2,
-        ci=ncf_interval(form.t, m, n, r, level), level=level, gamma=None, rank=r, delta=delta,
-        template=form.template, m=m, n=n, estimator="unknown_means",
+        form=form, rule=rule, snr=math.sqrt(max(snr2, 0.0)), snr2_unbiased=snr2, ci=ci,
+        level=level, gamma=None, delta=delta, m=m, n=n, estimator="unknown_means",
     )  # fmt: skip
 
 
@@ -250,9 +324,10 @@ def min_images(estimator: str, rank: int) -> int:
     - ``"unknown_means"``: ``rank + 4`` images in all, N = m + n (N − r − 3 > 0), with m, n >= 1;
       an even split needs ``ceil((rank + 4)/2)`` per class.
 
-    With the known-difference counts, ``snr2_unbiased`` is finite from one image more on. The
-    rank is not known before the data are seen; the number of pixels p bounds it, so
-    ``min_images(name, p)`` is the safe check of a configuration.
+    ``rank`` is the structural rank r_s (the estimators refuse below these counts whatever the
+    pseudo-inverse rule). With the known-difference counts, ``snr2_unbiased`` is finite from one
+    image more on. The structural rank is not known before the data are seen; the number of
+    pixels p bounds it, so ``min_images(name, p)`` is the check of a configuration.
     """
     needs = {
         "theoretical": 0,

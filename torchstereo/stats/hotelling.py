@@ -1,46 +1,159 @@
 """Hotelling observer: ``SNR² = Δᵀ K⁺ Δ`` (paper Eq. 4) with a Moore–Penrose pseudo-inverse.
 
 The pseudo-inverse goes through a symmetric eigendecomposition ``K = U diag(λ) Uᵀ`` in float64
-(``torch.linalg.eigh``); eigenvalues ``λᵢ > rtol·λmax`` are kept, their count is the effective
-rank r, and
+(``torch.linalg.eigh``). Two ranks are told apart (docs/design.md, Statistics):
+
+- the **structural rank** r_s, the number of eigenvalues ``λᵢ > λmax·p·eps`` (eps = 2.2e-16, the
+  rule of ``numpy.linalg.matrix_rank`` and ``torch.linalg.matrix_rank``). It separates exact
+  deficiencies (the identical views of a β = 0 stereo pair, pixels that never vary, pixels that
+  are linear combinations of others) from real variance, however small;
+- the **rank used** r, the number of eigenvalues kept by the :class:`PinvRule`: by default the
+  same cut (r = r_s); with ``atol`` (Matlab's ``pinv(K, atol)``, an absolute threshold in data
+  units², the paper's 1e-4) or ``rtol`` (relative to λmax) the cut is
+  ``max(atol, rtol·λmax, λmax·p·eps)``, so r ≤ r_s.
+
+Then, over the kept eigenvalues,
 
     T = Δᵀ K⁺ Δ = Σ_{kept} (uᵢᵀΔ)² / λᵢ,   w = K⁺Δ = Σ_{kept} uᵢ (uᵢᵀΔ)/λᵢ  (Hotelling template).
 
 When the eigenvalues alone (``eigvalsh``) show that all p are kept, K⁺ = K⁻¹ and T, w come
-from a Cholesky solve instead (same result to round-off, the condition number being below
-1/rtol; about half the time of ``eigh`` at p = 2048).
+from a Cholesky solve instead (same result to round-off; about half the time of ``eigh`` at
+p = 2048).
 
-``rtol = 1e-4`` is the tolerance the paper passed to Matlab's ``pinv`` (Section 2.5). Matlab's
-second argument is an *absolute* threshold on singular values; a relative one is used here so
-that the result does not depend on the units of the data (the two agree when λmax ≈ 1, as for
-unit-variance white noise). Stereo pairs at β = 0 are exactly rank deficient
-(left = right): only the r = p/2 directions ``[u; u]/√2`` carry variance and Δ = [d; d] lies in
-their span, so T equals the single-view value. A component of Δ in the discarded subspace is
-ignored (it would make the ideal linear observer's SNR infinite).
+Stereo pairs at β = 0 are exactly rank deficient (left = right): only the r = p/2 directions
+``[u; u]/√2`` carry variance and Δ = [d; d] lies in their span, so T equals the single-view value.
+A component of Δ outside the structural range (Δ ≠ 0 on pixels that never vary) makes the ideal
+linear observer's SNR infinite: :attr:`HotellingForm.infinite` says so, and the estimators report
+``snr = inf``. A component in directions cut by a truncating rule is ignored.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
 __all__ = [
+    "EPS",
+    "OUTSIDE_RTOL",
     "HotellingForm",
+    "PinvRule",
     "hotelling_form",
+    "as_pinv_rule",
     "as_vector",
     "as_covariance",
 ]
 
+EPS = float(torch.finfo(torch.float64).eps)
+"""Machine epsilon of float64 (2.2e-16): the structural cut is ``λmax·p·EPS``."""
+
+OUTSIDE_RTOL = 1e-5
+"""A component of Δ outside the structural range below ``OUTSIDE_RTOL·|Δ|`` (plus the
+eigenvector round-off) is taken for round-off of Δ, not for signal on zero-variance directions."""
+
+
+@dataclass(frozen=True)
+class PinvRule:
+    """Which eigenvalues of a covariance the pseudo-inverse keeps (docs/design.md, Statistics).
+
+    ``atol``: keep ``λ > atol`` (Matlab's ``pinv(K, atol)``: absolute, in data units²; the paper
+    used 1e-4). ``rtol``: keep ``λ > rtol·λmax``. Neither (the default): the structural rule
+    ``λ > λmax·p·eps``. The cut applied is ``max(atol, rtol·λmax, λmax·p·eps)``: a rule can
+    only remove directions that carry variance, never keep round-off.
+
+    Example:
+        >>> PinvRule().threshold(2.0, 10) == 2.0 * 10 * EPS, str(PinvRule(atol=1e-4))
+        (True, 'atol=0.0001')
+    """
+
+    atol: float | None = None
+    rtol: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.atol is not None:
+            atol = float(self.atol)
+            if not (math.isfinite(atol) and atol > 0.0):
+                raise ValueError(f"atol must be a finite number > 0 (or None); got {self.atol!r}")
+            object.__setattr__(self, "atol", atol)
+        if self.rtol is not None:
+            rtol = float(self.rtol)
+            if not 0.0 < rtol < 1.0:
+                raise ValueError(f"rtol must be in (0, 1) (or None); got {self.rtol!r}")
+            object.__setattr__(self, "rtol", rtol)
+
+    @property
+    def truncates(self) -> bool:
+        """Whether the rule may cut below the structural rank (``atol`` or ``rtol`` given)."""
+        return self.atol is not None or self.rtol is not None
+
+    @staticmethod
+    def structural_threshold(top: float, p: int) -> float:
+        """``λmax·p·eps``: eigenvalues at or below it are round-off of exact zeros."""
+        return top * p * EPS
+
+    def threshold(self, top: float, p: int) -> float:
+        """The eigenvalue cut for largest eigenvalue ``top`` of a ``p × p`` matrix."""
+        cut = max(self.atol or 0.0, (self.rtol or 0.0) * top)
+        return max(cut, self.structural_threshold(top, p))
+
+    def __str__(self) -> str:
+        values = (("atol", self.atol), ("rtol", self.rtol))
+        parts = [f"{name}={value:g}" for name, value in values if value is not None]
+        return ",".join(parts) if parts else "structural"
+
+
+def as_pinv_rule(pinv=None, *, rtol: float | None = None, atol: float | None = None) -> PinvRule:
+    """A :class:`PinvRule` from a rule, a mapping ``{atol, rtol}`` or the keywords.
+
+    The keywords fill what ``pinv`` leaves unset; a keyword that contradicts ``pinv`` raises.
+    """
+    if pinv is None:
+        base = PinvRule()
+    elif isinstance(pinv, PinvRule):
+        base = pinv
+    elif isinstance(pinv, Mapping):
+        unknown = set(pinv) - {"atol", "rtol"}
+        if unknown:
+            raise ValueError(f"pinv takes the keys atol and rtol; got {sorted(unknown)}")
+        base = PinvRule(atol=pinv.get("atol"), rtol=pinv.get("rtol"))
+    else:
+        raise ValueError(f"pinv must be a PinvRule, a mapping or None; got {type(pinv).__name__}")
+    values = {"atol": base.atol, "rtol": base.rtol}
+    for name, value in (("atol", atol), ("rtol", rtol)):
+        if value is None:
+            continue
+        if values[name] is not None and float(values[name]) != float(value):
+            raise ValueError(f"{name} given twice: {values[name]!r} (pinv) and {value!r}")
+        values[name] = value
+    return PinvRule(**values)
+
 
 @dataclass(frozen=True)
 class HotellingForm:
-    """``t = Δᵀ K⁺ Δ`` (float), ``template = K⁺Δ`` (float64 ``(p,)``), effective ``rank``."""
+    """The pseudo-inverse quadratic form and what the rank rule did.
+
+    ``t = Δᵀ K⁺ Δ`` over the kept eigenvalues (float), ``template = K⁺Δ`` (float64 ``(p,)``),
+    ``rank`` the rank used (eigenvalues kept), ``rank_structural`` the structural rank,
+    ``threshold`` the eigenvalue cut applied, ``outside`` the norm of the component of Δ outside
+    the structural range relative to |Δ|, and ``infinite`` whether that component is more than
+    round-off, ``outside > OUTSIDE_RTOL + p·eps·λmax/λmin`` with λmin the smallest structural
+    eigenvalue (then Δᵀ K⁺ Δ is finite but the ideal linear observer's SNR is infinite).
+    """
 
     t: float
     template: Tensor
     rank: int
+    rank_structural: int = -1
+    threshold: float = 0.0
+    outside: float = 0.0
+    infinite: bool = False
+
+    def __post_init__(self) -> None:
+        if self.rank_structural < 0:
+            object.__setattr__(self, "rank_structural", self.rank)
 
 
 def as_vector(delta, name: str = "delta") -> Tensor:
@@ -75,48 +188,68 @@ def as_covariance(covariance, p: int, name: str = "covariance") -> Tensor:
     return covariance
 
 
-def _check_rtol(rtol: float) -> float:
-    rtol = float(rtol)
-    if not 0.0 < rtol < 1.0:
-        raise ValueError(f"rtol must be in (0, 1); got {rtol}")
-    return rtol
+def hotelling_form(
+    delta, covariance, *, rtol: float | None = None, atol: float | None = None, pinv=None
+) -> HotellingForm:
+    """``Δᵀ K⁺ Δ``, ``K⁺Δ`` and the ranks of ``covariance`` (Eq. 4), by ``eigh``.
 
-
-def hotelling_form(delta, covariance, *, rtol: float = 1e-4) -> HotellingForm:
-    """``Δᵀ K⁺ Δ``, ``K⁺Δ`` and the effective rank of ``covariance`` (Eq. 4), by ``eigh``.
-
-    Shapes: ``delta (p,)``, ``covariance (p, p)``, any real dtype (computed in float64).
+    Shapes: ``delta (p,)``, ``covariance (p, p)``, any real dtype (computed in float64). The
+    pseudo-inverse keeps the eigenvalues above the cut of ``pinv`` (a :class:`PinvRule` or a
+    mapping; ``rtol``/``atol`` as keywords): by default the structural rule ``λ > λmax·p·eps``.
     Raises ``ValueError`` for mismatched shapes, non-finite values, an asymmetric matrix, no
-    positive eigenvalue, or an eigenvalue below ``−max(rtol, 1e-8)·λmax`` (not positive
+    positive eigenvalue, or an eigenvalue below ``−max(1e-8·λmax, cut)`` (not positive
     semi-definite).
 
     Example:
         >>> form = hotelling_form(torch.tensor([1.0, 2.0]), torch.diag(torch.tensor([1.0, 4.0])))
         >>> form.t, form.rank, form.template.tolist()
         (2.0, 2, [1.0, 0.5])
+        >>> hotelling_form(torch.tensor([1.0, 2.0]), torch.diag(torch.tensor([1.0, 0.0]))).infinite
+        True
     """
-    rtol = _check_rtol(rtol)
+    rule = as_pinv_rule(pinv, rtol=rtol, atol=atol)
     delta = as_vector(delta)
-    covariance = as_covariance(covariance, delta.numel())
+    p = delta.numel()
+    covariance = as_covariance(covariance, p)
     eigenvalues = torch.linalg.eigvalsh(covariance)
     top, bottom = float(eigenvalues[-1]), float(eigenvalues[0])
     if top <= 0.0:
         raise ValueError(f"covariance has no positive eigenvalue (largest {top:.3g})")
-    if bottom < -max(rtol, 1e-8) * top:
+    cut = rule.threshold(top, p)
+    if bottom < -max(1e-8 * top, cut):
         raise ValueError(
             f"covariance is not positive semi-definite: eigenvalue {bottom:.3g} "
             f"against largest {top:.3g}"
         )
-    if bottom > rtol * top:
-        # every eigenvalue kept: K⁺ = K⁻¹, and with condition number below 1/rtol a Cholesky
-        # solve gives it to round-off at a fraction of the cost of the eigenvectors
+    if bottom > cut:
+        # every eigenvalue kept: K⁺ = K⁻¹, and a Cholesky solve gives it to round-off (relative
+        # error about κ·eps, as by eigh) at a fraction of the cost of the eigenvectors
         factor, info = torch.linalg.cholesky_ex(covariance)
         if int(info) == 0:
             template = torch.cholesky_solve(delta[:, None], factor)[:, 0]
-            return HotellingForm(t=float(delta @ template), template=template, rank=delta.numel())
+            return HotellingForm(
+                t=float(delta @ template), template=template, rank=p, rank_structural=p,
+                threshold=cut,
+            )  # fmt: skip
     eigenvalues, vectors = torch.linalg.eigh(covariance)
-    keep = eigenvalues > rtol * top
-    u = vectors[:, keep]
-    coefficients = (u.T @ delta) / eigenvalues[keep]
-    t = float(torch.dot(u.T @ delta, coefficients))
-    return HotellingForm(t=t, template=u @ coefficients, rank=int(keep.sum()))
+    top = float(eigenvalues[-1])
+    structural = eigenvalues > PinvRule.structural_threshold(top, p)
+    keep = eigenvalues > cut
+    projections = vectors.T @ delta
+    coefficients = projections[keep] / eigenvalues[keep]
+    t = float(torch.dot(projections[keep], coefficients))
+    outside, infinite = 0.0, False
+    norm = float(delta.norm())
+    if norm > 0.0 and not bool(structural.all()):
+        outside = float(projections[~structural].norm()) / norm
+        # round-off of Δ itself (often rendered in float32: ~1e-7 per operation, OUTSIDE_RTOL
+        # leaves room for a hundred) plus the mixing of the eigenvectors of the kept and the
+        # null clusters, about eps·λmax/gap (Davis–Kahan; the gap is the smallest structural
+        # eigenvalue)
+        smallest = float(eigenvalues[structural].min()) if bool(structural.any()) else top
+        allowance = OUTSIDE_RTOL + p * EPS * top / smallest
+        infinite = outside > allowance
+    return HotellingForm(
+        t=t, template=vectors[:, keep] @ coefficients, rank=int(keep.sum()),
+        rank_structural=int(structural.sum()), threshold=cut, outside=outside, infinite=infinite,
+    )  # fmt: skip
