@@ -60,7 +60,8 @@ def test_paper_defaults():
     assert cfg.render.method == "mip" and cfg.render.n_cameras == 2
     assert cfg.render.axis == [0.0, 1.0, 0.0]
     assert cfg.background.n_lumps == 800 and cfg.background.lump_variance == 3.0
-    assert cfg.signal.variance == 3.0 and cfg.estimator.rtol == 1e-4
+    assert cfg.signal.variance == 3.0
+    assert cfg.estimator.pinv.atol is None and cfg.estimator.pinv.rtol is None  # structural
     pipe = build_points(cfg)[0].observer
     assert pipe.p == 2048
     assert pipe.signal.amplitude == pytest.approx(0.07 * 255 / 32)

@@ -131,10 +131,11 @@ class Observer(nn.Module):
             class_streams=dict(zip(CLASS_STREAMS, TRAINING_STREAMS)),
         ).to(self.device)
 
-    def fit_readout(self, delta: Tensor, covariance: Tensor, *, rtol: float) -> Tensor:
+    def fit_readout(self, delta: Tensor, covariance: Tensor, *, pinv=None) -> Tensor:
         """Fit the final stage of a two-stage CHO from first-stage moments; returns the slice
-        templates ``w_z = K_zz⁺Δ_z`` (Platiša et al. 2011)."""
-        templates = self.trainable.templates(delta.cpu(), covariance.cpu(), rtol=rtol)
+        templates ``w_z = K_zz⁺Δ_z`` (Platiša et al. 2011), the pseudo-inverse by the rule
+        ``pinv`` (``torchstereo.stats.PinvRule``; default the structural rank)."""
+        templates = self.trainable.templates(delta.cpu(), covariance.cpu(), pinv=pinv)
         self.channels = self.trainable.final_stage(templates).to(self.device)
         self.trainable = None
         self._delta = None

@@ -18,9 +18,8 @@ background:
 signal:
   units: data
   amplitude: 1.0           # in units of the data's standard deviation (standardize=true)
-estimator:
-  rtol: 1.0e-10            # channel outputs of textured data differ in variance by > 10⁴; the
-                           # default relative tolerance would drop informative channels
+# (the default pseudo-inverse rule, the structural rank, keeps every channel of textured data,
+# whose channel outputs differ in variance by more than 10⁴)
 n_images: 3000
 render:
   beta: 30.0

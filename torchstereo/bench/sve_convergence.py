@@ -73,8 +73,8 @@ class _Study:
     def estimate(self, accs: dict[str, CovarianceAccumulator]):
         spec = self.point.estimator
         if spec.name == "unknown_means":
-            return snr_unknown_means(accs["absent"], accs["present"], spec.level, spec.rtol)
-        return snr_known_difference(self.delta, accs["absent"], None, spec.level, spec.rtol)
+            return snr_unknown_means(accs["absent"], accs["present"], spec.level, pinv=spec.pinv)
+        return snr_known_difference(self.delta, accs["absent"], None, spec.level, pinv=spec.pinv)
 
 
 def convergence_part(args: argparse.Namespace) -> dict[str, list[dict]]:

@@ -85,7 +85,8 @@ def slice_templates(
     n_channels: int,
     variant: TwoStageDesign,
     slice_index: int | None = None,
-    rtol: float = 1e-4,
+    rtol: float | None = None,
+    pinv=None,
 ) -> Tensor:
     """Stage-1 templates ``Tensor[D, n]`` of the msCHO_a / msCHO_b from slice channel moments.
 
@@ -110,18 +111,18 @@ def slice_templates(
     blocks = cov.reshape(n_slices, n, n_slices, n).diagonal(dim1=0, dim2=2).permute(2, 0, 1)
     d = d.reshape(n_slices, n)
     if variant == "msa":
-        return torch.stack([_template(blocks[z], d[z], rtol) for z in range(n_slices)])
+        return torch.stack([_template(blocks[z], d[z], rtol, pinv) for z in range(n_slices)])
     if variant == "msb":
         c = n_slices // 2 if slice_index is None else int(slice_index)
         if not 0 <= c < n_slices:
             raise ValueError(f"slice_index must lie in [0, {n_slices - 1}]; got {c}")
-        return _template(blocks[c], d[c], rtol).expand(n_slices, n).clone()
+        return _template(blocks[c], d[c], rtol, pinv).expand(n_slices, n).clone()
     raise ValueError(f"variant must be 'msa' or 'msb'; got {variant!r}")
 
 
-def _template(covariance: Tensor, delta: Tensor, rtol: float) -> Tensor:
+def _template(covariance: Tensor, delta: Tensor, rtol: float | None, pinv=None) -> Tensor:
     """The Hotelling template ``w = K⁺Δ`` of one slice (Eq. 4, ``torchstereo.stats``)."""
-    return hotelling_form(delta, covariance, rtol=rtol).template
+    return hotelling_form(delta, covariance, rtol=rtol, pinv=pinv).template
 
 
 def template_channels(channels: Tensor, templates: Tensor) -> Tensor:
@@ -224,7 +225,9 @@ class PlatisaCHO:
             return self.shape[0]
         return self.stage1.n_outputs(self.shape[0])
 
-    def templates(self, delta: Tensor, covariance: Tensor, *, rtol: float = 1e-4) -> Tensor:
+    def templates(
+        self, delta: Tensor, covariance: Tensor, *, rtol: float | None = None, pinv=None
+    ) -> Tensor:
         """Stage-1 slice templates ``[D, n]`` of ``"msa"``/``"msb"`` from stage-1 moments.
 
         ``delta [D·n]`` and ``covariance [D·n, D·n]`` are the mean difference and covariance
@@ -242,6 +245,7 @@ class PlatisaCHO:
             variant=self.design,  # type: ignore[arg-type]
             slice_index=self.slice_index,
             rtol=rtol,
+            pinv=pinv,
         )
         n = self.n_channels
         cov = covariance.to(torch.float64)

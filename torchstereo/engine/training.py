@@ -53,7 +53,7 @@ def fit_analytic(point: Any) -> None:
     """Fit ``point``'s readout from the analytic first-stage moments."""
     train = training_point(point)
     delta, covariance = train.observer.delta(), train.observer.covariance()
-    point.observer.fit_readout(delta, covariance, rtol=train.estimator.rtol)
+    point.observer.fit_readout(delta, covariance, pinv=train.estimator.pinv)
 
 
 def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
@@ -70,4 +70,4 @@ def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
     absent, present = merged[train.absent_key], merged[train.present_key]
     delta = present.mean - absent.mean
     covariance = (absent.scatter + present.scatter) / (absent.n + present.n - 2)
-    point.observer.fit_readout(delta, covariance, rtol=train.estimator.rtol)
+    point.observer.fit_readout(delta, covariance, pinv=train.estimator.pinv)

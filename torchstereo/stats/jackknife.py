@@ -27,8 +27,8 @@ from torchstereo.stats.moments import CovarianceAccumulator
 def unmerge_moments(
     total: CovarianceAccumulator, part: CovarianceAccumulator
 ) -> CovarianceAccumulator:
-    """The moments of the images of ``total`` that are not in ``part`` (docs/design.md,
-    Statistics 5, solved for one side).
+    """The moments of the images of ``total`` that are not in ``part``: the merge of
+    docs/design.md, Statistics 5, solved for one side.
 
     With ``n = n_a + n_b``: ``μ_a = (n μ − n_b μ_b)/n_a``, ``δ = μ_b − μ_a`` and
     ``M_a = M − M_b − δδᵀ·n_a n_b / n``. ``part`` must hold a subset of ``total``'s images;
