@@ -218,14 +218,10 @@ def jackknife_gain(run: Run, zero: Run) -> dict[str, float]:
     """
     from torchstereo.stats.jackknife import jackknife_interval
 
-    if "jackknife/snr" not in run.data or "jackknife/snr" not in zero.data:
+    pair = _shared_blocks(run, zero, "jackknife")
+    if pair is None:
         return {}
-    beta_out = np.asarray(run.data["jackknife/snr"], dtype=float)
-    zero_out = np.asarray(zero.data["jackknife/snr"], dtype=float)
-    if beta_out.shape != zero_out.shape or not np.array_equal(
-        run.data["jackknife/n_images"], zero.data["jackknife/n_images"]
-    ):
-        return {}
+    beta_out, zero_out = pair
     gain = run.snr["snr"] / zero.snr["snr"] - 1
     interval = jackknife_interval(gain, beta_out / zero_out - 1, level=0.95)
     unpaired = (
@@ -253,14 +249,10 @@ def paired_gain(run: Run, zero: Run) -> dict[str, float]:
     """
     from scipy import stats
 
-    if "blocks/snr" not in run.data or "blocks/snr" not in zero.data:
+    pair = _shared_blocks(run, zero, "blocks")
+    if pair is None:
         return {}
-    beta_blocks = np.asarray(run.data["blocks/snr"], dtype=float)
-    zero_blocks = np.asarray(zero.data["blocks/snr"], dtype=float)
-    if beta_blocks.shape != zero_blocks.shape or not np.array_equal(
-        run.data["blocks/n_images"], zero.data["blocks/n_images"]
-    ):
-        return {}
+    beta_blocks, zero_blocks = pair
     blocks = len(beta_blocks)
     quantile = stats.t.ppf(0.975, blocks - 1)
     ratio = run.snr["snr"] / zero.snr["snr"]
@@ -281,6 +273,17 @@ def paired_gain(run: Run, zero: Run) -> dict[str, float]:
         "gain_high_unpaired": ratio - 1 + quantile * unpaired_se,
         "paired_over_unpaired_width": paired_se / unpaired_se,
     }
+
+
+def _shared_blocks(run: Run, zero: Run, group: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """The per-block SNRs of ``group`` of two runs, when both were estimated on the same
+    blocks of images (else ``None``)."""
+    if f"{group}/snr" not in run.data or f"{group}/snr" not in zero.data:
+        return None
+    beta = np.asarray(run.data[f"{group}/snr"], dtype=float)
+    base = np.asarray(zero.data[f"{group}/snr"], dtype=float)
+    same = np.array_equal(run.data[f"{group}/n_images"], zero.data[f"{group}/n_images"])
+    return (beta, base) if beta.shape == base.shape and same else None
 
 
 def write_gains(rows: list[dict[str, Any]], out: Path) -> Path | None:

@@ -23,13 +23,19 @@ def check_counts(cfg: DictConfig) -> None:
         if not isinstance(count, int) or not 2 <= count <= cfg.n_images:
             raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
     check_run_settings(cfg)
-    blocks = cfg.get("jackknife_blocks") or 0
+    check_blocks(cfg, "jackknife_blocks", " (20 or more for a useful interval)")
+
+
+def check_blocks(cfg: DictConfig, key: str, advice: str = "") -> int:
+    """``paired_blocks`` / ``jackknife_blocks``: 0, or 2 up to one block per batch."""
+    blocks = cfg.get(key) or 0
     most = cfg.n_images // cfg.batch_size
     if blocks and not (isinstance(blocks, int) and 2 <= blocks <= most):
         raise ConfigError(
-            f"jackknife_blocks must be 0 or an integer in [2, n_images / batch_size = {most}] "
-            f"(20 or more for a useful interval), got {blocks!r}"
+            f"{key} must be 0 or an integer in [2, n_images / batch_size = {most}]{advice}, "
+            f"got {blocks!r}"
         )
+    return blocks
 
 
 def check_run_settings(cfg: DictConfig) -> None:
@@ -87,13 +93,7 @@ def _check_analytic(cfg: DictConfig, observer: Observer) -> None:
 def _check_sampled(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -> None:
     from torchstereo.stats import min_images
 
-    blocks = cfg.get("paired_blocks") or 0
-    most = cfg.n_images // cfg.batch_size
-    if blocks and not (isinstance(blocks, int) and 2 <= blocks <= most):
-        raise ConfigError(
-            f"paired_blocks must be 0 or an integer in [2, n_images / batch_size = {most}], "
-            f"got {blocks!r}"
-        )
+    blocks = check_blocks(cfg, "paired_blocks")
     p = observer.p_accumulated
     check_memory(cfg, observer, matrices=len(estimator.classes) * (2 if blocks else 1), p=p)
     # the structural rank of the sampled covariance is known only after sampling; p bounds it,

@@ -4,7 +4,8 @@ Layout::
 
     /                 attrs: config (resolved YAML), torchstereo_version, observer, seed, complete
     /snr              attrs: snr, snr_biased, snr2_unbiased, ci_low, ci_high, level, auc,
-                             auc_ci_low, auc_ci_high, gamma, rank, p, n_absent, n_present, estimator
+                             auc_ci_low, auc_ci_high, gamma, rank, rank_structural, pinv,
+                             pinv_threshold, snr_infinite, p, n_absent, n_present, estimator
     /mean_absent, /mean_present, /signal (Δ), /template (K⁺Δ), /covariance (p ≤ 4096), /kprime
     /samples/absent, /samples/present     a few rendered images, (n, views, H, W)
     /timing           attrs: seconds per stage, images per second
