@@ -115,3 +115,53 @@ def test_a_sweep_with_jackknife_blocks_reports_paired_gain_intervals(tmp_path):
     assert row["jackknife_blocks"] == 8
     assert row["gain_low_jackknife"] < row["gain"] < row["gain_high_jackknife"]
     assert 0 < row["jackknife_over_unpaired_width"]
+
+
+def _stereo_gain_study(trials: int, seed: int = 3) -> dict[float, tuple[float, float]]:
+    """Coverage of the true gain and width against independent jackknife intervals, per β,
+    for linear stereo views (absorption α = 0.5, trilinear samples, so that 8³ views differ at
+    10° already) of white noise, 600 + 600 images in 20 blocks; the truth SNR(β) =
+    sqrt(ΔᵀK⁺Δ) from the Observer's analytic moments."""
+    from torchstereo.observer import Observer
+    from torchstereo.stats import snr_theoretical
+
+    betas = (0.0, 10.0, 20.0, 30.0)
+    base = ["size=8", "render=absorption", "render.alpha=0.5", "render.interpolation=trilinear",
+            "render.samples_per_voxel=2", "signal.amplitude=0.25", "estimator=theoretical"]  # fmt: skip
+    observers = {b: Observer.from_config(compose([*base, f"render.beta={b}"])) for b in betas}
+    truth = {b: snr_theoretical(o.delta(), o.covariance()).snr for b, o in observers.items()}
+    generator = torch.Generator().manual_seed(seed)
+    covered = {b: 0 for b in betas[1:]}
+    ratios = {b: [] for b in betas[1:]}
+    for _ in range(trials):
+        volumes = {c: torch.randn(600, 8, 8, 8, generator=generator) for c in ("absent", "present")}
+        estimates = {}
+        for b, observer in observers.items():
+            views = {
+                c: observer.render(v, c)[:, : observer.accumulated_views]
+                for c, v in volumes.items()
+            }
+            x = {c: v.reshape(600, -1).double().numpy() for c, v in views.items()}
+            a_parts, p_parts = _blocks(x["absent"], 20), _blocks(x["present"], 20)
+            a_total, p_total = _merged(a_parts), _merged(p_parts)
+            outs = [_snr(unmerge_moments(a_total, a), unmerge_moments(p_total, q))
+                    for a, q in zip(a_parts, p_parts)]  # fmt: skip
+            estimates[b] = (_snr(a_total, p_total), np.asarray(outs))
+        zero, zero_out = estimates[0.0]
+        for b in betas[1:]:
+            full, outs = estimates[b]
+            paired = jackknife_interval(full / zero - 1, outs / zero_out - 1)
+            covered[b] += paired.low <= truth[b] / truth[0.0] - 1 <= paired.high
+            se = math.hypot(jackknife_interval(full, outs).se / full,
+                            jackknife_interval(zero, zero_out).se / zero)  # fmt: skip
+            ratios[b].append(paired.se / ((full / zero) * se))
+    return {b: (covered[b] / trials, float(np.mean(ratios[b]))) for b in betas[1:]}
+
+
+@pytest.mark.slow
+def test_paired_gain_interval_at_the_paper_angles_on_linear_stereo_views():
+    trials = 1000
+    tolerance = 4 * math.sqrt(0.95 * 0.05 / trials)
+    for beta, (coverage, width) in _stereo_gain_study(trials).items():
+        assert abs(coverage - 0.95) <= tolerance, (beta, coverage)
+        assert width < 1.0, (beta, width)  # narrower than independent intervals at every β
