@@ -126,8 +126,15 @@ def _stereo_gain_study(trials: int, seed: int = 3) -> dict[float, tuple[float, f
     from torchstereo.stats import snr_theoretical
 
     betas = (0.0, 10.0, 20.0, 30.0)
-    base = ["size=8", "render=absorption", "render.alpha=0.5", "render.interpolation=trilinear",
-            "render.samples_per_voxel=2", "signal.amplitude=0.25", "estimator=theoretical"]  # fmt: skip
+    base = [
+        "size=8",
+        "render=absorption",
+        "render.alpha=0.5",
+        "render.interpolation=trilinear",
+        "render.samples_per_voxel=2",
+        "signal.amplitude=0.25",
+        "estimator=theoretical",
+    ]
     observers = {b: Observer.from_config(compose([*base, f"render.beta={b}"])) for b in betas}
     truth = {b: snr_theoretical(o.delta(), o.covariance()).snr for b, o in observers.items()}
     generator = torch.Generator().manual_seed(seed)
