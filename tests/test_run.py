@@ -383,3 +383,23 @@ def test_command_line_runs_a_sweep(tmp_path):
     output, _ = proc.communicate(timeout=300)
     assert proc.returncode == 0, output
     assert len(list((tmp_path / "sweep").glob("beta=*/results.h5"))) == 2
+
+
+def test_results_record_where_and_how_they_were_made(tmp_path):
+    import datetime
+    import re
+
+    import scipy
+    import torch
+
+    result = run(tiny(), output_dir=tmp_path)
+    attrs = read_results(result.path, datasets=False)["attrs"]
+    assert attrs["torch_version"] == torch.__version__
+    assert attrs["scipy_version"] == scipy.__version__ and attrs["numpy_version"] == np.__version__
+    assert attrs["device"] == "cpu" and attrs["host"]
+    assert re.fullmatch(r"([0-9a-f]{40})?", attrs["git_commit"])  # empty outside a checkout
+    made = datetime.datetime.fromisoformat(attrs["date_utc"])
+    assert made.utcoffset() == datetime.timedelta(0)
+    assert abs((datetime.datetime.now(datetime.timezone.utc) - made).total_seconds()) < 600
+    again = run(tiny(), output_dir=tmp_path)  # provenance never changes which run a folder holds
+    assert again["snr"] == result["snr"]

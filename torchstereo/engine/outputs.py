@@ -103,14 +103,53 @@ def sampled_datasets(point, absent, present, result, samples: dict) -> dict[str,
     return out
 
 
+def provenance(observer) -> dict[str, str]:
+    """Where and how a result was made: the checkout's git commit (empty outside one), the
+    library versions, the device, the host, the UTC date and the command line."""
+    import datetime
+    import platform
+    import subprocess
+    import sys
+
+    import h5py
+    import numpy
+    import scipy
+    import torch
+
+    commit = ""
+    checkout = Path(torchstereo.__file__).resolve().parent.parent
+    if (checkout / ".git").exists():
+        try:
+            commit = subprocess.run(
+                ["git", "-C", str(checkout), "rev-parse", "HEAD"],
+                capture_output=True, text=True, timeout=10, check=True,
+            ).stdout.strip()  # fmt: skip
+        except (OSError, subprocess.SubprocessError):
+            commit = ""
+    facts = {
+        "git_commit": commit,
+        "torch_version": torch.__version__,
+        "numpy_version": numpy.__version__,
+        "scipy_version": scipy.__version__,
+        "h5py_version": h5py.__version__,
+        "python_version": platform.python_version(),
+        "device": str(observer.device),
+        "host": platform.node(),
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "command_line": " ".join(sys.argv),
+    }
+    return {key: str(value) for key, value in facts.items()}  # plain str: HDF5 attributes
+
+
 def write_point(point, result, *, datasets, timing, groups=None) -> Path:
-    """``results.h5`` of one point (written atomically)."""
+    """``results.h5`` of one point (written atomically), with its provenance."""
     root = {
         "config": OmegaConf.to_yaml(point.cfg, resolve=True),
         "torchstereo_version": torchstereo.__version__,
         "observer": point.observer.name,
         "seed": int(point.cfg.seed),
         "fingerprint": point.fingerprint,
+        **provenance(point.observer),
     }
     return write_results(
         point.out / "results.h5",

@@ -2,7 +2,9 @@
 
 Layout::
 
-    /                 attrs: config (resolved YAML), torchstereo_version, observer, seed, complete
+    /                 attrs: config (resolved YAML), torchstereo_version, observer, seed,
+                             fingerprint, complete, and provenance: git_commit, library versions,
+                             device, host, date_utc, command_line
     /snr              attrs: snr, snr_biased, snr2_unbiased, ci_low, ci_high, level, auc,
                              auc_ci_low, auc_ci_high, gamma, rank, rank_structural, pinv,
                              pinv_threshold, snr_infinite, p, n_absent, n_present, estimator
