@@ -30,7 +30,6 @@ from omegaconf import DictConfig
 from torchstereo.config import ConfigError, instantiate_node
 from torchstereo.engine.grid import GridPoint, build_points
 from torchstereo.engine.lock import RunFolderLock, launches_ranks
-from torchstereo.engine.memory import check_memory_budget
 from torchstereo.engine.outputs import RunResult, fingerprint, log_files, sweep_result
 from torchstereo.io.checkpoint import remove_checkpoints
 from torchstereo.io.results import is_complete, read_results
@@ -52,7 +51,6 @@ def run(cfg: DictConfig, *, output_dir: str | os.PathLike | None = None) -> RunR
     """
     out = Path(output_dir or cfg.get("output_dir") or Path("outputs") / str(cfg.observer.name))
     points = build_points(cfg, out)
-    check_memory_budget(cfg, points)
     with RunFolderLock(out) if launches_ranks() else contextlib.nullcontext():
         if not cfg.force:
             finished = [_finished(point) for point in points]

@@ -148,20 +148,3 @@ def check_memory(cfg: DictConfig, observer: Observer, *, matrices: int, p: int) 
             "path (estimator=theoretical) where the background allows it, or raise "
             "max_covariance_gb if the machine has the memory"
         )
-
-
-def check_sweep_memory(cfg: DictConfig, points: list) -> None:
-    """All accumulators of a sweep together must fit ``max_covariance_gb``."""
-    from torchstereo.engine.grid import stream_sizes
-
-    if len(points) == 1 or not points[0].estimator.classes:
-        return
-    sizes = stream_sizes(points)
-    doubled = cfg.get("paired_blocks") or cfg.get("jackknife_blocks")
-    need = sum(8 * p * p for p in sizes.values()) * (2 if doubled else 1)
-    if need > float(cfg.max_covariance_gb) * 1e9:
-        raise ConfigError(
-            f"the sweep's {len(sizes)} covariance accumulators need {need / 1e9:.1f} GB > "
-            f"max_covariance_gb={cfg.max_covariance_gb}; sweep fewer points per run or raise "
-            "max_covariance_gb"
-        )

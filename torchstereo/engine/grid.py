@@ -9,6 +9,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchstereo.config import ConfigError, EstimatorSpec, instantiate_node
 from torchstereo.engine import checks
+from torchstereo.engine.memory import check_memory_budget
 from torchstereo.observer import Observer
 
 
@@ -100,7 +101,7 @@ def build_points(cfg: DictConfig, out: Path | None = None) -> list[GridPoint]:
         from torchstereo.engine.training import training_point
 
         training_point(points[0])  # checked now, built again (cheaply) by the rank that trains
-    checks.check_sweep_memory(cfg, points)
+    check_memory_budget(cfg, points)  # every buffer of every point together
     return points
 
 

@@ -31,10 +31,8 @@ def check_job(overrides: list[str]) -> None:
     from hydra import compose
 
     from torchstereo.engine.grid import build_points
-    from torchstereo.engine.memory import check_memory_budget
 
-    cfg = compose(config_name="config", overrides=overrides)
-    check_memory_budget(cfg, build_points(cfg))
+    build_points(compose(config_name="config", overrides=overrides))
 
 
 class CheckSweep(Callback):
