@@ -16,6 +16,10 @@ def __getattr__(name: str):
         import importlib
 
         return importlib.import_module("torchstereo.runner").run
+    if name == "observe":
+        from torchstereo.images import observe
+
+        return observe
     if name == "compose":
         from torchstereo.config import compose
 

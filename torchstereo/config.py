@@ -199,6 +199,8 @@ class SignalSpec:
     variance: float
     size: tuple[int, int, int]
     center: tuple[float, ...] | None = None
+    added = True  # the chain adds s to the signal-present class
+    known = True
 
     @property
     def space(self) -> str:
@@ -343,7 +345,7 @@ class ChannelSpec:
             channels = laguerre_gauss_2d(int(self.n_channels), float(self.width), shape)
         else:
             channels = dense_dog_2d(shape, n_channels=int(self.n_channels))
-        return Channelizer(channels=channels.float())
+        return Channelizer(channels=channels)  # float64: the channels as their formula gives them
 
     def internal_noise(self, outputs: int):
         """The internal-noise stage for ``outputs`` channel outputs, or ``None`` without it."""

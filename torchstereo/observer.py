@@ -105,6 +105,8 @@ class Observer(nn.Module):
             "display": lambda: instantiate_node(cfg.display),
         }
         built = {key: stage_overrides.get(key) or make() for key, make in stages.items()}
+        if hasattr(built["signal"], "bind"):  # a signal shaped like the given images
+            built["signal"] = built["signal"].bind(tuple(built["background"].shape))
         full = built["renderer"].output_shape(tuple(built["background"].shape))
         roi = region_of_interest(cfg.get("roi"), full, built["renderer"].views_are_slices)
         readout = _readout(cfg, built["renderer"], roi or full)
@@ -196,7 +198,7 @@ class Observer(nn.Module):
     def knows_delta(self) -> bool:
         """Δ = T S s is known without sampling: the signal passes through linear stages only."""
         through_s = self.signal.space == "image" or self.renderer.is_linear
-        return bool(through_s and self.display.is_linear)
+        return bool(self.signal.known and through_s and self.display.is_linear)
 
     @property
     def white_voxel_variance(self) -> float | None:
@@ -237,8 +239,9 @@ class Observer(nn.Module):
         return self.background.sample(indices, seed, stream=stream, device=self.device, out=out)
 
     def render(self, volumes: Tensor, cls: str) -> Tensor:
-        """S, with the signal added in its space for the signal-present class."""
-        present = cls == "present"
+        """S, with the signal added in its space for the signal-present class (unless the
+        images hold it already: ``signal.added`` is False)."""
+        present = cls == "present" and self.signal.added
         if present and self.signal.space == "volume":
             volumes = volumes + self.signal_values
         with _render_threads(volumes.device):

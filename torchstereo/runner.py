@@ -39,18 +39,22 @@ __all__ = ["RunInterrupted", "RunResult", "fingerprint", "run"]
 log = logging.getLogger("torchstereo")
 
 
-def run(cfg: DictConfig, *, output_dir: str | os.PathLike | None = None) -> RunResult | None:
+def run(
+    cfg: DictConfig, *, output_dir: str | os.PathLike | None = None, stages: dict | None = None
+) -> RunResult | None:
     """Run the observer experiment described by ``cfg`` and write its run folder.
 
     ``output_dir`` (or ``cfg.output_dir``) is the run folder; the command line passes Hydra's.
     With ``cfg.sweep`` (lists of ``beta`` and ``amplitude``) every grid point gets a subfolder
     with its own ``results.h5``, computed in one pass over the images. Returns the rank-0
     :class:`RunResult` (a sweep's holds a dict of per-point SNR attributes); other ranks of a
-    script-launched run get ``None``. A configuration that cannot run raises
+    script-launched run get ``None``. ``stages`` replaces built stages of every point
+    (``{"background": UserImages(...)}``: images given as arrays, :func:`torchstereo.observe`).
+    A configuration that cannot run raises
     :class:`~torchstereo.config.ConfigError` before any image is generated.
     """
     out = Path(output_dir or cfg.get("output_dir") or Path("outputs") / str(cfg.observer.name))
-    points = build_points(cfg, out)
+    points = build_points(cfg, out, stages=stages)
     with RunFolderLock(out) if launches_ranks() else contextlib.nullcontext():
         if not cfg.force:
             finished = [_finished(point) for point in points]

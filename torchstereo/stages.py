@@ -29,6 +29,8 @@ class BackgroundStage(Protocol):
     #: Finite sources only: disjoint class blocks and volumes per block (else ``None``).
     streams: int | None
     n_per_stream: int | None
+    #: Given images: class streams of the test images (decision variables), else ``None``.
+    test_streams: tuple[int, int] | None
     #: A hash of the data a background reads (stored volumes), ``None`` for simulated ones.
     content_fingerprint: str | None
 
@@ -43,6 +45,10 @@ class SignalStage(Protocol):
 
     space: str
     amplitude: float
+    #: The chain adds s to the signal-present class (False: given images hold it already).
+    added: bool
+    #: s is known, so Δ = U T S s is too (False: Δ only from the class means).
+    known: bool
 
     def volume(self, *, device=None) -> Tensor: ...
 

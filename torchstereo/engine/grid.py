@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from torchstereo.config import ConfigError, EstimatorSpec, instantiate_node
 from torchstereo.engine import checks
@@ -69,20 +69,34 @@ def sweep_configs(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
     return points
 
 
-def build_points(cfg: DictConfig, out: Path | None = None) -> list[GridPoint]:
+def build_points(
+    cfg: DictConfig, out: Path | None = None, *, stages: dict | None = None
+) -> list[GridPoint]:
     """Every point of the run, checked, each Observer built once (``out``: the run folder).
 
     The points share one background, one display and one renderer per stereo angle, so a
-    β × a′ grid builds as many ray plans as it has angles.
+    β × a′ grid builds as many ray plans as it has angles. ``stages`` gives built stages
+    (``background``, ``signal``, ``display``) instead of the config's. ``n_images: null`` takes
+    every image a finite source holds per class.
     """
     out = Path("outputs") / str(cfg.observer.name) if out is None else Path(out)
+    stages = dict(stages or {})
+    if cfg.get("n_images") is None:
+        background = stages.get("background") or instantiate_node(cfg.background)
+        stages["background"] = background
+        if background.n_per_stream is None:
+            raise ConfigError("n_images must be an integer >= 2 (null only for stored images)")
+        with open_dict(cfg):
+            cfg.n_images = int(background.n_per_stream)
     checks.check_counts(cfg)
     named = sweep_configs(cfg)
     first = named[0][1]
     shared = {
-        "background": instantiate_node(first.background),
-        "display": instantiate_node(first.display),
+        "background": stages.get("background") or instantiate_node(first.background),
+        "display": stages.get("display") or instantiate_node(first.display),
     }
+    if "signal" in stages:
+        shared["signal"] = stages["signal"]
     renderers: dict[float, object] = {}
     points = []
     for name, point_cfg in named:

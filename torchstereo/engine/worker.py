@@ -97,13 +97,17 @@ def finish_point(
     timing["images_per_s"] = images / max(loop_seconds, 1e-12)
     if single:
         loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")))
+    groups = {}
+    if point.observer.background.test_streams is not None:
+        groups["decision"] = decision_pass(point, result, timing)
     result = outputs.expand_identical_views(point.observer, result)
     samples = {
         "absent": state.samples.get(point.absent_key),
         "present": state.samples.get(point.present_key),
     }
     datasets = outputs.sampled_datasets(point, absent, present, result, samples)
-    groups = {"convergence": state.history} if single and state.history["n_images"] else {}
+    if single and state.history["n_images"]:
+        groups["convergence"] = state.history
     if state.blocks is not None:
         groups["blocks"] = state.block_record[point.name]
     if jackknife is not None:
@@ -118,3 +122,36 @@ def finish_point(
             outputs.log_tensorboard(own, point, result, datasets)
     outputs.log_result(point.observer, result, loop_seconds, images=images)
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)
+
+
+def decision_pass(point: GridPoint, result, timing: dict) -> dict:
+    """Given images: the template applied to every test image (the ``/decision`` group)."""
+    import logging
+
+    from torchstereo.images.decision import decision_group
+
+    start = time.perf_counter()
+    images = point.cfg.get("images") or {}
+    group = decision_group(
+        point,
+        result,
+        level=point.estimator.level,
+        interval=str(images.get("auc_interval", "delong")),
+        seed=int(point.cfg.seed),
+    )
+    timing["decision_s"] = time.perf_counter() - start
+    logging.getLogger("torchstereo").info(
+        "%s: empirical AUC = %.4f [%.4f, %.4f] (%s, %g%%) on %d + %d test images (%s); "
+        "Φ(SNR/√2) = %.4f",
+        point.observer.name,
+        group["@auc"],
+        group["@ci_low"],
+        group["@ci_high"],
+        group["@interval"],
+        100 * group["@level"],
+        group["@n_absent"],
+        group["@n_present"],
+        group["@split"],
+        result.auc,
+    )
+    return group

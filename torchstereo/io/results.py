@@ -15,6 +15,10 @@ Layout::
     /blocks           optional (paired_blocks): the estimate of each block of images alone
     /jackknife        optional (jackknife_blocks): the estimate without each block
     /slice_templates  optional (msCHO_a/b): the fitted slice templates
+    /decision         optional (given images): attrs auc, ci_low, ci_high, se, interval, level,
+                      n_absent, n_present, snr, auc_from_snr, split, test_fraction; datasets
+                      t_absent, t_present (decision variables of the test images) and
+                      positions_absent, positions_present (their positions in each class)
 
 The file is built in memory, then written to a temporary name and renamed, so a reader never
 sees a partial file; the root attribute ``complete`` is the last thing written. HDF5 never writes
@@ -64,7 +68,8 @@ def write_results(
 
     ``datasets`` maps names (``"samples/absent"`` creates a group) to arrays or tensors;
     ``covariance`` is skipped when its side exceeds :data:`COVARIANCE_MAX_P`. ``groups`` adds extra
-    groups of datasets (e.g. ``"convergence"``). ``None`` attribute values are stored as NaN.
+    groups of datasets (e.g. ``"convergence"``; a member named ``"@key"`` is the group's attribute
+    ``key``). ``None`` attribute values are stored as NaN.
     Raises :class:`~torchstereo.io.DiskFullError` when the disk is full.
     """
     import h5py
@@ -91,7 +96,10 @@ def write_results(
         for group_name, members in (groups or {}).items():
             group = handle.create_group(group_name)
             for name, value in members.items():
-                group.create_dataset(name, data=_as_array(value))
+                if name.startswith("@"):  # an attribute of the group
+                    group.attrs[name[1:]] = _attr(value)
+                else:
+                    group.create_dataset(name, data=_as_array(value))
         handle.attrs["complete"] = True
     atomic_write(path, image.getbuffer())
     return path
@@ -111,6 +119,8 @@ def read_results(path: str | os.PathLike, *, datasets: bool = True) -> dict[str,
         out["attrs"] = {key: _decode(value) for key, value in handle.attrs.items()}
         out["snr"] = {key: _decode(value) for key, value in handle["snr"].attrs.items()}
         out["timing"] = {key: float(value) for key, value in handle["timing"].attrs.items()}
+        if "decision" in handle:
+            out["decision"] = {k: _decode(v) for k, v in handle["decision"].attrs.items()}
         if datasets:
 
             def visit(name: str, obj: Any) -> None:

@@ -45,6 +45,10 @@ class Background(abc.ABC):
     #: ``None`` for a simulated background (any index in ``[0, 2**63)``).
     n_per_stream: int | None = None
 
+    #: Given images only: the class streams of the test images (absent, present), which a
+    #: finished run reads for the decision variables; ``None`` for every other background.
+    test_streams: tuple[int, int] | None = None
+
     #: A hash of the data the background reads (stored volumes): part of a run's fingerprint,
     #: so that changed data are recomputed. ``None`` for a simulated background.
     content_fingerprint: str | None = None

@@ -61,11 +61,15 @@ def _suffix(path: Path) -> str:
 
 
 class _Source:
-    """Random access to volumes ``[N, D, H, W]`` stored in one file."""
+    """Random access to items stored in one file: volumes ``[N, D, H, W]`` (``item_ndim=3``,
+    the default) or any stack whose leading axis counts the items (``item_ndim=2``: images
+    ``[N, H, W]``). A file holding ``item_ndim`` axes is a single item."""
 
-    def __init__(self, path: Path, dataset: str | None) -> None:
+    def __init__(self, path: Path, dataset: str | None, *, item_ndim: int = 3) -> None:
         self.path = path
         self.dataset = dataset
+        self.item_ndim = int(item_ndim)
+        layouts = _LAYOUTS if self.item_ndim == 3 else "(N, H, W)"
         suffix = _suffix(path)
         if suffix == ".npy":
             self.kind = "npy"
@@ -96,13 +100,15 @@ class _Source:
                 f"{path}: unsupported file type {suffix!r}; expected .npy, .npz, "
                 ".h5/.hdf5/.hdf, or .nii/.nii.gz"
             )
-        if len(self.raw_shape) not in (3, 4) or min(self.raw_shape, default=0) < 1:
+        ndims = (self.item_ndim, self.item_ndim + 1)
+        if len(self.raw_shape) not in ndims or min(self.raw_shape, default=0) < 1:
+            what = "volumes" if self.item_ndim == 3 else "images"
             raise ValueError(
-                f"{path}: volumes must be stored as {_LAYOUTS}; got shape {self.raw_shape}"
+                f"{path}: {what} must be stored as {layouts}; got shape {self.raw_shape}"
             )
-        self.single = len(self.raw_shape) == 3
+        self.single = len(self.raw_shape) == self.item_ndim
         self.n = 1 if self.single else self.raw_shape[0]
-        self.volume_shape = tuple(self.raw_shape[-3:])
+        self.volume_shape = tuple(self.raw_shape[-self.item_ndim :])
         for dtype in self.dtypes:
             if dtype.kind == "c":
                 raise ValueError(
@@ -134,7 +140,7 @@ class _Source:
                         f"(D, H, W); name one dataset with dataset= (members: {members})"
                     )
                 shapes = {tuple(node[k].shape) for k in datasets}
-                if len(shapes) != 1 or len(next(iter(shapes))) != 3:
+                if len(shapes) != 1 or len(next(iter(shapes))) != self.item_ndim:
                     raise ValueError(
                         f"{self.path}: the datasets of group {node.name!r} must all be volumes "
                         f"(D, H, W) of one shape; got shapes {sorted(shapes)}"
@@ -158,10 +164,8 @@ class _Source:
             ) from err
         img = nibabel.load(str(self.path))
         shape = tuple(int(s) for s in img.shape)
-        if len(shape) == 3:
-            self.raw_shape = shape[::-1]
-        elif len(shape) == 4:
-            self.raw_shape = (shape[3], shape[2], shape[1], shape[0])
+        if len(shape) in (3, 4):
+            self.raw_shape = shape[::-1]  # (t, k, j, i): items along t, axes (z, y, x)
         else:
             raise ValueError(
                 f"{self.path}: a NIfTI background must be 3D (i, j, k) or 4D (i, j, k, t); "
@@ -189,7 +193,7 @@ class _Source:
         else:
             proxy = self._nifti.dataobj
             if self.single:
-                block = np.asarray(proxy, dtype=np.float64).transpose(2, 1, 0)[None]
+                block = np.asarray(proxy, dtype=np.float64).T[None]
             else:
                 block = np.stack(
                     [np.asarray(proxy[..., int(i)], dtype=np.float64).T for i in order]

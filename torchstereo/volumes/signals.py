@@ -143,6 +143,9 @@ class GivenSignal:
         ('volume', (4, 4, 4))
     """
 
+    added = True  # the chain adds s to the signal-present class
+    known = True
+
     def __init__(self, values: torch.Tensor) -> None:
         values = torch.as_tensor(values, dtype=torch.float32)
         if values.ndim not in (2, 3) or not bool(torch.isfinite(values).all()):

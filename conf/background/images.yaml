@@ -1,0 +1,10 @@
+# The user's own images of both classes (torchstereo.images.UserImages): set them with the
+# `images` keys of experiment=user_images.
+_target_: torchstereo.images.UserImages
+absent: ${images.absent}
+present: ${images.present}
+layout: ${images.layout}
+dataset: ${images.dataset}
+split: ${images.split}
+test_fraction: ${images.test_fraction}
+seed: ${seed}

@@ -1,0 +1,263 @@
+"""Observers on given images: readers, bad input, and the numbers against independent references."""
+
+from __future__ import annotations
+
+import math
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from scipy import special
+
+from torchstereo import compose
+from torchstereo.config import ConfigError
+from torchstereo.images import ImageStack, UserImages, observe
+from torchstereo.io.results import read_results
+from torchstereo.runner import run
+
+
+def gaussian_pair(rng, n, shape, signal, blur=None):
+    """n white (or blurred: correlated) N(0, 1) images of each class, the signal added to the
+    present ones; float32 like every image the observers read."""
+
+    def draw():
+        noise = rng.standard_normal((n, *shape))
+        if blur is not None:
+            noise = np.real(np.fft.ifft2(np.fft.fft2(noise) * blur))
+        return noise
+
+    return draw().astype(np.float32), (draw() + signal).astype(np.float32)
+
+
+def spot(shape, amplitude, variance=4.0):
+    y, x = np.indices(shape) - (np.array(shape)[:, None, None] - 1) / 2
+    return amplitude * np.exp(-(x**2 + y**2) / (2 * variance))
+
+
+# ------------------------------------------------------------------ readers
+
+
+@pytest.fixture
+def stack():
+    return np.random.default_rng(1).normal(size=(6, 5, 7)).astype(np.float32)
+
+
+def test_stack_readers_agree_with_the_array(tmp_path, stack):
+    np.save(tmp_path / "a.npy", stack)
+    np.savez(tmp_path / "a.npz", images=stack, other=stack[:1])
+    with h5py.File(tmp_path / "a.h5", "w") as f:
+        f["group/images"] = stack
+    tifffile = pytest.importorskip("tifffile")
+    tifffile.imwrite(tmp_path / "a.tif", stack)
+    sources = [
+        (stack, None),
+        (torch.from_numpy(stack), None),
+        (tmp_path / "a.npy", None),
+        (tmp_path / "a.npz", "images"),
+        (tmp_path / "a.h5", "group/images"),
+        (tmp_path / "a.tif", None),
+    ]
+    for source, dataset in sources:
+        images = ImageStack(source, dataset=dataset)
+        assert (images.n, images.layout, images.shape3) == (6, "images", (1, 5, 7))
+        np.testing.assert_array_equal(images.read([4, 0, 4]), stack[[4, 0, 4]][:, None])
+
+
+def test_folder_of_png_files_in_name_order(tmp_path):
+    imageio = pytest.importorskip("imageio")
+    values = np.random.default_rng(2).integers(0, 65535, size=(4, 6, 5)).astype(np.uint16)
+    for i, image in enumerate(values):
+        imageio.v3.imwrite(tmp_path / f"img_{i:03d}.png", image)
+    for source in (tmp_path, str(tmp_path / "img_*.png")):
+        images = ImageStack(source)
+        assert images.n == 4
+        np.testing.assert_array_equal(
+            images.read([3, 1]), values[[3, 1]][:, None].astype(np.float32)
+        )
+    colour = np.zeros((6, 5, 3), np.uint8)
+    colour[0, 0] = 1
+    imageio.v3.imwrite(tmp_path / "img_999.png", colour)
+    with pytest.raises(ValueError, match="colour image"):
+        ImageStack(tmp_path).read([4])
+
+
+def test_nifti_volumes_along_t(tmp_path):
+    nibabel = pytest.importorskip("nibabel")
+    volumes = np.random.default_rng(3).normal(size=(3, 4, 5, 6)).astype(np.float32)  # (t,k,j,i)
+    image = nibabel.Nifti1Image(volumes.transpose(3, 2, 1, 0), affine=np.eye(4))
+    nibabel.save(image, tmp_path / "v.nii.gz")
+    stack = ImageStack(tmp_path / "v.nii.gz", layout="volumes")
+    assert stack.item_shape == (4, 5, 6)
+    np.testing.assert_allclose(stack.read([2]), volumes[[2]], rtol=1e-6)
+
+
+# ------------------------------------------------------------------ bad input, before work
+
+
+def test_bad_input_is_refused_with_one_clear_line(tmp_path, stack):
+    ok = stack + np.arange(6, dtype=np.float32)[:, None, None]
+    bad_nan = ok.copy()
+    bad_nan[4, 2, 3] = np.nan
+    bad_inf = ok.copy()
+    bad_inf[3, 0, 0] = np.inf
+    (tmp_path / "broken.npy").write_bytes(b"not a numpy file")
+    cases = [
+        (dict(absent=ok, present=ok[:, :4]), "classes differ in shape"),
+        (dict(absent=bad_nan, present=ok), "absent images: image 4 holds NaN"),
+        (dict(absent=ok, present=bad_inf), "present images: image 3 holds Inf"),
+        (dict(absent=np.ones((5, 5, 7)), present=ok), "all 5 images are identical"),
+        (dict(absent=ok.astype(np.complex64), present=ok), "complex"),
+        (dict(absent=ok, present=ok, layout="views"), "layout=views needs a stack"),
+        (dict(absent=ok[:, None], present=ok[:, None]), "set layout=views or layout=volumes"),
+        (dict(absent=tmp_path / "broken.npy", present=ok), "broken.npy"),
+        (dict(absent=tmp_path / "missing.npy", present=ok), "is not a file"),
+        (dict(absent=ok, present=ok, test_fraction=1.5), "test_fraction must lie in"),
+        (dict(absent=ok, present=ok, split="jackknife"), "split must be one of"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(ValueError, match=message):
+            observe(**kwargs)
+
+
+def test_too_few_images_for_the_pixels_is_refused_before_work(tmp_path):
+    rng = np.random.default_rng(4)
+    absent, present = gaussian_pair(rng, 40, (8, 8), 0.5)  # p = 64 pixels, 20 training images
+    with pytest.raises(ConfigError, match="needs at least"):
+        observe(absent, present, output_dir=tmp_path / "run")
+    assert not (tmp_path / "run" / "results.h5").exists()
+
+
+# ------------------------------------------------------------------ numbers
+
+
+@pytest.mark.parametrize("correlated", [False, True])
+def test_gaussian_images_of_known_snr(correlated):
+    """16×16 Gaussian images with a known Δ and K: the exact SNR interval covers the truth,
+    the empirical AUC's interval covers the AUC of the trained template (computed from the
+    true Δ and K), and Φ(SNR/√2) lies in that interval."""
+    shape, p = (16, 16), 256
+    rng = np.random.default_rng(5 + correlated)
+    ky, kx = np.meshgrid(*(np.fft.fftfreq(n) for n in shape), indexing="ij")
+    blur = np.exp(-2 * np.pi**2 * 1.0 * (kx**2 + ky**2)) if correlated else None
+    signal = spot(shape, 0.35 if not correlated else 0.25)
+    absent, present = gaussian_pair(rng, 10000, shape, signal, blur)
+    if correlated:  # K of the circulant blur: F⁻¹ |B|² F, formed exactly
+        basis = np.eye(p).reshape(p, *shape)
+        columns = np.real(np.fft.ifft2(np.fft.fft2(basis) * blur**2)).reshape(p, p)
+        covariance = columns
+    else:
+        covariance = np.eye(p)
+    delta = signal.reshape(-1)
+    snr_true = math.sqrt(delta @ np.linalg.solve(covariance, delta))
+    r = observe(absent, present, test_fraction=0.3)
+    assert r.snr["ci_low"] < snr_true < r.snr["ci_high"]
+    w = r.template
+    snr_template = (w @ delta) / math.sqrt(w @ covariance @ w)
+    auc_template = special.ndtr(snr_template / math.sqrt(2))
+    assert r.decision["ci_low"] < auc_template < r.decision["ci_high"]
+    assert r.decision["ci_low"] < special.ndtr(r.snr["snr"] / math.sqrt(2)) < r.decision["ci_high"]
+    assert (r.decision["n_absent"], r.decision["n_present"]) == (3000, 3000)
+    assert r.decision["split"] == "holdout"
+
+
+def test_laguerre_gauss_cho_matches_an_independent_numpy_implementation():
+    """LG channels u_j(r) = (√2/a)·exp(−π r²/a²)·L_j(2π r²/a²) at pixel centres about the
+    image centre; v = Uᵀg; unknown-means Hotelling on v, written here in NumPy."""
+    shape, n_channels, width = (24, 24), 5, 7.0
+    rng = np.random.default_rng(7)
+    absent, present = gaussian_pair(rng, 700, shape, spot(shape, 0.3))
+    r = observe(
+        absent,
+        present,
+        channels={"kind": "laguerre_gauss", "n_channels": n_channels, "width": width},
+        split="resubstitution",
+    )
+    y, x = np.indices(shape) - (np.array(shape)[:, None, None] - 1) / 2
+    radius2 = x**2 + y**2
+    channels = np.stack(
+        [
+            math.sqrt(2)
+            / width
+            * np.exp(-math.pi * radius2 / width**2)
+            * special.eval_laguerre(j, 2 * math.pi * radius2 / width**2)
+            for j in range(n_channels)
+        ]
+    ).reshape(n_channels, -1)
+    v0 = absent.reshape(len(absent), -1).astype(np.float64) @ channels.T
+    v1 = present.reshape(len(present), -1).astype(np.float64) @ channels.T
+    m, n = len(v0), len(v1)
+    delta = v1.mean(0) - v0.mean(0)
+    pooled = ((m - 1) * np.cov(v0.T) + (n - 1) * np.cov(v1.T)) / (m + n - 2)
+    t = delta @ np.linalg.solve(pooled, delta)
+    snr2 = (m + n - n_channels - 3) / (m + n - 2) * t - n_channels * (m + n) / (m * n)
+    assert r.snr["snr_biased"] == pytest.approx(math.sqrt(t), rel=1e-10)
+    assert r.snr["snr"] == pytest.approx(math.sqrt(snr2), rel=1e-10)
+    template = np.linalg.solve(pooled, delta)
+    np.testing.assert_allclose(r.template, template, rtol=1e-9)
+    np.testing.assert_allclose(r.t_absent, v0 @ template, rtol=1e-9, atol=1e-12)
+    auc = np.mean((v1 @ template)[:, None] > (v0 @ template)[None, :])
+    assert r.auc == pytest.approx(auc, abs=1e-12)
+
+
+def test_stereo_pairs_fed_back_give_the_built_in_snr(tmp_path):
+    """Stereo pairs rendered by the built-in Stereo_V chain, stored and observed as given
+    views, give the built-in run's SNR on the same images."""
+    from torchstereo.observer import Observer
+
+    overrides = ["size=12", "n_images=700", "render.beta=30", "signal.amplitude=1.5",
+                 "signal.units=data", "tensorboard=false", "progress=false"]  # fmt: skip
+    cfg = compose(overrides)
+    built_in = read_results(run(cfg, output_dir=tmp_path / "built_in").path, datasets=False)
+    chain = Observer.from_config(cfg)
+    pairs = {
+        cls: chain(range(700), seed=0, cls=cls).reshape(700, 2, 12, 12).numpy()
+        for cls in ("absent", "present")
+    }
+    np.save(tmp_path / "absent.npy", pairs["absent"])
+    np.save(tmp_path / "present.npy", pairs["present"])
+    r = observe(
+        tmp_path / "absent.npy", tmp_path / "present.npy", layout="views", split="resubstitution"
+    )
+    for key in ("snr", "snr_biased", "ci_low", "ci_high"):
+        assert r.snr[key] == pytest.approx(built_in["snr"][key], rel=1e-9)
+
+
+def test_command_line_run_folder_and_read_back(tmp_path):
+    rng = np.random.default_rng(8)
+    absent, present = gaussian_pair(rng, 300, (6, 6), spot((6, 6), 0.8))
+    np.save(tmp_path / "a.npy", absent)
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        f["present"] = present
+    overrides = ["experiment=user_images", f"images.absent={tmp_path / 'a.npy'}",
+                 f"images.present={tmp_path / 'p.h5'}", "progress=false",
+                 "batch_size=64", "images.test_fraction=0.25"]  # fmt: skip
+    cfg = compose(overrides)
+    out = tmp_path / "run"
+    first = run(cfg, output_dir=out)
+    stored = read_results(first.path)
+    assert stored["attrs"]["observer"] == "User_Images"
+    assert stored["snr"]["n_absent"] == stored["snr"]["n_present"] == 225
+    assert stored["decision"]["n_absent"] == 75 and stored["decision"]["split"] == "holdout"
+    assert len(set(stored["decision/positions_absent"])) == 75
+    roc = np.loadtxt(out / "roc.csv", delimiter=",", skiprows=1)
+    assert roc[0, :2].tolist() == [0.0, 0.0] and roc[-1, :2].tolist() == [1.0, 1.0]
+    assert (out / "tensorboard").is_dir()
+    again = run(compose(overrides), output_dir=out)  # a finished run is read back
+    assert again.snr["snr"] == first.snr["snr"]
+    # another split of the same files is another run
+    with pytest.raises(ConfigError, match="another configuration"):
+        run(compose([*overrides, "images.split=resubstitution"]), output_dir=out)
+
+
+def test_holdout_split_is_seeded_disjoint_and_recorded():
+    rng = np.random.default_rng(9)
+    absent, present = gaussian_pair(rng, 50, (4, 4), 0.1)
+    images = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=3)
+    train, test = images.positions(0), images.positions(4)
+    assert len(test) == 10 and not set(train) & set(test)
+    assert images.n_per_stream == 32 and len(images.positions(5)) == 8
+    again = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=3)
+    np.testing.assert_array_equal(again.positions(4), test)
+    other = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=4)
+    assert not np.array_equal(other.positions(4), test)

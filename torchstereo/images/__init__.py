@@ -1,0 +1,25 @@
+"""Observers on the user's own images: 2D images, stereo pairs or view sets, and volumes.
+
+- :func:`observe`: two stacks in (arrays, tensors or files), the Hotelling or channelized
+  Hotelling SNR with its exact interval, decision variables, empirical AUC and ROC out.
+- :class:`ImageStack`: one class of images, read lazily (``.npy``, ``.npz``, HDF5, NIfTI,
+  TIFF, folders of PNG/TIFF) and checked once.
+- :class:`UserImages`, :class:`GivenViews`, :class:`InDataSignal`: the stages that put given
+  images into an :class:`~torchstereo.observer.Observer` (``experiment=user_images``).
+"""
+
+from torchstereo.images.observe import ObserveResult, observe
+from torchstereo.images.stacks import LAYOUTS, ImageStack
+from torchstereo.images.stages import SPLITS, TEST_STREAMS, GivenViews, InDataSignal, UserImages
+
+__all__ = [
+    "LAYOUTS",
+    "SPLITS",
+    "TEST_STREAMS",
+    "GivenViews",
+    "ImageStack",
+    "InDataSignal",
+    "ObserveResult",
+    "UserImages",
+    "observe",
+]

@@ -1,0 +1,79 @@
+"""Decision variables of the test images and the empirical ROC (docs/design.md, Observers on
+given images).
+
+The Hotelling template estimated on the training images, ``w = K⁺Δ`` (Eq. 4; over the kept
+eigenvalues of the pseudo-inverse rule), applied to each test image's data vector v gives the
+decision variable ``t = wᵀv``. The test images are streamed in batches on the observer's device
+and only the scalars ``t`` come back. From the two samples of t come the empirical AUC (the
+Mann–Whitney statistic) with its interval, the decision-variable SNR and the ROC curve
+(:mod:`torchstereo.stats.roc`); the estimate of the moments gives Φ(SNR/√2) beside them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from torchstereo.images.stages import TEST_STREAMS
+
+__all__ = ["decision_group", "decision_variables", "test_observer"]
+
+
+def test_observer(observer):
+    """The observer's chain on the test streams (:data:`TEST_STREAMS`), sharing every stage."""
+    from torchstereo.observer import CLASS_STREAMS, Observer
+
+    return Observer(
+        name=observer.name,
+        background=observer.background,
+        signal=observer.signal,
+        renderer=observer.renderer,
+        display=observer.display,
+        roi=observer.roi,
+        channels=observer.channels,
+        internal_noise=observer.internal_noise,
+        class_streams=dict(zip(CLASS_STREAMS, TEST_STREAMS)),
+    ).to(observer.device)
+
+
+@torch.no_grad()
+def decision_variables(observer, template: torch.Tensor, *, seed: int, batch_size: int):
+    """``{"absent": t₀, "present": t₁}``: float64 NumPy decision variables ``wᵀv`` of every test
+    image of each class, in stream order."""
+    tested = test_observer(observer)
+    weights = template.to(tested.device, torch.float64)
+    out = {}
+    for cls, stream in zip(("absent", "present"), TEST_STREAMS):
+        n = observer.background.stream_size(stream)
+        parts = []
+        for start in range(0, n, batch_size):
+            vectors = tested(range(start, min(start + batch_size, n)), seed=seed, cls=cls)
+            parts.append(vectors.to(torch.float64) @ weights)
+        out[cls] = torch.cat(parts).cpu().numpy()  # one copy to the host per class
+    return out
+
+
+def decision_group(point, result, *, level: float, interval: str, seed: int) -> dict:
+    """The ``/decision`` group of ``results.h5`` (and ``roc.csv`` in the point's folder)."""
+    from torchstereo.io.roc import write_roc_csv
+    from torchstereo.stats.roc import summarize_decisions
+
+    observer = point.observer
+    background = observer.background
+    cfg = point.cfg
+    t = decision_variables(observer, result.template, seed=int(cfg.seed), batch_size=cfg.batch_size)
+    summary = summarize_decisions(
+        t["absent"], t["present"], level=level, interval=interval, seed=seed
+    )
+    Path(point.out).mkdir(parents=True, exist_ok=True)
+    write_roc_csv(Path(point.out) / "roc.csv", t["absent"], t["present"])
+    group = {f"@{key}": value for key, value in summary.attrs().items()}
+    group["@split"] = background.split
+    group["@test_fraction"] = background.test_fraction
+    group["t_absent"] = t["absent"]
+    group["t_present"] = t["present"]
+    group["positions_absent"] = np.asarray(background.positions(TEST_STREAMS[0]))
+    group["positions_present"] = np.asarray(background.positions(TEST_STREAMS[1]))
+    return group

@@ -1,0 +1,391 @@
+"""Stacks of the user's images: one class of images, read lazily and checked once.
+
+An :class:`ImageStack` is N items of one shape, addressed by position along the first axis:
+
+- ``layout="images"``: 2D images ``(N, H, W)``;
+- ``layout="views"``: multi-view sets ``(N, V, H, W)``, the views in display order (a stereo
+  pair is ``V = 2``, left first, as the renderer writes them: docs/design.md, Geometry);
+- ``layout="volumes"``: volumes ``(N, D, H, W)``, axes ``(z, y, x)``.
+
+A 3-D stack is images; a 4-D one must name its layout (views and volumes have the same shape,
+and the channel designs and the region of interest treat them differently).
+
+Sources: a NumPy array or a torch tensor (held as given), or a path:
+
+- ``.npy`` (memory-mapped), ``.npz`` (``dataset`` names the array), HDF5 ``.h5``/``.hdf5``/
+  ``.hdf`` (``dataset`` names a dataset, or a group of one dataset per item), NIfTI
+  ``.nii``/``.nii.gz`` (``nibabel``; a 3-D file is a stack of images along k, a 4-D one of
+  volumes along t, axes reversed to ``(z, y, x)`` without reorientation);
+- ``.tif``/``.tiff``: a multi-page TIFF, one page per image (``tifffile``);
+- a folder, or a glob pattern, of PNG or TIFF files: one item per file, in name order
+  (``imageio``; a multi-page TIFF file is one view set or volume).
+
+Images are read as float32, the type of every rendered image; moments are accumulated in
+float64. Nothing is loaded whole: :meth:`ImageStack.read` returns the items asked for, and
+:meth:`ImageStack.scan` passes over the stack in blocks of about :attr:`CHUNK_BYTES`.
+Checks before any work (each one ``ValueError`` line naming the source): complex or
+non-numeric data, a layout that does not match the shape, fewer than two items, NaN or Inf
+(the first bad item named by its position) and a class whose items are all identical.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+__all__ = ["LAYOUTS", "ImageStack", "as_layout"]
+
+#: The layouts of a stack and the number of axes of one item.
+LAYOUTS = {"images": 2, "views": 3, "volumes": 3}
+_IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+_TIFF_SUFFIXES = (".tif", ".tiff")
+
+
+def as_layout(layout: str | None, ndim: int, where: str) -> str:
+    """The layout of a stack with ``ndim`` axes (``None``: from the shape where it is clear)."""
+    if layout is not None and layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {sorted(LAYOUTS)} or null, got {layout!r}")
+    if layout is None:
+        if ndim == 3:
+            return "images"
+        if ndim == 4:
+            raise ValueError(
+                f"{where}: a 4-D stack (N, V, H, W) is either view sets (stereo pairs, left "
+                "first) or volumes (N, D, H, W): set layout=views or layout=volumes"
+            )
+        raise ValueError(
+            f"{where}: expected images (N, H, W), view sets (N, V, H, W) or volumes "
+            f"(N, D, H, W); got {ndim} axes"
+        )
+    if LAYOUTS[layout] + 1 != ndim:
+        shape = (
+            "(N, H, W)"
+            if layout == "images"
+            else "(N, V, H, W)"
+            if layout == "views"
+            else ("(N, D, H, W)")
+        )
+        raise ValueError(f"{where}: layout={layout} needs a stack {shape}; got {ndim} axes")
+    return layout
+
+
+class _ArraySource:
+    """An in-memory array or tensor: items along axis 0."""
+
+    kind = "array"
+
+    def __init__(self, array) -> None:
+        if isinstance(array, torch.Tensor):
+            if array.is_complex():
+                raise ValueError(
+                    f"images are complex ({array.dtype}): store the magnitude or the real part"
+                )
+            array = array.detach().cpu().numpy()
+        self._array = np.asarray(array)
+        self.raw_shape = tuple(self._array.shape)
+        self.dtypes = {self._array.dtype}
+
+    def read(self, positions: np.ndarray) -> np.ndarray:
+        with np.errstate(over="ignore"):
+            return np.asarray(self._array[positions], dtype=np.float32)
+
+    def fingerprint(self) -> str:
+        digest = hashlib.sha256(str((self.raw_shape, self._array.dtype.str)).encode())
+        flat = self._array.reshape(self.raw_shape[0], -1) if self.raw_shape else self._array
+        step = max(1, (64 * 2**20) // max(1, flat[0].nbytes)) if flat.ndim else 1
+        for start in range(0, len(flat), step):
+            digest.update(np.ascontiguousarray(flat[start : start + step]).tobytes())
+        return digest.hexdigest()
+
+
+class _FileSource:
+    """A NumPy, HDF5 or NIfTI file (the volume reader of :mod:`torchstereo.volumes.from_file`
+    with the items' number of axes)."""
+
+    kind = "file"
+
+    def __init__(self, path: Path, dataset: str | None, item_ndim: int) -> None:
+        from torchstereo.volumes.from_file import _Source
+
+        self.path = path
+        self._source = _Source(path, dataset, item_ndim=item_ndim)
+        self.raw_shape = (self._source.n, *self._source.volume_shape)
+        self.dtypes = self._source.dtypes
+
+    def read(self, positions: np.ndarray) -> np.ndarray:
+        return self._source.read(positions)
+
+    def fingerprint(self) -> str:
+        from torchstereo.io.files import file_fingerprint
+
+        return file_fingerprint(self.path)
+
+
+class _TiffSource:
+    """A multi-page TIFF file: one page per image, read page by page."""
+
+    kind = "tiff"
+
+    def __init__(self, path: Path) -> None:
+        tifffile = _optional("tifffile", path)
+        self.path = path
+        with tifffile.TiffFile(path) as tif:
+            pages = tif.pages
+            first = pages[0]
+            self.raw_shape = (len(pages), *first.shape)
+            self.dtypes = {np.dtype(first.dtype)}
+
+    def read(self, positions: np.ndarray) -> np.ndarray:
+        tifffile = _optional("tifffile", self.path)
+        order = np.unique(positions)
+        block = tifffile.imread(self.path, key=[int(i) for i in order])
+        block = np.asarray(block).reshape(len(order), *self.raw_shape[1:])
+        with np.errstate(over="ignore"):
+            block = block.astype(np.float32)
+        return block[np.searchsorted(order, positions)]
+
+    def fingerprint(self) -> str:
+        from torchstereo.io.files import file_fingerprint
+
+        return file_fingerprint(self.path)
+
+
+class _FolderSource:
+    """PNG or TIFF files, one item each, in name order."""
+
+    kind = "folder"
+
+    def __init__(self, files: list[Path], where: str) -> None:
+        self.files = files
+        self.path = Path(where)
+        first = self._load(files[0])
+        self.raw_shape = (len(files), *first.shape)
+        self.dtypes = {first.dtype}
+
+    def _load(self, file: Path) -> np.ndarray:
+        if file.suffix.lower() in _TIFF_SUFFIXES:
+            image = _optional("tifffile", file).imread(file)
+        else:
+            image = _optional("imageio", file).v3.imread(file)
+        image = np.asarray(image)
+        if image.ndim == 3 and image.shape[-1] in (3, 4) and file.suffix.lower() == ".png":
+            raise ValueError(
+                f"{file}: a colour image ({image.shape[-1]} channels); an observer reads "
+                "grey levels: convert the images to greyscale first"
+            )
+        return image
+
+    def read(self, positions: np.ndarray) -> np.ndarray:
+        items = []
+        for position in positions:
+            image = self._load(self.files[int(position)])
+            if image.shape != self.raw_shape[1:]:
+                raise ValueError(
+                    f"{self.files[int(position)]}: shape {image.shape}, but the first file of "
+                    f"{self.path} has {self.raw_shape[1:]}: every image must have one shape"
+                )
+            items.append(image)
+        with np.errstate(over="ignore"):
+            return np.stack(items).astype(np.float32)
+
+    def fingerprint(self) -> str:
+        from torchstereo.io.files import file_fingerprint
+
+        digest = hashlib.sha256()
+        for file in self.files:
+            digest.update(f"{file.name}:{file_fingerprint(file)};".encode())
+        return digest.hexdigest()
+
+
+def _optional(module: str, path) -> object:
+    try:
+        return __import__(module)
+    except ImportError as err:
+        raise ValueError(
+            f"{path}: reading PNG/TIFF images needs the {module} package "
+            "(pip install 'torchstereo[images]')"
+        ) from err
+
+
+def _open(source, dataset: str | None, layout: str | None, where: str):
+    """The reader of ``source`` (array, tensor, file, TIFF, folder or glob)."""
+    if isinstance(source, np.ndarray | torch.Tensor):
+        return _ArraySource(source)
+    if not isinstance(source, str | os.PathLike):
+        raise ValueError(
+            f"{where} must be a NumPy array, a torch tensor or a path, got {type(source).__name__}"
+        )
+    path = Path(source)
+    if path.is_dir() or any(ch in str(source) for ch in "*?["):
+        pattern = str(path / "*") if path.is_dir() else str(source)
+        files = sorted(
+            Path(f) for f in glob.glob(pattern) if Path(f).suffix.lower() in _IMAGE_SUFFIXES
+        )
+        if not files:
+            raise ValueError(f"{where}: no PNG or TIFF files in {source}")
+        return _FolderSource(files, str(source))
+    if not path.is_file():
+        raise ValueError(f"{where}: {str(path)!r} is not a file, a folder or a glob pattern")
+    if path.suffix.lower() in _TIFF_SUFFIXES:
+        return _TiffSource(path)
+    if path.suffix.lower() == ".png":
+        raise ValueError(f"{path}: one PNG is one image; give the folder of a class's images")
+    item_ndim = LAYOUTS[layout] if layout is not None else None
+    if item_ndim is None:
+        item_ndim = 3 if _stored_ndim(path, dataset) == 4 else 2
+    return _FileSource(path, dataset, item_ndim)
+
+
+def _stored_ndim(path: Path, dataset: str | None) -> int:
+    """Axes of the stored array, to pick the reader's item shape when no layout is named."""
+    from torchstereo.volumes.from_file import _Source
+
+    try:
+        return len(_Source(path, dataset, item_ndim=3).raw_shape)
+    except ValueError:
+        return 3
+
+
+class ImageStack:
+    """One class of the user's images (module docstring: sources, layouts, checks).
+
+    Args:
+        source: array, tensor, file, folder or glob pattern.
+        layout: ``"images"``, ``"views"``, ``"volumes"`` or ``None`` (from the shape).
+        dataset: the array (``.npz``) or dataset/group (HDF5) holding the images.
+        name: what to call the stack in messages (``"absent"``, ``"present"``).
+
+    Attributes:
+        n: number of items; item_shape: ``(H, W)``, ``(V, H, W)`` or ``(D, H, W)``;
+        shape3: the item as ``(views or slices, H, W)``, the shape the observer sees.
+
+    Example:
+        >>> import numpy as np
+        >>> stack = ImageStack(np.random.default_rng(0).normal(size=(5, 8, 8)), name="absent")
+        >>> stack.n, stack.layout, stack.shape3
+        (5, 'images', (1, 8, 8))
+    """
+
+    #: The scan reads blocks of about this many bytes of float32.
+    CHUNK_BYTES = 64 * 2**20
+
+    def __init__(
+        self, source, *, layout: str | None = None, dataset: str | None = None, name: str = ""
+    ) -> None:
+        self.name = name or "images"
+        self.where = (
+            f"{self.name} images" if not isinstance(source, str | os.PathLike) else str(source)
+        )
+        try:
+            self._reader = _open(source, dataset, layout, self.where)
+        except ValueError as error:
+            if self.where in str(error):
+                raise
+            raise ValueError(f"{self.where}: cannot be read ({error})") from None
+        except (OSError, KeyError, EOFError) as error:
+            raise ValueError(f"{self.where}: cannot be read ({error})") from None
+        for dtype in self._reader.dtypes:
+            if dtype.kind == "c":
+                raise ValueError(
+                    f"{self.where}: the images are complex ({dtype}); an observer reads real "
+                    "values: store the magnitude or the real part"
+                )
+            if dtype.kind not in "biuf":
+                raise ValueError(f"{self.where}: the images must hold numbers; got dtype {dtype}")
+        shape = tuple(int(s) for s in self._reader.raw_shape)
+        self.layout = as_layout(layout, len(shape), self.where)
+        self.n = shape[0]
+        self.item_shape = shape[1:]
+        if min(shape) < 1:
+            raise ValueError(f"{self.where}: empty stack of shape {shape}")
+        if self.n < 2:
+            raise ValueError(
+                f"{self.where}: holds {self.n} image; a class needs at least 2 (its covariance "
+                "is estimated from them)"
+            )
+        self.shape3 = (1, *self.item_shape) if self.layout == "images" else self.item_shape
+        self._fingerprint: str | None = None
+        self._grand: tuple[float, float] | None = None
+
+    @property
+    def numel(self) -> int:
+        return math.prod(self.item_shape)
+
+    def read(self, positions: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Items at ``positions`` as float32 ``(b, *shape3)``, checked finite."""
+        positions = np.asarray(positions, dtype=np.int64)
+        block = self._reader.read(positions).reshape(len(positions), *self.shape3)
+        self._check_finite(block, positions)
+        return block
+
+    def _check_finite(self, block: np.ndarray, positions: np.ndarray) -> None:
+        finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
+        if finite.all():
+            return
+        first = int(np.flatnonzero(~finite)[0])
+        item = block[first]
+        what = " and ".join(
+            name
+            for name, found in (("NaN", np.isnan(item).any()), ("Inf", np.isinf(item).any()))
+            if found
+        )
+        wide = any(d.kind == "f" and d.itemsize > 4 for d in self._reader.dtypes)
+        beyond = " (or values beyond the float32 range)" if "Inf" in what and wide else ""
+        raise ValueError(
+            f"{self.where}: image {int(positions[first])} holds {what}{beyond}; images must be "
+            "finite"
+        )
+
+    def chunks(self):
+        """``(positions, block)`` over the whole stack in order, blocks of ~CHUNK_BYTES."""
+        step = max(1, self.CHUNK_BYTES // (4 * self.numel))
+        for start in range(0, self.n, step):
+            positions = np.arange(start, min(start + step, self.n))
+            yield positions, self.read(positions)
+
+    def scan(self) -> tuple[float, float]:
+        """One pass before any work: refuse NaN/Inf (first bad image named) and a stack whose
+        images are all identical; return the grand mean and standard deviation (float64,
+        merged block by block)."""
+        if self._grand is not None:
+            return self._grand
+        count, mean, m2 = 0, 0.0, 0.0
+        first: np.ndarray | None = None
+        varies = False
+        for _, block in self.chunks():
+            if first is None:
+                first = block[0].copy()
+            varies = varies or bool((block != first).any())
+            x = block.astype(np.float64).ravel()
+            mean_b = float(x.mean())
+            m2_b = float(np.square(x - mean_b).sum())
+            total = count + x.size
+            delta = mean_b - mean
+            mean += delta * x.size / total
+            m2 += m2_b + delta * delta * count * x.size / total
+            count = total
+        if not varies:
+            raise ValueError(
+                f"{self.where}: all {self.n} images are identical: their covariance is zero, "
+                "so nothing can be estimated from them"
+            )
+        self._grand = (mean, math.sqrt(m2 / max(count - 1, 1)))
+        return self._grand
+
+    @property
+    def fingerprint(self) -> str:
+        """SHA-256 of the stack's content (file bytes, or the array's values)."""
+        if self._fingerprint is None:
+            self._fingerprint = self._reader.fingerprint()
+        return self._fingerprint
+
+    def __repr__(self) -> str:
+        shape = self.item_shape
+        return f"ImageStack({self.where!r}, n={self.n}, layout={self.layout!r}, item={shape})"

@@ -1,0 +1,296 @@
+"""The user's images as the stages of an observer's chain.
+
+docs/design.md, Observers on given images.
+
+The chain of a simulated experiment is ``b (+ s) → S → T → readout``. Given images already are
+the displayed data of both classes, so the stages become:
+
+- :class:`UserImages`, the background b: two :class:`~torchstereo.images.stacks.ImageStack`
+  (signal-absent, signal-present) split into training and test images, served through the
+  background interface as class streams (:data:`TRAIN_STREAMS`, :data:`TEST_STREAMS`);
+- :class:`GivenViews`, S: the identity, the item seen as ``(views or slices, H, W)``;
+- :class:`InDataSignal`, s: the signal is in the present images already and is never added;
+  when it is known (an image, a volume, or a signal config) it is Δ for the known-difference
+  estimator, otherwise Δ is estimated from the class means.
+
+The display T and the readout are the project's own: channels (Laguerre–Gauss per view, dense
+DoG with internal noise, the Platiša designs on volumes) apply to given images as to rendered
+ones.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from torchstereo.images.stacks import ImageStack
+from torchstereo.volumes.base import Background
+
+__all__ = ["GivenViews", "InDataSignal", "SPLITS", "TEST_STREAMS", "UserImages"]
+
+#: Class streams of the images that estimate the moments (the run's, and the training streams
+#: of the two-stage designs, which fit their slice templates on the same training images).
+TRAIN_STREAMS = (0, 1, 2, 3)
+#: Class streams of the test images (decision variables, empirical AUC).
+TEST_STREAMS = (4, 5)
+#: ``holdout``: a seeded fraction of each class is kept out of training for testing;
+#: ``resubstitution``: every image trains the template and is tested on it (optimistic).
+SPLITS = ("holdout", "resubstitution")
+
+
+class UserImages(Background):
+    """The signal-absent and signal-present images of the user, as a finite background.
+
+    Stream 0 (and 2) read the training images of the absent class, 1 (and 3) those of the
+    present class; :data:`TEST_STREAMS` ``(4, 5)`` read the test images. With
+    ``split="holdout"`` a seeded random ``round(test_fraction · N_c)`` images of each class
+    are test images and the rest train; the two classes train on the same number of images,
+    ``min`` over the classes (the run's ``n_images``). With ``split="resubstitution"`` every
+    image trains and is tested. The permutation of class c comes from
+    ``(seed, c, tag="holdout")`` alone (:mod:`torchstereo.random`).
+
+    Args:
+        absent, present: the two classes (anything :class:`ImageStack` reads).
+        layout: ``images``, ``views``, ``volumes`` or ``None`` (from the shape).
+        dataset: the array or dataset name inside both files (``.npz``, HDF5).
+        split: one of :data:`SPLITS`.
+        test_fraction: fraction of each class held out (holdout only), in (0, 1).
+        seed: the run seed (the holdout permutation).
+    """
+
+    has_analytic_covariance = False
+    test_streams = TEST_STREAMS
+
+    def __init__(
+        self,
+        *,
+        absent,
+        present,
+        layout: str | None = None,
+        dataset: str | None = None,
+        split: str = "holdout",
+        test_fraction: float = 0.5,
+        seed: int = 0,
+    ) -> None:
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        fraction = float(test_fraction)
+        if split == "holdout" and not (0.0 < fraction < 1.0):
+            raise ValueError(
+                f"test_fraction must lie in (0, 1) for split=holdout, got {test_fraction!r}"
+            )
+        self.stacks = (
+            ImageStack(absent, layout=layout, dataset=dataset, name="absent"),
+            ImageStack(present, layout=layout, dataset=dataset, name="present"),
+        )
+        first, second = self.stacks
+        if first.layout != second.layout or first.item_shape != second.item_shape:
+            raise ValueError(
+                f"the classes differ in shape: absent images are {first.layout} "
+                f"{first.item_shape}, present images {second.layout} {second.item_shape}; both "
+                "classes must hold images of one shape"
+            )
+        super().__init__(first.shape3)
+        self.layout = first.layout
+        self.split = split
+        self.test_fraction = fraction if split == "holdout" else 0.0
+        self.seed = int(seed)
+        self._positions = self._split()
+        self.streams = len(TRAIN_STREAMS) + len(TEST_STREAMS)
+        self.n_per_stream = min(len(self._positions[0]), len(self._positions[1]))
+        if self.n_per_stream < 2:
+            raise ValueError(
+                f"split={split} leaves {self.n_per_stream} training image(s) per class "
+                f"(absent {first.n}, present {second.n} images); at least 2 are needed"
+            )
+        self._content_fingerprint: str | None = None
+        self._grand: tuple[float, float] | None = None
+        self.scan()  # every image checked once, before any work
+
+    def _split(self) -> dict[int, np.ndarray]:
+        """File positions of each stream: training (0–3) and test (4, 5)."""
+        from torchstereo.random import index_generators
+
+        positions = {}
+        for cls, stack in enumerate(self.stacks):
+            if self.split == "resubstitution":
+                train = test = np.arange(stack.n)
+            else:
+                n_test = int(round(self.test_fraction * stack.n))
+                if not 1 <= n_test <= stack.n - 2:
+                    raise ValueError(
+                        f"test_fraction={self.test_fraction} of the {stack.n} {stack.name} images "
+                        f"holds out {n_test}: keep at least 1 for testing and 2 for training"
+                    )
+                generator = index_generators(self.seed, cls, [0], tag="holdout")[0]
+                order = torch.randperm(stack.n, generator=generator).numpy()
+                train, test = np.sort(order[n_test:]), np.sort(order[:n_test])
+            positions[cls] = positions[cls + 2] = train
+            positions[TEST_STREAMS[cls]] = test
+        return positions
+
+    def stream_size(self, stream: int) -> int:
+        """Images stream ``stream`` holds (training streams: :attr:`n_per_stream`)."""
+        if stream in TEST_STREAMS:
+            return len(self._positions[stream])
+        return self.n_per_stream
+
+    def positions(self, stream: int) -> np.ndarray:
+        """Positions in the class's stack of the images of ``stream``, by index."""
+        return self._positions[stream][: self.stream_size(stream)]
+
+    def _check_request(self, index: Tensor, stream: int) -> None:
+        if stream >= self.streams:
+            raise ValueError(f"stream must be < {self.streams} for user images, got {stream}")
+        size = self.stream_size(stream)
+        if index.numel() and int(index.max()) >= size:
+            raise ValueError(
+                f"index {int(index.max())} is beyond the {size} images of stream {stream}; "
+                f"indices must lie in [0, {size - 1}]"
+            )
+
+    def _fill(self, index: Tensor, seed: int, stream: int, out: Tensor) -> Tensor:
+        stack = self.stacks[
+            stream % 2 if stream not in TEST_STREAMS else TEST_STREAMS.index(stream)
+        ]
+        block = stack.read(self._positions[stream][index.numpy()])
+        return out.copy_(torch.from_numpy(np.ascontiguousarray(block)))
+
+    def scan(self) -> None:
+        """The one pass over both classes before any work (:meth:`ImageStack.scan`)."""
+        self._grand = _pooled(*(stack.scan() + (stack.n * stack.numel,) for stack in self.stacks))
+
+    def mean_value(self) -> float:
+        if self._grand is None:
+            self.scan()
+        return self._grand[0]
+
+    @property
+    def content_fingerprint(self) -> str:
+        """SHA-256 of both classes' content and the split (its identity in a run)."""
+        if self._content_fingerprint is None:
+            import hashlib
+
+            text = f"{self.stacks[0].fingerprint},{self.stacks[1].fingerprint},{self.split}"
+            self._content_fingerprint = hashlib.sha256(text.encode()).hexdigest()
+        return self._content_fingerprint
+
+    def _config(self) -> dict:
+        return {
+            "absent": self.stacks[0].where,
+            "present": self.stacks[1].where,
+            "layout": self.layout,
+            "split": self.split,
+        }
+
+
+def _pooled(a: tuple[float, float, int], b: tuple[float, float, int]) -> tuple[float, float]:
+    (mean_a, std_a, n_a), (mean_b, std_b, n_b) = a, b
+    n = n_a + n_b
+    mean = (n_a * mean_a + n_b * mean_b) / n
+    m2 = (n_a - 1) * std_a**2 + (n_b - 1) * std_b**2 + (mean_a - mean_b) ** 2 * n_a * n_b / n
+    return mean, math.sqrt(m2 / (n - 1))
+
+
+class GivenViews(nn.Module):
+    """S = I for given images: the item ``(views or slices, H, W)`` is what the display shows.
+
+    ``layout="volumes"`` declares the views to be the volume's slices (the Platiša designs and
+    a 3-D region of interest read them); view sets and 2D images are views.
+    """
+
+    method = "given"
+    is_linear = True
+    views_identical = False
+    selects_voxels = True
+
+    def __init__(self, *, layout: str | None = None) -> None:
+        super().__init__()
+        self.layout = layout
+        self._shape: tuple[int, int, int] | None = None
+
+    @property
+    def views_are_slices(self) -> bool:
+        return self.layout == "volumes"
+
+    def output_shape(self, volume_shape: tuple[int, int, int]) -> tuple[int, int, int]:
+        self._shape = tuple(int(s) for s in volume_shape)
+        return self._shape
+
+    def matrix(self) -> Tensor:
+        """The identity, sparse float64 ``(V·H·W, V·H·W)``."""
+        if self._shape is None:
+            raise ValueError("GivenViews: call output_shape(item shape) first")
+        n = math.prod(self._shape)
+        index = torch.arange(n)
+        return torch.sparse_coo_tensor(
+            torch.stack([index, index]), torch.ones(n, dtype=torch.float64), (n, n)
+        ).coalesce()
+
+    def forward(self, volumes: Tensor) -> Tensor:
+        return volumes
+
+
+class InDataSignal:
+    """The signal of given images: already in the signal-present class, never added.
+
+    ``values``: ``None`` (Δ unknown: estimated from the class means), an image ``(H, W)`` or an
+    item-shaped array ``(V, H, W)``/``(D, H, W)`` (array, tensor or ``.npy`` path), or a signal
+    config of the project (``{"kind": "gaussian2d", "variance": 4, "amplitude": 0.5}``, built
+    for the item's shape): the known Δ = E[present] − E[absent] of the known-difference
+    estimator.
+    """
+
+    space = "volume"
+    added = False
+
+    def __init__(self, values=None) -> None:
+        self._given = values
+        self._values: Tensor | None = None
+        self.known = values is not None
+
+    @property
+    def amplitude(self) -> float:
+        return float(self._values.abs().max()) if self._values is not None else math.nan
+
+    def bind(self, shape3: tuple[int, int, int]) -> InDataSignal:
+        """Build Δ for items of ``shape3`` (called once the images' shape is known)."""
+        views, height, width = shape3
+        given = self._given
+        if given is None:
+            self._values = torch.zeros(shape3)
+            return self
+        if isinstance(given, Mapping) or hasattr(given, "keys"):
+            from torchstereo.config import make_signal
+
+            keys = ("kind", "amplitude", "variance", "center")
+            spec = {key: value for key, value in dict(given).items() if key in keys}
+            signal = make_signal(**spec, units="data", size=list(shape3))
+            values = signal.volume() if signal.space == "volume" else signal.image((height, width))
+        else:
+            if isinstance(given, str) or hasattr(given, "__fspath__"):
+                values = torch.from_numpy(np.load(given, allow_pickle=False))
+            else:
+                values = torch.as_tensor(np.asarray(given))
+        values = torch.as_tensor(values, dtype=torch.float32)
+        if values.ndim == 2:
+            values = values.expand(views, height, width)
+        if tuple(values.shape) != tuple(shape3) or not bool(torch.isfinite(values).all()):
+            raise ValueError(
+                f"signal must be a finite image (H, W) = {(height, width)} or an item {shape3} "
+                f"like the images; got shape {tuple(values.shape)}"
+            )
+        self._values = values.contiguous()
+        return self
+
+    def volume(self, *, device=None) -> Tensor:
+        if self._values is None:
+            raise ValueError("InDataSignal: bind(shape) first")
+        return self._values.to(device)
+
+    def image(self, shape: tuple[int, int], *, device=None) -> Tensor:
+        raise ValueError("the signal of given images is an item (views, H, W), not an image")
