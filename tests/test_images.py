@@ -261,3 +261,88 @@ def test_holdout_split_is_seeded_disjoint_and_recorded():
     np.testing.assert_array_equal(again.positions(4), test)
     other = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=4)
     assert not np.array_equal(other.positions(4), test)
+
+
+def test_known_signal_uses_the_known_difference_estimator():
+    shape = (8, 8)
+    rng = np.random.default_rng(10)
+    signal = spot(shape, 0.5)
+    absent, present = gaussian_pair(rng, 1500, shape, signal)
+    snr_true = float(np.linalg.norm(signal))
+    for given in (signal, {"kind": "gaussian2d", "amplitude": 0.5, "variance": 4.0}):
+        r = observe(absent, present, signal=given, test_fraction=0.2)
+        assert r.snr["estimator"] == "known_difference"
+        assert r.snr["ci_low"] < snr_true < r.snr["ci_high"]
+    with pytest.raises(ValueError, match="signal must be a finite image"):
+        observe(absent, present, signal=np.ones((3, 3)))
+
+
+@pytest.mark.parametrize(
+    "layout, channels",
+    [
+        ("views", {"kind": "dense_dog", "n_channels": 4, "internal_noise_std": 0.02}),
+        ("views", "laguerre_gauss"),
+        ("volumes", "vcho"),
+        ("volumes", "sscho"),
+    ],
+)
+def test_every_channelized_readout_reads_given_stacks(layout, channels):
+    rng = np.random.default_rng(11)
+    item = (2, 16, 16) if layout == "views" else (6, 16, 16)
+    signal = np.broadcast_to(spot((16, 16), 0.6), item)
+    absent, present = gaussian_pair(rng, 300, item, signal)
+    r = observe(absent, present, layout=layout, channels=channels)
+    assert 0 < r.snr["ci_low"] < r.snr["snr"] < r.snr["ci_high"]
+    assert 0.5 < r.auc <= 1.0 and len(r.t_absent) == 150
+
+
+def test_platisa_designs_need_volumes():
+    rng = np.random.default_rng(12)
+    absent, present = gaussian_pair(rng, 100, (2, 8, 8), 0.5)
+    with pytest.raises(ConfigError, match="slice by slice"):
+        observe(absent, present, layout="views", channels="vcho")
+
+
+def test_an_interrupted_run_resumes_to_the_same_numbers(tmp_path, monkeypatch):
+    from torchstereo.runner import RunInterrupted
+
+    rng = np.random.default_rng(13)
+    absent, present = gaussian_pair(rng, 400, (5, 5), spot((5, 5), 0.7))
+    np.save(tmp_path / "a.npy", absent)
+    np.save(tmp_path / "p.npy", present)
+    overrides = ["experiment=user_images", f"images.absent={tmp_path / 'a.npy'}",
+                 f"images.present={tmp_path / 'p.npy'}", "progress=false", "tensorboard=false",
+                 "batch_size=25", "checkpoint_every=1"]  # fmt: skip
+    whole = run(compose(overrides), output_dir=tmp_path / "whole")
+    fill, calls = UserImages._fill, []
+
+    def interrupted(self, index, seed, stream, out):
+        calls.append(stream)
+        if len(calls) == 9:
+            raise KeyboardInterrupt
+        return fill(self, index, seed, stream, out)
+
+    monkeypatch.setattr(UserImages, "_fill", interrupted)
+    with pytest.raises(RunInterrupted):
+        run(compose(overrides), output_dir=tmp_path / "cut")
+    assert (tmp_path / "cut" / "checkpoints").is_dir()
+    monkeypatch.setattr(UserImages, "_fill", fill)
+    resumed = run(compose(overrides), output_dir=tmp_path / "cut")
+    assert resumed.snr == whole.snr
+    a, b = read_results(whole.path), read_results(resumed.path)
+    np.testing.assert_array_equal(a["decision/t_present"], b["decision/t_present"])
+
+
+def test_a_stack_larger_than_its_blocks_is_never_read_whole(tmp_path, monkeypatch):
+    import tracemalloc
+
+    values = np.random.default_rng(14).normal(size=(2000, 32, 32)).astype(np.float32)  # 8 MB
+    np.save(tmp_path / "big.npy", values)
+    monkeypatch.setattr(ImageStack, "CHUNK_BYTES", 2**20)
+    tracemalloc.start()
+    stack = ImageStack(tmp_path / "big.npy")
+    mean, _ = stack.scan()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert mean == pytest.approx(float(values.astype(np.float64).mean()), abs=1e-12)
+    assert peak < 4 * 2**20 * 3  # a few 1-MB blocks (float32 and its float64 copy), not 8 MB

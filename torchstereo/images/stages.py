@@ -277,7 +277,7 @@ class InDataSignal:
             else:
                 values = torch.as_tensor(np.asarray(given))
         values = torch.as_tensor(values, dtype=torch.float32)
-        if values.ndim == 2:
+        if values.ndim == 2 and tuple(values.shape) == (height, width):
             values = values.expand(views, height, width)
         if tuple(values.shape) != tuple(shape3) or not bool(torch.isfinite(values).all()):
             raise ValueError(
