@@ -45,7 +45,10 @@ def training_point(point: Any):
         checks.check_point(cfg, observer, estimator)
     except ConfigError as error:
         design = point.cfg.channels.design
-        raise ConfigError(f"training the {design} slice templates: {error}") from error
+        raise ConfigError(
+            f"training the {design} slice templates on channels.n_train = {cfg.n_images} images "
+            f"per class: {error}"
+        ) from error
     return GridPoint("", cfg, observer, estimator, point.out)
 
 

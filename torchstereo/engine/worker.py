@@ -121,13 +121,13 @@ def finish_point(
             own.snr(result, cfg.n_images)
             outputs.log_tensorboard(own, point, result, datasets)
     outputs.log_result(point.observer, result, loop_seconds, images=images)
+    if "decision" in groups:
+        log_decision(point, groups["decision"], result)
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)
 
 
 def decision_pass(point: GridPoint, result, timing: dict) -> dict:
     """Given images: the template applied to every test image (the ``/decision`` group)."""
-    import logging
-
     from torchstereo.images.decision import decision_group
 
     start = time.perf_counter()
@@ -140,6 +140,12 @@ def decision_pass(point: GridPoint, result, timing: dict) -> dict:
         seed=int(point.cfg.seed),
     )
     timing["decision_s"] = time.perf_counter() - start
+    return group
+
+
+def log_decision(point: GridPoint, group: dict, result) -> None:
+    import logging
+
     logging.getLogger("torchstereo").info(
         "%s: empirical AUC = %.4f [%.4f, %.4f] (%s, %g%%) on %d + %d test images (%s); "
         "Φ(SNR/√2) = %.4f",
@@ -154,4 +160,3 @@ def decision_pass(point: GridPoint, result, timing: dict) -> dict:
         group["@split"],
         result.auc,
     )
-    return group
