@@ -346,3 +346,20 @@ def test_a_stack_larger_than_its_blocks_is_never_read_whole(tmp_path, monkeypatc
     tracemalloc.stop()
     assert mean == pytest.approx(float(values.astype(np.float64).mean()), abs=1e-12)
     assert peak < 4 * 2**20 * 3  # a few 1-MB blocks (float32 and its float64 copy), not 8 MB
+
+
+def test_command_line_known_signal(tmp_path):
+    rng = np.random.default_rng(15)
+    signal = spot((6, 6), 0.6)
+    absent, present = gaussian_pair(rng, 400, (6, 6), signal)
+    for name, values in (("a", absent), ("p", present), ("s", signal)):
+        np.save(tmp_path / f"{name}.npy", values)
+    overrides = ["experiment=user_images", f"images.absent={tmp_path / 'a.npy'}",
+                 f"images.present={tmp_path / 'p.npy'}", f"images.signal={tmp_path / 's.npy'}",
+                 "progress=false", "tensorboard=false"]  # fmt: skip
+    with pytest.raises(ConfigError, match="add estimator=known_difference"):
+        run(compose(overrides), output_dir=tmp_path / "run")
+    result = run(compose([*overrides, "estimator=known_difference"]), output_dir=tmp_path / "run")
+    snr_true = float(np.linalg.norm(signal))
+    assert result.snr["estimator"] == "known_difference"
+    assert result.snr["ci_low"] < snr_true < result.snr["ci_high"]

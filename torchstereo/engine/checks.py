@@ -65,6 +65,12 @@ def check_point(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -
             f"through a non-linear stage (render.method={observer.renderer.method}, display "
             f"{type(observer.display).__name__}); use estimator=unknown_means"
         )
+    signal = observer.signal
+    if estimator.name == "unknown_means" and signal.known and not signal.added:
+        raise ConfigError(
+            "images.signal gives the known Δ of the given images, which estimator=unknown_means "
+            "would ignore: add estimator=known_difference, or leave images.signal=null"
+        )
     if estimator.name == "theoretical":
         _check_analytic(cfg, observer)
     else:
