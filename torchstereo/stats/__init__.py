@@ -8,6 +8,8 @@
 - :mod:`.intervals`: γ, exact χ² and noncentral-F intervals (a noncentral-F CDF valid for
   λ up to 1e14), AUC and M-AFC percent correct.
 - :mod:`.kprime`: the stationary covariance view K′ (Eq. 25–27).
+- :mod:`.roc`: the empirical AUC (Mann–Whitney) of test decision variables with DeLong or
+  bootstrap intervals, the empirical ROC curve and the decision-variable SNR.
 
 Example:
     >>> import torch
@@ -50,8 +52,20 @@ from .moments import (
     batch_moments,
     merge_moments,
 )
+from .roc import (
+    AUCResult,
+    bootstrap_auc_interval,
+    decision_snr,
+    delong_interval,
+    empirical_auc,
+    placement_values,
+    plot_roc,
+    roc_curve,
+    summarize_decisions,
+)
 
 __all__ = [
+    "AUCResult",
     "CovarianceAccumulator",
     "DEFAULT_MAX_BYTES",
     "ESTIMATORS",
@@ -63,8 +77,12 @@ __all__ = [
     "SNRResult",
     "auc_from_snr",
     "batch_moments",
+    "bootstrap_auc_interval",
     "chi2_interval",
     "chi2_interval_rootfind",
+    "decision_snr",
+    "delong_interval",
+    "empirical_auc",
     "gamma2",
     "gamma_unbiased",
     "hotelling_form",
@@ -76,7 +94,11 @@ __all__ = [
     "min_images",
     "ncf_cdf",
     "ncf_interval",
+    "placement_values",
+    "plot_roc",
+    "roc_curve",
     "snr_known_difference",
     "snr_theoretical",
     "snr_unknown_means",
+    "summarize_decisions",
 ]
