@@ -13,6 +13,7 @@ import torch
 from scipy import special
 from scipy import stats as sps
 
+from torchstereo.io.roc import ROC_COLUMNS, write_roc_csv
 from torchstereo.stats import (
     AUCResult,
     auc_from_snr,
@@ -275,6 +276,22 @@ def test_roc_all_tied_is_the_diagonal():
     assert np.trapezoid(tpr, fpr) == 0.5
 
 
+def test_write_roc_csv_reads_back_exactly(tmp_path):
+    rng = np.random.default_rng(6)
+    x, y = _binormal(rng, 50, 80, 1.2)
+    path = write_roc_csv(tmp_path / "run" / "roc.csv", x, y)
+    assert path.read_text().splitlines()[0] == ",".join(ROC_COLUMNS)
+    table = np.loadtxt(path, delimiter=",", skiprows=1)
+    for column, expected in zip(table.T, roc_curve(x, y)):
+        assert np.array_equal(column, expected)
+    write_roc_csv(path, x[:10], y[:10])  # replaced, and no temporary file left beside it
+    assert np.loadtxt(path, delimiter=",", skiprows=1).shape[0] == 21
+    assert sorted(p.name for p in path.parent.iterdir()) == ["roc.csv"]
+    with pytest.raises(ValueError, match=r"t_absent\[2\]"):
+        write_roc_csv(path, [0.0, 1.0, np.nan], y)
+    assert np.loadtxt(path, delimiter=",", skiprows=1).shape[0] == 21
+
+
 def test_plot_roc_axes_and_legend():
     from matplotlib.figure import Figure
 
@@ -334,9 +351,10 @@ def test_summarize_decisions_fields_and_attrs():
 
 
 def test_docstring_examples_run():
+    import torchstereo.io.roc
     import torchstereo.stats.roc
 
-    for module in (torchstereo.stats.roc,):
+    for module in (torchstereo.stats.roc, torchstereo.io.roc):
         assert doctest.testmod(module).failed == 0, module.__name__
 
 
