@@ -1,5 +1,6 @@
-"""Decision variables of the test images and the empirical ROC (docs/design.md, Observers on
-given images).
+"""Decision variables of the test images and the empirical ROC.
+
+See docs/design.md, Observers on given images.
 
 The Hotelling template estimated on the training images, ``w = K⁺Δ`` (Eq. 4; over the kept
 eigenvalues of the pseudo-inverse rule), applied to each test image's data vector v gives the

@@ -4,7 +4,8 @@ An :class:`ImageStack` is N items of one shape, addressed by position along the 
 
 - ``layout="images"``: 2D images ``(N, H, W)``;
 - ``layout="views"``: multi-view sets ``(N, V, H, W)``, the views in display order (a stereo
-  pair is ``V = 2``, left first, as the renderer writes them: docs/design.md, Geometry);
+  pair is ``V = 2``, left first, as the renderer writes them;
+  docs/design.md, Geometry conventions);
 - ``layout="volumes"``: volumes ``(N, D, H, W)``, axes ``(z, y, x)``.
 
 A 3-D stack is images; a 4-D one must name its layout (views and volumes have the same shape,

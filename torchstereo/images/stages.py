@@ -1,6 +1,6 @@
 """The user's images as the stages of an observer's chain.
 
-docs/design.md, Observers on given images.
+See docs/design.md, Observers on given images.
 
 The chain of a simulated experiment is ``b (+ s) → S → T → readout``. Given images already are
 the displayed data of both classes, so the stages become:
