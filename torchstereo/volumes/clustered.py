@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.integrate
@@ -67,13 +68,16 @@ def blobs_reference(
     ).reshape(-1, 3)
     inv_len2 = 1.0 / torch.tensor(lengths, dtype=torch.float64) ** 2
     total = torch.zeros(grid.shape[0], dtype=torch.float64)
-    for p, rot in zip(positions.to(torch.float64), rotations.to(torch.float64), strict=True):
-        d = grid - p
-        dist = d.norm(dim=1)
-        u = (d / dist.clamp_min(1e-300)[:, None]) @ rot  # direction in the blob frame
-        radius = 1.0 / torch.sqrt((u**2 * inv_len2).sum(1))
+    chunk = max(1, (1 << 18) // grid.shape[0])  # blobs at a time
+    for p, rot in zip(
+        positions.to(torch.float64).split(chunk), rotations.to(torch.float64).split(chunk)
+    ):
+        d = grid[None, :, :] - p[:, None, :]  # (blobs, voxels, 3)
+        dist = d.norm(dim=-1)
+        u = (d / dist.clamp_min(1e-300)[..., None]) @ rot  # direction in the blob frame
+        radius = 1.0 / torch.sqrt((u**2 * inv_len2).sum(-1))
         value = torch.exp(-alpha * dist**beta / radius)
-        total += torch.where(dist > 0, value, torch.ones_like(value))
+        total += torch.where(dist > 0, value, torch.ones_like(value)).sum(0)
     return (amplitude * total).reshape(shape)
 
 
@@ -215,76 +219,49 @@ class ClusteredLumpy(Background):
         *,
         device=None,
         out: torch.Tensor | None = None,
+        tail_radius: float | None = None,
     ) -> torch.Tensor:
         """Volumes from blobs (positions, rotations) per volume: float32 ``(B, D, H, W)``.
 
-        ``|r|^β / L(u) = |r|^(β-1)·sqrt(rᵀ M r)`` with ``M = R diag(1/L²) Rᵀ``; the quadratic
-        form is assembled from per-axis difference tables, so a block of blobs costs a few
-        broadcast passes over ``(blobs, D, H, W)``.
+        ``|r|^β / L(u) = |r|^(β-1)·sqrt(rᵀ M r)`` with ``M = R diag(1/L²) Rᵀ``. The quadratic
+        form and ``|r|²`` are assembled from per-axis difference tables of the volume's blobs
+        (:func:`_difference_tables`), so a block of blobs costs a few broadcast passes over
+        ``(blobs, D, H, W)`` (:func:`_blob_values`); every blob is evaluated at every voxel.
+        On the CPU the volumes are split between threads (:mod:`torchstereo.volumes._parallel`).
+
+        Args:
+            blobs: per volume, blob centres ``(N, 3)`` and rotations ``(N, 3, 3)``
+                (:meth:`draw_blobs`).
+            device: where the volumes are made when ``out`` is not given.
+            out: optional contiguous float32 ``(B, D, H, W)`` tensor to write into and return.
+            tail_radius: ``None`` (the model), or a radius ``R > 0`` in voxels: a blob is then
+                left out of each slab of ``TAIL_SLAB`` z-planes that lies farther than ``R``
+                from it along z. Only for measuring what cutting the |r|^β tail costs
+                (``python -m torchstereo.bench speed-vs-error --parts clustered``): each blob
+                left out is worth up to ``exp(-α R^β / max L)`` at every voxel of the slab
+                (:meth:`tail_bound`), about 0.09 for ``R = 32`` with the defaults, so the
+                cut tail is never small here.
         """
+        if tail_radius is not None:
+            tail_radius = as_real("tail_radius", tail_radius, positive=True)
         batch = len(blobs)
         if out is None:
             device = torch.device("cpu") if device is None else torch.device(device)
             out = torch.empty((batch, *self.shape), dtype=torch.float32, device=device)
         device = out.device
         out.zero_()
-        counts = [p.shape[0] for p, _ in blobs]
-        if sum(counts) == 0:
-            return out.mul_(self.amplitude)
-        offsets = [0]
-        for c in counts:
-            offsets.append(offsets[-1] + c)
-        positions = torch.cat([p for p, _ in blobs]).to(device, torch.float64)
-        rotations = torch.cat([r for _, r in blobs]).to(torch.float64)
-        owner = torch.repeat_interleave(torch.arange(batch), torch.tensor(counts)).to(device)
-        inv_len2 = torch.diag(1.0 / torch.tensor(self.lengths, dtype=torch.float64) ** 2)
-        metric = (rotations @ inv_len2 @ rotations.transpose(1, 2)).to(device, torch.float32)
-        grids = [axis_centres(n, device=device) for n in self.shape]
-        depth, height, width = self.shape
-        exponent = (self.beta - 1.0) / 2.0
-        flat_out = out.view(batch, -1)
-        # Blocks of blobs (from any volumes) of about 2 MiB of float32 values on the CPU.
+        # Blocks of about 2 MiB of float32 values per work buffer on the CPU (they stay in
+        # cache); on a GPU a volume's blobs fit in one block.
         budget = (2 << 20) if device.type == "cpu" else (1 << 28)
         block = max(1, budget // (4 * self.numel))
 
         def run(lo: int, hi: int) -> None:
-            # scratch reused by every block of this worker (no fresh memory per block)
-            t_buf = torch.empty(block * self.numel, dtype=torch.float32, device=device)
-            r_buf = torch.empty_like(t_buf)
-            for start in range(offsets[lo], offsets[hi], block):
-                stop = min(offsets[hi], start + block)
-                n = stop - start
-                p, m = positions[start:stop], metric[start:stop]
-                dz, dy, dx = (
-                    (grids[k][None, :] - p[:, k, None]).to(torch.float32) for k in range(3)
-                )
-                mzz, myy, mxx = m[:, 0, 0, None], m[:, 1, 1, None], m[:, 2, 2, None]
-                mzy, mzx, myx = (
-                    m[:, 0, 1, None, None],
-                    m[:, 0, 2, None, None],
-                    m[:, 1, 2, None, None],
-                )
-                zy = (mzz * dz * dz)[:, :, None] + (myy * dy * dy)[:, None, :]
-                zy += 2 * mzy * dz[:, :, None] * dy[:, None, :]  # (n, D, H)
-                zx = 2 * mzx * dz[:, :, None] * dx[:, None, :]  # (n, D, W)
-                yx = (mxx * dx * dx)[:, None, :] + 2 * myx * dy[:, :, None] * dx[:, None, :]
-                t = t_buf[: n * self.numel].view(n, depth, height, width)
-                torch.add(zy[:, :, :, None], zx[:, :, None, :], out=t)
-                t += yx[:, None, :, :]  # rᵀ M r
-                t.clamp_min_(0)
-                if exponent != 0:  # t = sqrt(q · |r|^(β-1)), r² clamped away from 0
-                    r2 = r_buf[: n * self.numel].view(n, depth, height, width)
-                    yyxx = (dy * dy)[:, :, None] + (dx * dx)[:, None, :]  # (n, H, W)
-                    torch.add((dz * dz)[:, :, None, None], yyxx[:, None, :, :], out=r2)
-                    r2.clamp_min_(1e-30)
-                    if exponent == -0.25:  # Bochud's β = 0.5: |r|^(2(β-1)) = 1/|r|
-                        t.div_(r2.sqrt_())
-                    else:
-                        t.mul_(r2.pow_(2 * exponent))
-                t.sqrt_()
-                # exp(-69) ≈ 1e-30: no subnormal float32 values (slow arithmetic) in the sums
-                values = t.mul_(-self.alpha).clamp_min_(-69.0).exp_().view(n, -1)
-                flat_out.index_add_(0, owner[start:stop], values)
+            # two work buffers per worker, reused by every block (no fresh memory per block)
+            scratch = torch.empty((2, block * self.numel), dtype=torch.float32, device=device)
+            for b in range(lo, hi):
+                positions, rotations = blobs[b]
+                if positions.shape[0]:
+                    self._evaluate_volume(positions, rotations, out[b], scratch, tail_radius)
 
         if device.type == "cpu":
             parallel_chunks(run, batch, min_per_worker=1)
@@ -293,6 +270,68 @@ class ClusteredLumpy(Background):
         if self.amplitude != 1.0:
             out.mul_(self.amplitude)
         return out
+
+    def _evaluate_volume(
+        self,
+        positions: torch.Tensor,
+        rotations: torch.Tensor,
+        volume: torch.Tensor,
+        scratch: torch.Tensor,
+        tail_radius: float | None,
+    ) -> None:
+        """One volume's blob sum (unit amplitude) into ``volume`` ``(D, H, W)``, block by block."""
+        device = volume.device
+        positions = positions.to(device, torch.float64)
+        if tail_radius is not None:  # sorted along z: a slab's blobs are then a contiguous run
+            order = torch.argsort(positions[:, 0])
+            positions, rotations = positions[order], rotations.to(device)[order]
+        tables = _difference_tables(self, positions, rotations)
+        block = scratch.shape[1] // self.numel
+        for z0, z1, first, last in self._slabs(positions[:, 0].contiguous(), tail_radius):
+            for start in range(first, last, block):
+                stop = min(last, start + block)
+                values = _blob_values(self, tables, start, stop, z0, z1, scratch)
+                volume[z0:z1] += values.sum(0)
+
+    def _slabs(self, z: torch.Tensor, tail_radius: float | None) -> list[tuple[int, int, int, int]]:
+        """``(z0, z1, first, last)``: planes ``[z0, z1)`` get blobs ``[first, last)``.
+
+        Without a tail radius one slab, the whole cube, with every blob; with one, slabs of
+        ``TAIL_SLAB`` planes with the blobs (sorted by ``z``) within ``R`` of them along z.
+        """
+        depth = self.shape[0]
+        if tail_radius is None:
+            return [(0, depth, 0, z.numel())]
+        centres = axis_centres(depth, device=z.device)
+        cuts = list(range(0, depth, TAIL_SLAB)) + [depth]
+        slabs = []
+        for z0, z1 in zip(cuts[:-1], cuts[1:], strict=True):
+            first = int(torch.searchsorted(z, centres[z0 : z0 + 1] - tail_radius))
+            last = int(torch.searchsorted(z, centres[z1 - 1 : z1] + tail_radius, right=True))
+            slabs.append((z0, z1, first, last))
+        return slabs
+
+    def tail_bound(self, n_left_out: float, tail_radius: float) -> float:
+        """Largest change of a voxel when ``n_left_out`` blobs farther than ``tail_radius``
+        from it are left out (:meth:`evaluate`): ``N·|a|·exp(-α R^β / max L)``."""
+        largest = math.exp(-self.alpha * tail_radius**self.beta / max(self.lengths))
+        return float(n_left_out) * abs(self.amplitude) * largest
+
+    def rounding_bound(self, n_blobs: int, peak: float) -> float:
+        """Largest float32 round-off of :meth:`evaluate` at a voxel against the exact sum of
+        ``n_blobs`` blobs, ``peak`` the largest |value| of the sum (``u = 2⁻²⁴``).
+
+        A blob's exponent ``E = α·|d|^(β-1)·sqrt(dᵀ M d)`` carries a relative error below
+        ``(6κ + 8 + 2|β - 1|)·u`` with ``κ = (max L/min L)²`` (the cancellation bound of
+        ``dᵀ M d``, :func:`_difference_tables`, halved by the square root; the rounded
+        differences and the other operations, the power of ``|d|²`` included), worth at most
+        ``E·e^(-E) ≤ 1/e`` times that in the blob's value, plus ``u`` from exp; adding ``N``
+        values adds at most ``N·u·peak``, and the amplitude ``u·peak``.
+        """
+        kappa = (max(self.lengths) / min(self.lengths)) ** 2
+        per_blob = (6 * kappa + 8 + 2 * abs(self.beta - 1.0)) / math.e + 1.0
+        u = 2.0**-24
+        return float(n_blobs * u * (abs(self.amplitude) * per_blob + peak) + u * peak)
 
     # ------------------------------------------------------------------ moments
 
@@ -363,3 +402,103 @@ class ClusteredLumpy(Background):
             "amplitude": self.amplitude,
             "padding": self.padding,
         }
+
+
+#: z-planes per slab when :meth:`ClusteredLumpy.evaluate` cuts the tails (``tail_radius``).
+TAIL_SLAB = 8
+
+
+@dataclass(frozen=True)
+class _Tables:
+    """Per-axis difference tables of one volume's blobs, float32 (:func:`_difference_tables`).
+
+    With ``d = r - p`` and ``M`` the blob's metric: ``rᵀ M r`` (here ``dᵀ M d``) is
+    ``zy[z, y] + zx[z, x] + yx[y, x]`` and ``|d|²`` is ``z2[z] + yx2[y, x]``.
+    """
+
+    zy: torch.Tensor  # (n, D, H): M_zz dz² + M_yy dy² + 2 M_zy dz dy
+    zx: torch.Tensor  # (n, D, W): 2 M_zx dz dx
+    yx: torch.Tensor  # (n, H, W): M_xx dx² + 2 M_yx dy dx
+    z2: torch.Tensor  # (n, D): dz², plus 1e-30 so that |d|² > 0 at a blob's centre
+    yx2: torch.Tensor  # (n, H, W): dy² + dx²
+    #: dᵀ M d may round below 0 (only for a very elongated blob): clamp it at 0.
+    clamp_form: bool
+    #: an exponent may pass 69: clamp it (no float32 subnormals, whose arithmetic is slow).
+    clamp_exponent: bool
+
+
+def _difference_tables(
+    texture: ClusteredLumpy, positions: torch.Tensor, rotations: torch.Tensor
+) -> _Tables:
+    """The tables of :class:`_Tables` for blobs ``positions`` ``(n, 3)`` float64 (on the
+    evaluation device) and their rotations ``(n, 3, 3)``.
+
+    The differences ``d`` are formed in float64 and rounded once to float32; every entry
+    of a table then comes from the same rounded ``d``. Clamps are asked for only where
+    round-off or the range can need them: ``dᵀ M d ≥ λ_min|d|²`` while its rounding error is
+    below ``12u·λ_max|d|²`` (three tables of at most six float32 terms, ``u = 2⁻²⁴``), so it
+    stays positive when ``λ_max/λ_min = (max L/min L)² < 1e5``; and the exponent
+    ``α·|d|^β / L(u)`` is at most ``α·ρ^β / min L`` with ρ the largest blob–voxel distance.
+    """
+    device = positions.device
+    inv_len2 = torch.diag(1.0 / torch.tensor(texture.lengths, dtype=torch.float64) ** 2)
+    rotations = rotations.to(torch.float64)
+    metric = (rotations @ inv_len2 @ rotations.transpose(1, 2)).to(device, torch.float32)
+    dz, dy, dx = (
+        (axis_centres(n, device=device)[None, :] - positions[:, k, None]).to(torch.float32)
+        for k, n in enumerate(texture.shape)
+    )
+    m = metric[:, :, :, None, None]  # broadcast over two axes
+    zy = m[:, 0, 0] * (dz * dz)[:, :, None] + m[:, 1, 1] * (dy * dy)[:, None, :]
+    zy += 2 * m[:, 0, 1] * dz[:, :, None] * dy[:, None, :]
+    zx = 2 * m[:, 0, 2] * dz[:, :, None] * dx[:, None, :]
+    yx = m[:, 2, 2] * (dx * dx)[:, None, :] + 2 * m[:, 1, 2] * dy[:, :, None] * dx[:, None, :]
+    half_diagonal = math.hypot(*(n / 2 for n in texture.shape))
+    reach = float(positions.norm(dim=1).max()) + half_diagonal
+    lengths = texture.lengths
+    return _Tables(
+        zy=zy,
+        zx=zx,
+        yx=yx,
+        z2=dz * dz + 1e-30,
+        yx2=(dy * dy)[:, :, None] + (dx * dx)[:, None, :],
+        clamp_form=(max(lengths) / min(lengths)) ** 2 >= 1e5,
+        clamp_exponent=texture.alpha * reach**texture.beta / min(lengths) > 69.0,
+    )
+
+
+def _blob_values(
+    texture: ClusteredLumpy,
+    tables: _Tables,
+    start: int,
+    stop: int,
+    z0: int,
+    z1: int,
+    scratch: torch.Tensor,
+) -> torch.Tensor:
+    """``exp(-α·|d|^(β-1)·sqrt(dᵀ M d))`` of blobs ``[start, stop)`` on planes ``[z0, z1)``:
+    a float32 ``(n, z1 - z0, H, W)`` view of ``scratch[0]`` (``scratch[1]`` is overwritten).
+
+    For Bochud's β = 0.5, ``|d|^(β-1) = 1/|d|`` under the square root:
+    ``sqrt(dᵀ M d / |d|)``; exp(-69) ≈ 1e-30 bounds the values away from subnormals.
+    """
+    _, height, width = texture.shape
+    n, planes = stop - start, z1 - z0
+    size = n * planes * height * width
+    t = scratch[0, :size].view(n, planes, height, width)
+    torch.add(tables.zy[start:stop, z0:z1, :, None], tables.zx[start:stop, z0:z1, None, :], out=t)
+    t += tables.yx[start:stop, None]  # dᵀ M d
+    if tables.clamp_form:
+        t.clamp_min_(0)
+    exponent = texture.beta - 1.0
+    if exponent != 0:  # t = sqrt(q · |d|^(2(β-1))) = |d|^(β-1)·sqrt(q)
+        r2 = scratch[1, :size].view(n, planes, height, width)
+        torch.add(tables.z2[start:stop, z0:z1, None, None], tables.yx2[start:stop, None], out=r2)
+        if exponent == -0.5:
+            t.div_(r2.sqrt_())
+        else:
+            t.mul_(r2.pow_(exponent))
+    t.sqrt_().mul_(-texture.alpha)
+    if tables.clamp_exponent:
+        t.clamp_min_(-69.0)
+    return t.exp_()
