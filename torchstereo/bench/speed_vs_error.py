@@ -1,7 +1,7 @@
 """``python -m torchstereo.bench speed-vs-error``: what each shortcut costs in error, and what
 each image buys in precision.
 
-Four parts (``--parts``, all by default), each printed as a Markdown table:
+Five parts (``--parts``, all by default), each printed as a Markdown table:
 
 ``render``
     Views per second of S for MIP and absorption (α = 1 and a small α, ``--alpha``),
@@ -35,8 +35,15 @@ Four parts (``--parts``, all by default), each printed as a Markdown table:
     (MIP, 32³, β = 30°, white noise; reference: the estimate from all images), both built from
     the project's experiment configurations.
 
+``clustered``
+    Clustered lumpy volumes per second (defaults, ``--size``³) against the largest and mean
+    error relative to the direct float64 blob sum, divided by the field's standard deviation:
+    the float32 evaluation with every blob, and with the |r|^β tail cut at radii R, next to
+    the raw ``torch.randn`` rate of the same process (:mod:`torchstereo.bench.sve_lumpy`).
+
 ``--quick`` shrinks every size for a smoke run; ``--figures DIR`` writes the plots
-``speed_vs_error.png`` and ``speed_vs_error_convergence.png``.
+``speed_vs_error.png`` and ``speed_vs_error_convergence.png`` (and the clustered rows as
+``speed_vs_error_clustered.csv``).
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ import torch
 
 from torchstereo.bench._common import header, plain
 from torchstereo.bench.sve_convergence import convergence_part
+from torchstereo.bench.sve_lumpy import clustered_part
 from torchstereo.bench.sve_plot import plot
 from torchstereo.bench.sve_precision import precision_part
 from torchstereo.bench.sve_render import render_part
@@ -60,6 +68,7 @@ PARTS = {
     "snr": snr_part,
     "precision": precision_part,
     "convergence": convergence_part,
+    "clustered": clustered_part,
 }
 
 FULL = dict(

@@ -9,7 +9,9 @@ well. Rates are medians over repeats; ratios survive a busy machine better than 
 "vol/CPU-s" is volumes per CPU-second used by this process (all threads): the cost of a
 volume even when other processes leave fewer cores than the thread count.
 
-Targets (2 CPU cores): white noise >= 0.8 × the raw randn rate; lumpy >= 10,000 volumes/s.
+Targets (2 CPU cores): white noise >= 0.8 × the raw randn rate; lumpy >= 10,000 volumes/s;
+clustered lumpy >= 0.25 × the raw randn rate (issue #16; its error against the direct float64
+blob sum is measured by ``python -m torchstereo.bench speed-vs-error --parts clustered``).
 """
 
 from __future__ import annotations
@@ -56,13 +58,14 @@ def main(argv: list[str]) -> None:
     size, batch, repeats = args.size, args.batch, args.repeats
     header(f"volumes {size}³, batch {batch}")
     white, lumpy = WhiteNoise(size=size), Lumpy(size=size)
+    clustered = ClusteredLumpy(size=size)
     cases = [
         ("WhiteNoise N(0, 1)", white, batch, ("randn", 0.8), False),
         ("  same, out= reused", white, batch, ("randn", 0.8), True),
         ("Lumpy fixed 800", lumpy, batch, ("abs", 10_000.0), False),
         ("  same, out= reused", lumpy, batch, ("abs", 10_000.0), True),
         ("Lumpy Poisson 800", Lumpy(size=size, poisson=True), batch, None, False),
-        ("ClusteredLumpy", ClusteredLumpy(size=size), args.clustered_batch, None, False),
+        ("ClusteredLumpy", clustered, args.clustered_batch, ("randn", 0.25), False),
     ]
     columns = f"{'volumes/s':>11}{'vol/CPU-s':>11}{'randn vol/s':>13}{'ratio':>7}"
     print(f"{'background':<22}{columns}  target")
@@ -78,6 +81,10 @@ def main(argv: list[str]) -> None:
         print(
             f"{name:<22}{rate:>11,.0f}{per_cpu:>11,.0f}{raw:>13,.0f}{rate / raw:>7.2f}  {verdict}"
         )
+    print(
+        f"(clustered lumpy: {clustered.expected_clusters * clustered.n_bar:.0f} blobs per volume "
+        "on average, each evaluated at every voxel)"
+    )
     print(
         f"(lumpy: {lumpy.expected_drawn:.1f} of {lumpy.n_lumps} lumps drawn per volume on average, "
         f"reach {lumpy.reach:.2f} voxels, truncation {lumpy.truncation:g}; "
