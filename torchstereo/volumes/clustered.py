@@ -119,8 +119,13 @@ class ClusteredLumpy(Background):
     a margin of 2σ per side (as in Bochud et al.'s generator). ``amplitude`` scales the blobs
     (1 = Bochud's unit blobs).
 
-    Every blob is evaluated at every voxel (blobs with β < 1 have long tails that a cut-off
-    would visibly clip), in blocks of blobs to bound memory. Because clusters beyond the
+    Every blob is evaluated at every voxel (:meth:`evaluate`), in blocks of blobs to bound
+    memory: blobs with β < 1 have long tails that a cut-off would visibly clip (with the
+    defaults a blob is still worth ``exp(-α·32^β/lx)`` ≈ 0.09 at 32 voxels along its long axis,
+    and a volume has about 520 of them), and far from its centre a blob is too anisotropic
+    for a coarse grid to carry it to 1e-4 of the field's standard deviation. Float32
+    round-off against the direct float64 sum (:func:`blobs_reference`) is bounded by
+    :meth:`rounding_bound`. Because clusters beyond the
     padding are absent, the texture is not exactly stationary: with long-tailed blobs its
     ensemble mean is largest at the centre and lower towards the faces (:meth:`mean` gives
     it per voxel; :meth:`stationary_mean` is the limit of an infinite padding). With the
