@@ -446,9 +446,9 @@ def _difference_tables(
     ``α·|d|^β / L(u)`` is at most ``α·ρ^β / min L`` with ρ the largest blob–voxel distance.
     """
     device = positions.device
-    inv_len2 = torch.diag(1.0 / torch.tensor(texture.lengths, dtype=torch.float64) ** 2)
-    rotations = rotations.to(torch.float64)
-    metric = (rotations @ inv_len2 @ rotations.transpose(1, 2)).to(device, torch.float32)
+    rotations = rotations.to(device, torch.float64)
+    inv_len2 = torch.tensor(texture.lengths, dtype=torch.float64, device=device) ** -2
+    metric = (rotations @ torch.diag(inv_len2) @ rotations.transpose(1, 2)).to(torch.float32)
     dz, dy, dx = (
         (axis_centres(n, device=device)[None, :] - positions[:, k, None]).to(torch.float32)
         for k, n in enumerate(texture.shape)
