@@ -6,6 +6,7 @@ import doctest
 import importlib
 import itertools
 
+import numpy as np
 import pytest
 import torch
 
@@ -213,3 +214,18 @@ def test_docstring_examples_run():
         module = importlib.import_module("torchstereo.stats" + name)
         result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
         assert result.failed == 0, module.__name__
+
+
+def test_covariance_accumulator_takes_numpy_batches():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 4))
+    acc = CovarianceAccumulator(4).update(x[:20]).update(torch.from_numpy(x[20:]))
+    reference = batch_moments(x)
+    torch.testing.assert_close(acc.mean, torch.from_numpy(x.mean(axis=0)))
+    torch.testing.assert_close(acc.covariance, reference.scatter / 49)
+    acc32 = CovarianceAccumulator(4).update(x.astype(np.float32)[:, :])
+    assert acc32.n == 50
+    with pytest.raises(ValueError, match="real numeric array"):
+        CovarianceAccumulator(4).update(np.array([["a", "b", "c", "d"]]))
+    with pytest.raises(ValueError, match=r"shape \(b, 4\)"):
+        CovarianceAccumulator(4).update(np.zeros((3, 5)))

@@ -42,6 +42,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -71,9 +72,16 @@ class Moments(NamedTuple):
     scatter: Tensor
 
 
-def _check_batch(x: Tensor, p: int | None = None) -> Tensor:
+def _check_batch(x: Tensor | np.ndarray, p: int | None = None) -> Tensor:
+    """``x`` as a ``(b, p)`` real tensor; a NumPy array is viewed as one (no copy)."""
+    if isinstance(x, np.ndarray):
+        if x.dtype.kind not in "biuf":
+            raise ValueError(f"x must be a real numeric array of shape (b, p); got dtype {x.dtype}")
+        x = torch.from_numpy(np.ascontiguousarray(x))
     if not isinstance(x, Tensor):
-        raise ValueError(f"x must be a torch.Tensor of shape (b, p); got {type(x).__name__}")
+        raise ValueError(
+            f"x must be a torch.Tensor or a NumPy array of shape (b, p); got {type(x).__name__}"
+        )
     if x.dim() != 2:
         raise ValueError(
             f"x must have shape (b, p) (one flattened image per row); got {tuple(x.shape)}"
@@ -85,7 +93,7 @@ def _check_batch(x: Tensor, p: int | None = None) -> Tensor:
     return x
 
 
-def batch_moments(x: Tensor) -> Moments:
+def batch_moments(x: Tensor | np.ndarray) -> Moments:
     """Mean and centred scatter of one batch ``x`` of shape ``(b, p)``, in float64 (reference).
 
     Two-pass and obviously correct: ``C_b = (X − x̄_b)ᵀ(X − x̄_b)``. Use it to check the fast
@@ -324,14 +332,15 @@ class CovarianceAccumulator:
             raise ValueError(f"covariance needs at least 2 images; this accumulator has {self._n}")
         return self.scatter.div_(self._n - 1)
 
-    def update(self, x: Tensor, *, name: str | None = None) -> CovarianceAccumulator:
-        """Add a batch ``x`` of shape ``(b, p)`` (one flattened image per row); returns ``self``.
+    def update(self, x: Tensor | np.ndarray, *, name: str | None = None) -> CovarianceAccumulator:
+        """Add a batch ``x`` of shape ``(b, p)`` (one flattened image per row, a tensor or a
+        NumPy array); returns ``self``.
 
         A batch with NaN, ±inf or values that would overflow the float64 scatter is refused with
         a ``ValueError`` naming it (``name``, e.g. the global image indices) before the state
         changes (:func:`chan_update_`).
         """
-        _check_batch(x, self.p)
+        x = _check_batch(x, self.p)
         self._n, self._mean = chan_update_(
             self._m, self._n, self._mean, x, chunk_rows=self.chunk_rows, name=name
         )
