@@ -11,6 +11,7 @@ defaults:
   - observer: stereo_v
   - _self_
   - experiment: null
+  - override hydra/help: torchstereo   # `--help`, conf/hydra/help/torchstereo.yaml
 
 size: 32                 # volume edge in voxels (int or [D, H, W])
 n_images: 30000          # images per class (the paper: 30,000 signal-absent + 30,000 signal-present)
@@ -44,6 +45,7 @@ hydra:
     check_sweep:           # every job of a -m sweep is checked before the first one runs
       _target_: torchstereo.engine.sweep.CheckSweep
   job:
+    name: torchstereo      # names the log file: <run dir>/torchstereo.log
     chdir: false
     config:
       override_dirname:

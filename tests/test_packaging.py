@@ -34,9 +34,11 @@ TINY_RUN = [
 
 
 def _groups() -> list[str]:
-    """The config groups of the primary config's defaults list."""
+    """The config groups of the primary config's defaults list (Hydra's own, such as the
+    ``override hydra/help`` entry, aside)."""
     defaults = OmegaConf.create((conf_files() / "config.yaml").read_text())["defaults"]
-    return sorted(key for entry in defaults if not isinstance(entry, str) for key in entry)
+    keys = (key for entry in defaults if not isinstance(entry, str) for key in entry)
+    return sorted(key for key in keys if not key.removeprefix("override ").startswith("hydra/"))
 
 
 def _options(group: str) -> set[str]:

@@ -19,6 +19,9 @@ import hydra
 from omegaconf import DictConfig
 
 from torchstereo.config import CONFIG_PATH, ConfigError
+from torchstereo.docs import register_help_resolver
+
+register_help_resolver()  # the generated parts of --help (conf/hydra/help/torchstereo.yaml)
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_PATH, config_name="config")

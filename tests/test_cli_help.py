@@ -1,0 +1,125 @@
+"""The help texts: ``python -m torchstereo --help`` (a Hydra help template whose lists are
+generated from the configs), docs/config.md (generated, never stale) and the benchmarks'
+argparse command line."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from torchstereo import docs
+from torchstereo.bench import __main__ as bench
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _experiments() -> list[str]:
+    return sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def help_text() -> str:
+    done = subprocess.run(
+        [sys.executable, "-m", "torchstereo", "background=lumpy", "n_images=1234", "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    return done.stdout
+
+
+def test_help_describes_the_tool_not_hydra(help_text):
+    assert help_text.startswith("torchstereo: Hotelling model-observer detectability")
+    assert "powered by Hydra" not in help_text and "== Config ==" not in help_text
+    assert "docs/config.md" in help_text and "--hydra-help" in help_text
+
+
+def test_help_lists_every_experiment_with_its_own_leading_comment(help_text):
+    lines = help_text.splitlines()
+    for name in _experiments():
+        comment = docs.leading_comment((ROOT / "conf" / "experiment" / f"{name}.yaml").read_text())
+        (line,) = [line for line in lines if line.split()[:1] == [name]]
+        assert line.split(None, 1)[1] == docs.summary(comment)
+        assert len(line) <= 100
+
+
+def test_help_lists_the_groups_with_the_current_choice_and_the_most_used_keys(help_text):
+    lines = help_text.splitlines()
+    (background,) = [line for line in lines if line.split()[:1] == ["background"]]
+    assert "[lumpy]" in background and "white" in background and "[white]" not in background
+    for group in ("signal", "render", "display", "estimator", "channels", "fabric", "observer"):
+        assert any(line.split()[:1] == [group] for line in lines), group
+    assert len(docs.MOST_USED_KEYS) == 5
+    for key in docs.MOST_USED_KEYS:
+        assert any(line.strip().startswith(key) for line in lines), key
+    assert "  n_images=1234  images per class" in help_text  # the value of this command line
+
+
+def test_summary_is_the_first_sentence_in_one_line():
+    assert docs.summary("Paper Fig. 6: a thing. More here.") == "Paper Fig. 6: a thing"
+    long = "A subject that is long enough: " + "word " * 40
+    assert docs.summary(long) == "A subject that is long enough"
+    assert len(docs.summary("x" * 30 + " " + "y " * 60)) <= 76
+
+
+def test_config_reference_is_up_to_date():
+    assert docs.undocumented_keys() == []
+    current = (ROOT / "docs" / "config.md").read_text(encoding="utf-8")
+    assert current == docs.config_markdown(), "run python -m torchstereo.docs"
+
+
+def test_config_reference_documents_every_key_with_unit_and_range():
+    text = docs.config_markdown()
+    for key in docs.KEYS:
+        assert f"| `{key}` |" in text, key
+    row = next(line for line in text.splitlines() if line.startswith("| `render.beta` |"))
+    meaning = "Ω3, stereo angle in degrees (cameras at ±β/2)"
+    assert row == f"| `render.beta` | `0.0` | {meaning} | degrees | [-90, 90] |"
+
+
+def test_a_key_without_documentation_is_reported(monkeypatch):
+    keys = dict(docs.KEYS)
+    del keys["render.beta"]
+    monkeypatch.setattr(docs, "KEYS", keys | {"render.beta": (None, "", "")})
+    assert docs.undocumented_keys() == []  # the file's comment gives the meaning
+    monkeypatch.setattr(docs, "KEYS", {k: v for k, v in keys.items() if k != "seed"})
+    assert "render.beta" in docs.undocumented_keys() and "seed" in docs.undocumented_keys()
+
+
+def test_docs_check_fails_on_a_stale_file(tmp_path, capsys):
+    stale = tmp_path / "config.md"
+    stale.write_text("# old\n")
+    assert docs.main(["--output", str(stale), "--check"]) == 1
+    assert docs.main(["--output", str(stale)]) == 0
+    assert docs.main(["--output", str(stale), "--check"]) == 0
+
+
+def test_inline_comments_follow_nesting():
+    text = "a: 1  # one\nb:\n  c: 2   # two\n  d: 3\ne: [1, 2]  # list\n"
+    assert docs.inline_comments(text) == {"a": "one", "b.c": "two", "e": "list"}
+
+
+# ---------------------------------------------------------------------------- bench
+def test_bench_help_is_plain_text_with_every_benchmark(capsys):
+    assert bench.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "`" not in out and ":class:" not in out
+    for name in (*bench.BENCHMARKS, "all"):
+        assert f"\n    {name}" in out, name
+    assert bench.main([]) == 0
+    assert capsys.readouterr().out.startswith("usage: python -m torchstereo.bench")
+
+
+def test_bench_passes_options_to_the_benchmark(capsys):
+    assert bench.main(["nope"]) == 2
+    assert "unknown benchmark 'nope'" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as stop:  # the benchmark's own parser answers --help
+        bench.main(["speed-vs-error", "--help"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: python -m torchstereo.bench speed-vs-error") and "`" not in out
