@@ -30,11 +30,19 @@ from omegaconf import DictConfig
 from torchstereo.config import ConfigError, instantiate_node
 from torchstereo.engine.grid import GridPoint, build_points
 from torchstereo.engine.lock import RunFolderLock, launches_ranks
-from torchstereo.engine.outputs import RunResult, fingerprint, log_files, sweep_result
+from torchstereo.engine.outputs import (
+    RunResult,
+    fingerprint,
+    log_files,
+    log_stored,
+    point_label,
+    sweep_result,
+    swept_keys,
+)
 from torchstereo.io.checkpoint import remove_checkpoints
 from torchstereo.io.results import is_complete, read_results
 
-__all__ = ["RunInterrupted", "RunResult", "fingerprint", "run"]
+__all__ = ["RunInterrupted", "RunResult", "default_output_dir", "fingerprint", "run"]
 
 log = logging.getLogger("torchstereo")
 
@@ -43,32 +51,47 @@ def run(cfg: DictConfig, *, output_dir: str | os.PathLike | None = None) -> RunR
     """Run the observer experiment described by ``cfg`` and write its run folder.
 
     ``output_dir`` (or ``cfg.output_dir``) is the run folder; the command line passes Hydra's.
+    Without either it is :func:`default_output_dir`, named by the configuration's fingerprint,
+    so that two different configurations never share a folder.
     With ``cfg.sweep`` (lists of ``beta`` and ``amplitude``) every grid point gets a subfolder
     with its own ``results.h5``, computed in one pass over the images. Returns the rank-0
     :class:`RunResult` (a sweep's holds a dict of per-point SNR attributes); other ranks of a
     script-launched run get ``None``. A configuration that cannot run raises
     :class:`~torchstereo.config.ConfigError` before any image is generated.
     """
-    out = Path(output_dir or cfg.get("output_dir") or Path("outputs") / str(cfg.observer.name))
+    out = Path(output_dir or cfg.get("output_dir") or default_output_dir(cfg))
     points = build_points(cfg, out)
+    swept = swept_keys()
     with RunFolderLock(out) if launches_ranks() else contextlib.nullcontext():
         if not cfg.force:
             finished = [_finished(point) for point in points]
             if all(finished):
                 log.info("%s already holds this finished run; set force=true to recompute", out)
+                for point, stored in zip(points, finished):
+                    log_stored(point_label(point.cfg, swept), stored.path, stored.snr)
                 return _summary(out, finished)
         if not points[0].estimator.classes:
             from torchstereo.engine.analytic import run_analytic
 
-            return _summary(out, [run_analytic(point) for point in points])
+            return _summary(out, [run_analytic(point, swept) for point in points])
         from torchstereo.engine.worker import RunPlan, stream_points
 
         fabric = instantiate_node(cfg.fabric)
+        plan = RunPlan(points, cfg, out, log_files(), swept=swept)
         with interruptible(out):
-            result = fabric.launch(stream_points, RunPlan(points, cfg, out, log_files()))
+            result = fabric.launch(stream_points, plan)
         if result is not None and not cfg.get("keep_checkpoints", False):
             remove_checkpoints(out)
         return result
+
+
+def default_output_dir(cfg: DictConfig) -> Path:
+    """``outputs/<observer>/config-<fingerprint>``: the run folder of ``run(cfg)`` called
+    without one. The command line names its folders by the overrides that differ from the
+    defaults; a Python caller has no overrides, so the fingerprint of everything that decides
+    the numbers (:func:`~torchstereo.engine.outputs.fingerprint`) names the folder instead: the
+    same configuration finds its finished run again, and no other configuration collides."""
+    return Path("outputs") / str(cfg.observer.name) / f"config-{fingerprint(cfg)}"
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -110,7 +133,7 @@ def _finished(point: GridPoint) -> RunResult | None:
     if stored["attrs"].get("fingerprint") != point.fingerprint:
         raise ConfigError(
             f"{point.out} holds a finished run of another configuration or of other input "
-            "data; choose another run folder (hydra.run.dir=...) or set force=true to "
-            "overwrite it"
+            "data; choose another run folder (run(cfg, output_dir=...) in Python, "
+            "hydra.run.dir=... on the command line) or set force=true to overwrite it"
         )
     return RunResult(path=path, snr=stored["snr"], timing=stored["timing"])

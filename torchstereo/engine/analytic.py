@@ -12,8 +12,9 @@ from torchstereo.io.results import COVARIANCE_MAX_P
 from torchstereo.io.tensorboard import RunLogger
 
 
-def run_analytic(point) -> outputs.RunResult:
-    """SNR = sqrt(Δᵀ K⁺ Δ) (docs/design.md, Statistics 1) for one point, written out."""
+def run_analytic(point, swept: dict[str, str] | None = None) -> outputs.RunResult:
+    """SNR = sqrt(Δᵀ K⁺ Δ) (docs/design.md, Statistics 1) for one point, written out
+    (``swept``: the other keys its log line names)."""
     from torchstereo.stats import kprime_stereo, snr_theoretical
 
     observer = point.observer
@@ -50,7 +51,7 @@ def run_analytic(point) -> outputs.RunResult:
         datasets["slice_templates"] = observer.slice_templates
     timing = {"estimate_s": seconds, "total_s": seconds}
     path = outputs.write_point(point, result, datasets=datasets, timing=timing)
-    outputs.log_result(observer, result, seconds, images=0)
+    outputs.log_result(outputs.point_label(point.cfg, swept), result, estimate_s=seconds)
     with RunLogger(point.out / "tensorboard", enabled=bool(point.cfg.tensorboard)) as logger:
         logger.snr(result, 0)
         outputs.log_tensorboard(logger, point, result, datasets)

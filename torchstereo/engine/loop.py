@@ -141,7 +141,7 @@ class StreamingLoop:
             for step in range(self.state.next_step, self.schedule.n_steps):
                 self._step(step)
                 if progress is not None:
-                    progress.update(self.schedule.images_after(step) - progress.n)
+                    progress.update(self._images(self.schedule.images_after(step)) - progress.n)
                 if self._stop_requested(interrupt):
                     self._save(step + 1)
                     if self.rank == 0:
@@ -151,9 +151,32 @@ class StreamingLoop:
             interrupt.restore()
             if progress is not None:
                 progress.close()
+        self._announce_estimates()
         merged = self.merged()
         self._save(self.schedule.n_steps)
         return merged
+
+    def _images(self, per_class: int) -> int:
+        """Images of both classes (every throughput counts them so): ``per_class`` × classes."""
+        return per_class * len(self.classes)
+
+    def _announce_estimates(self) -> None:
+        """One line when the images are streamed and the silent part (merge, estimates,
+        files) begins; each point's SNR line then gives its estimate's seconds."""
+        if self.rank != 0:
+            return
+        loop_s = self.elapsed()
+        images = self._images(self.schedule.n_images)
+        what = "jackknife pass" if self.leave_out_of is not None else self.points[0].observer.name
+        log.info(
+            "%s: %s images streamed in %.1f s (loop only: %s images/s); estimating %d point%s",
+            what,
+            f"{images:,}",
+            loop_s,
+            f"{images / max(loop_s, 1e-12):,.0f}",
+            len(self.points),
+            "" if len(self.points) == 1 else "s",
+        )
 
     def _step(self, step: int) -> None:
         indices = self.schedule.indices(step, self.rank)
@@ -201,11 +224,13 @@ class StreamingLoop:
             if result is not None:
                 self.record(result, n_images, keep=keep)
 
-    def record(self, result, n_images: int, *, keep: bool) -> None:
-        """A running estimate to TensorBoard, and to ``/convergence`` when ``keep``."""
+    def record(self, result, n_images: int, *, keep: bool, wall_s: float | None = None) -> None:
+        """A running estimate to TensorBoard, and to ``/convergence`` when ``keep``; the
+        throughput is of images of both classes per second of wall time (``wall_s``, by
+        default the pass's so far)."""
         self.logger.snr(result, n_images)
-        elapsed = self.elapsed()
-        rate = n_images * len(self.classes) / max(elapsed, 1e-12)
+        wall_s = self.elapsed() if wall_s is None else wall_s
+        rate = self._images(n_images) / max(wall_s, 1e-12)
         self.logger.scalars({"throughput/images_per_s": rate}, n_images)
         if keep:
             values = (n_images, result.snr, result.ci_low, result.ci_high)
@@ -265,9 +290,11 @@ class StreamingLoop:
 
         start = self.state.next_step
         first = self.points[0].observer.name
-        return tqdm(
-            total=self.schedule.n_images,
-            initial=self.schedule.images_after(start - 1) if start else 0,
+        if self.leave_out_of is not None:
+            first = f"{first} jackknife"
+        return tqdm(  # counts images of both classes, as the log and TensorBoard do
+            total=self._images(self.schedule.n_images),
+            initial=self._images(self.schedule.images_after(start - 1)) if start else 0,
             unit="img",
             desc=first if len(self.points) == 1 else f"{first} × {len(self.points)}",
         )

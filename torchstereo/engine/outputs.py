@@ -181,32 +181,84 @@ def log_tensorboard(logger: RunLogger, point, result, datasets) -> None:
 
 
 def hparams(cfg: DictConfig) -> dict[str, Any]:
-    return {
-        "observer": cfg.observer.name,
-        "background": cfg.background._target_.rsplit(".", 1)[-1],
-        "beta": cfg.render.get("beta", 0.0),
-        "method": cfg.render.get("method"),
-        "amplitude": cfg.signal.get("amplitude"),
-        "n_images": cfg.n_images,
-        "seed": cfg.seed,
-    }
+    """Every key that decides the numbers (the fingerprint's), flattened to dotted names, so
+    that the runs of any sweep differ in the TensorBoard hparams table by the keys they vary."""
+    from torchstereo.io.tensorboard import flat_hparams
+
+    container = OmegaConf.to_container(cfg, resolve=True)
+    for key in NON_SEMANTIC_KEYS:
+        container.pop(key, None)
+    return flat_hparams(container)
 
 
-def log_result(observer, result, seconds: float, *, images: int) -> None:
-    rate = f", {images / seconds:,.0f} images/s" if images else ""
-    log.info(
-        "%s: SNR = %.4f, %g%% interval [%.4f, %.4f], rank %d of p = %d, %s estimator, %.1f s%s",
-        observer.name,
-        result.snr,
-        100 * result.level,
-        result.ci_low,
-        result.ci_high,
-        result.rank,
-        result.p,
-        result.estimator,
-        seconds,
-        rate,
+#: Always named in a point's label; other keys join them when a sweep varies them.
+LABEL_KEYS = ("background", "render.beta", "signal.amplitude")
+
+
+def point_label(cfg: DictConfig, extra: dict[str, str] | None = None) -> str:
+    """Which point a result belongs to: observer, background, β, a′, and ``extra`` (the other
+    keys the command line's sweep sets, :func:`swept_keys`), e.g.
+    ``Stereo_V [background=WhiteNoise, beta=10, amplitude=0.07, display.bits=4]``."""
+    parts = [f"background={str(cfg.background.get('_target_', '?')).rsplit('.', 1)[-1]}"]
+    if "beta" in cfg.render:
+        parts.append(f"beta={float(cfg.render.beta):g}")
+    if "amplitude" in cfg.signal:
+        parts.append(f"amplitude={float(cfg.signal.amplitude):g}")
+    parts += [f"{key}={value}" for key, value in (extra or {}).items()]
+    return f"{cfg.observer.name} [{', '.join(parts)}]"
+
+
+def swept_keys() -> dict[str, str]:
+    """The overrides of this command-line job that are neither named in every label nor
+    execution settings (a ``-m`` sweep's varied keys among them); empty outside Hydra."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return {}
+    kept = {}
+    for override in HydraConfig.get().overrides.task:
+        key, _, value = str(override).partition("=")
+        key = key.lstrip("+~")
+        top = key.split(".", 1)[0]
+        if key in LABEL_KEYS or top in NON_SEMANTIC_KEYS or top in ("hydra", "experiment"):
+            continue
+        kept[key] = value
+    return kept
+
+
+def snr_text(snr: dict[str, Any]) -> str:
+    """``SNR = …, 95% interval […], rank r of p = …, <name> estimator`` of ``/snr`` attributes."""
+    return (
+        f"SNR = {snr['snr']:.4f}, {100 * snr['level']:g}% interval [{snr['ci_low']:.4f}, "
+        f"{snr['ci_high']:.4f}], rank {snr['rank']} of p = {snr['p']}, "
+        f"{snr['estimator']} estimator"
     )
+
+
+def log_result(
+    label: str,
+    result,
+    *,
+    estimate_s: float,
+    images: int = 0,
+    loop_s: float | None = None,
+    wall_s: float | None = None,
+) -> None:
+    """The SNR line of one point: its label (:func:`point_label`), the SNR with its interval
+    and rank, the estimate's seconds, and for a sampled run the throughput: images of both
+    classes per second of wall time (from the start of the streaming pass to the end of this
+    estimate), and the same images per second of the streaming loop alone."""
+    rate = ""
+    if images and wall_s:
+        rate = f"; {images:,} images in {wall_s:.1f} s wall, {images / wall_s:,.0f} images/s"
+        if loop_s:
+            rate += f" (loop only: {images / loop_s:,.0f} images/s)"
+    log.info("%s: %s; estimate %.1f s%s", label, snr_text(result.attrs()), estimate_s, rate)
+
+
+def log_stored(label: str, path: Path, snr: dict[str, Any]) -> None:
+    """The SNR line of a finished point read back from its results file."""
+    log.info("%s: %s (read back from %s)", label, snr_text(snr), path)
 
 
 def log_files() -> list[str]:

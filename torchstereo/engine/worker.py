@@ -22,10 +22,16 @@ class RunPlan:
     it (to unshare modules) and refuses the frozen dataclasses of the configs inside."""
 
     def __init__(
-        self, points: list[GridPoint], cfg: DictConfig, out: Path, log_files: list[str] = ()
+        self,
+        points: list[GridPoint],
+        cfg: DictConfig,
+        out: Path,
+        log_files: list[str] = (),
+        swept: dict[str, str] | None = None,
     ) -> None:
         self.points, self.cfg, self.out = points, cfg, out
         self.log_files = list(log_files)
+        self.swept = dict(swept or {})  # the job's varied keys, for the SNR lines
 
 
 def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
@@ -53,7 +59,7 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
         merged = loop.run()
         jackknife = jackknife_pass(fabric, points, cfg, out, merged)
         results = (
-            [finish_point(loop, point, merged, jackknife) for point in points]
+            [finish_point(loop, point, merged, jackknife, swept=plan.swept) for point in points]
             if loop.rank == 0
             else []
         )
@@ -84,19 +90,27 @@ def jackknife_pass(
 
 
 def finish_point(
-    loop: StreamingLoop, point: GridPoint, merged: dict, jackknife: StreamingLoop | None = None
+    loop: StreamingLoop,
+    point: GridPoint,
+    merged: dict,
+    jackknife: StreamingLoop | None = None,
+    *,
+    swept: dict[str, str] | None = None,
 ) -> outputs.RunResult:
-    """The final estimate of one point, its results.h5, TensorBoard and log line."""
+    """The final estimate of one point, its results.h5, TensorBoard and log line (``swept``:
+    the other keys that name the point there, :func:`~torchstereo.engine.outputs.swept_keys`)."""
     cfg, state, single = loop.cfg, loop.state, len(loop.points) == 1
     start = time.perf_counter()
     absent, present = loop.moments_of(point, merged)
     result = estimate(point, absent, present, final=True)
     loop_seconds = state.timing["total_s"]
-    images = cfg.n_images * len(loop.classes) * len(loop.points)
+    images = cfg.n_images * len(loop.classes)  # both classes, each image once in a sweep
     timing = dict(state.timing, estimate_s=time.perf_counter() - start)
-    timing["images_per_s"] = images / max(loop_seconds, 1e-12)
+    timing["wall_s"] = loop.elapsed()
+    timing["images_per_s"] = images / max(timing["wall_s"], 1e-12)
+    timing["loop_images_per_s"] = images / max(loop_seconds, 1e-12)
     if single:
-        loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")))
+        loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")), wall_s=timing["wall_s"])
     result = outputs.expand_identical_views(point.observer, result)
     samples = {
         "absent": state.samples.get(point.absent_key),
@@ -116,5 +130,12 @@ def finish_point(
         with RunLogger(point.out / "tensorboard", enabled=bool(cfg.tensorboard)) as own:
             own.snr(result, cfg.n_images)
             outputs.log_tensorboard(own, point, result, datasets)
-    outputs.log_result(point.observer, result, loop_seconds, images=images)
+    outputs.log_result(
+        outputs.point_label(point.cfg, swept),
+        result,
+        estimate_s=timing["estimate_s"],
+        images=images,
+        loop_s=loop_seconds,
+        wall_s=timing["wall_s"],
+    )
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)

@@ -18,6 +18,29 @@ def _unit_range(image: torch.Tensor) -> torch.Tensor:
     return (image - low) / (high - low)
 
 
+def flat_hparams(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested configuration as TensorBoard hparams: one dotted key per leaf
+    (``render.beta``), a node's ``_target_`` under the node's own name (``background`` →
+    ``WhiteNoise``), the items of a list of nodes by index (``display.ops.0``), other lists
+    and ``None`` as their text."""
+    flat: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            target = value.get("_target_")
+            if target is not None:
+                flat[name] = str(target).rsplit(".", 1)[-1]
+            rest = {k: v for k, v in value.items() if k != "_target_"}
+            flat.update(flat_hparams(rest, f"{name}."))
+        elif isinstance(value, list) and any(isinstance(v, Mapping) for v in value):
+            flat.update(flat_hparams({str(i): v for i, v in enumerate(value)}, f"{name}."))
+        elif isinstance(value, bool | int | float | str):
+            flat[name] = value
+        else:
+            flat[name] = str(value)
+    return flat
+
+
 class RunLogger:
     """TensorBoard events for one observer run, written by rank zero only.
 
