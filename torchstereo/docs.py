@@ -305,8 +305,7 @@ def conf_root():
 
 
 def leading_comment(text: str) -> str:
-    """The comment block a config file opens with, without ``@package`` lines, as one
-    paragraph per blank-comment-separated block."""
+    """The comment block a config file opens with, without ``@package`` lines, as one line."""
     lines = []
     for line in text.splitlines():
         if not line.startswith("#"):
@@ -363,41 +362,41 @@ def _yaml(text: str) -> dict:
     return OmegaConf.to_container(OmegaConf.create(text), resolve=False) or {}
 
 
-def documented_keys(text: str, group: str | None) -> list[KeyDoc]:
-    """Every key of one config file with its documentation (``group``: None for config.yaml,
-    whose ``defaults`` and ``hydra`` sections are Hydra's)."""
+def _file_keys(text: str, group: str | None) -> Iterator[tuple[str, Any, str]]:
+    """``(name, default, inline comment)`` of every key of one config file (``group``: None
+    for config.yaml, whose ``defaults`` and ``hydra`` sections are Hydra's)."""
     content = _yaml(text)
     content.pop("defaults", None)
     if group is None:
         content.pop("hydra", None)
     comments = inline_comments(text)
-    docs = []
     for key, default in flatten(content):
-        name = key if group is None else f"{group}.{key}"
+        yield (key if group is None else f"{group}.{key}"), default, comments.get(key, "")
+
+
+def documented_keys(text: str, group: str | None) -> list[KeyDoc]:
+    """Every key of one config file with its documentation."""
+    docs = []
+    for name, default, comment in _file_keys(text, group):
         meaning, unit, allowed = KEYS[name]
-        docs.append(KeyDoc(name, default, meaning or comments.get(key, ""), unit, allowed))
+        docs.append(KeyDoc(name, default, meaning or comment, unit, allowed))
     return docs
 
 
 def undocumented_keys() -> list[str]:
     """Keys of the configs that :data:`KEYS` lacks, or that have no meaning anywhere."""
-    missing = []
     root = conf_root()
     sources = [(None, (root / "config.yaml").read_text(encoding="utf-8"))]
     for group, option in group_options():
         if group not in ("experiment", "observer"):
             sources.append((group, (root / group / f"{option}.yaml").read_text(encoding="utf-8")))
-    for group, text in sources:
-        content = _yaml(text)
-        content.pop("defaults", None)
-        if group is None:
-            content.pop("hydra", None)
-        comments = inline_comments(text)
-        for key, _ in flatten(content):
-            name = key if group is None else f"{group}.{key}"
-            if name not in KEYS or not (KEYS[name][0] or comments.get(key)):
-                missing.append(name)
-    return sorted(set(missing))
+    missing = {
+        name
+        for group, text in sources
+        for name, _, comment in _file_keys(text, group)
+        if name not in KEYS or not (KEYS[name][0] or comment)
+    }
+    return sorted(missing)
 
 
 def group_options() -> list[tuple[str, str]]:
