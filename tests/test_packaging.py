@@ -222,6 +222,8 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     torchstereo = bin_dir / "torchstereo"
     job = _run([torchstereo, "--cfg", "job", "experiment=stereo_v_white"], work, env)
     assert "torchstereo.volumes.WhiteNoise" in job and "beta: 30.0" in job
+    helped = _run([torchstereo, "--help"], work, env)  # the packaged hydra/help template
+    assert "== Experiments (experiment=NAME) ==" in helped and "stereo_v_white" in helped
 
     install = _run([torchstereo, "--shell-completion", "install=bash"], work, env)
     assert "complete -o nospace -o default -F hydra_bash_completion torchstereo" in install
