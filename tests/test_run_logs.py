@@ -61,7 +61,8 @@ def test_command_line_logs_to_torchstereo_log_with_named_points(tmp_path):
     (line,) = [line for line in text.splitlines() if "SNR = " in line]
     assert "Stereo_V [background=WhiteNoise, beta=30, amplitude=0.07," in line
     assert "display=noise" in line  # an override of this job names the point too
-    assert "400 images streamed in" in text  # the estimate phase is announced
+    assert "400 images streamed in" in text  # the estimate phase is announced, and timed
+    assert "1 point estimated and written in" in text
     match = RATE.search(line)
     assert match is not None and _number(match["images"]) == 400
 

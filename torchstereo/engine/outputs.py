@@ -256,6 +256,11 @@ def log_result(
     log.info("%s: %s; estimate %.1f s%s", label, snr_text(result.attrs()), estimate_s, rate)
 
 
+def log_estimates_done(points: int, seconds: float) -> None:
+    """The end of the estimate phase that the loop announced when the images were streamed."""
+    log.info("%d point%s estimated and written in %.1f s", points, "s"[: points != 1], seconds)
+
+
 def log_stored(label: str, path: Path, snr: dict[str, Any]) -> None:
     """The SNR line of a finished point read back from its results file."""
     log.info("%s: %s (read back from %s)", label, snr_text(snr), path)

@@ -58,11 +58,14 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
         loop = StreamingLoop(fabric, points, cfg, out, logger=logger)
         merged = loop.run()
         jackknife = jackknife_pass(fabric, points, cfg, out, merged)
+        started = time.perf_counter()
         results = (
             [finish_point(loop, point, merged, jackknife, swept=plan.swept) for point in points]
             if loop.rank == 0
             else []
         )
+        if loop.rank == 0:
+            outputs.log_estimates_done(len(points), time.perf_counter() - started)
     finally:
         logger.close()
     fabric.barrier()  # every rank has saved its last checkpoint and rank 0 its results
