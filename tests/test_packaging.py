@@ -34,9 +34,11 @@ TINY_RUN = [
 
 
 def _groups() -> list[str]:
-    """The config groups of the primary config's defaults list."""
+    """The config groups of the primary config's defaults list (Hydra's own, such as the
+    ``override hydra/help`` entry, aside)."""
     defaults = OmegaConf.create((conf_files() / "config.yaml").read_text())["defaults"]
-    return sorted(key for entry in defaults if not isinstance(entry, str) for key in entry)
+    keys = (key for entry in defaults if not isinstance(entry, str) for key in entry)
+    return sorted(key for key in keys if not key.removeprefix("override ").startswith("hydra/"))
 
 
 def _options(group: str) -> set[str]:
@@ -220,6 +222,8 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     torchstereo = bin_dir / "torchstereo"
     job = _run([torchstereo, "--cfg", "job", "experiment=stereo_v_white"], work, env)
     assert "torchstereo.volumes.WhiteNoise" in job and "beta: 30.0" in job
+    helped = _run([torchstereo, "--help"], work, env)  # the packaged hydra/help template
+    assert "== Experiments (experiment=NAME) ==" in helped and "stereo_v_white" in helped
 
     install = _run([torchstereo, "--shell-completion", "install=bash"], work, env)
     assert "complete -o nospace -o default -F hydra_bash_completion torchstereo" in install

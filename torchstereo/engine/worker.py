@@ -22,10 +22,16 @@ class RunPlan:
     it (to unshare modules) and refuses the frozen dataclasses of the configs inside."""
 
     def __init__(
-        self, points: list[GridPoint], cfg: DictConfig, out: Path, log_files: list[str] = ()
+        self,
+        points: list[GridPoint],
+        cfg: DictConfig,
+        out: Path,
+        log_files: list[str] = (),
+        swept: dict[str, str] | None = None,
     ) -> None:
         self.points, self.cfg, self.out = points, cfg, out
         self.log_files = list(log_files)
+        self.swept = dict(swept or {})  # the job's varied keys, for the SNR lines
 
 
 def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
@@ -52,11 +58,14 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
         loop = StreamingLoop(fabric, points, cfg, out, logger=logger)
         merged = loop.run()
         jackknife = jackknife_pass(fabric, points, cfg, out, merged)
+        started = time.perf_counter()
         results = (
-            [finish_point(loop, point, merged, jackknife) for point in points]
+            [finish_point(loop, point, merged, jackknife, swept=plan.swept) for point in points]
             if loop.rank == 0
             else []
         )
+        if loop.rank == 0:
+            outputs.log_estimates_done(len(points), time.perf_counter() - started)
     finally:
         logger.close()
     fabric.barrier()  # every rank has saved its last checkpoint and rank 0 its results
@@ -84,19 +93,27 @@ def jackknife_pass(
 
 
 def finish_point(
-    loop: StreamingLoop, point: GridPoint, merged: dict, jackknife: StreamingLoop | None = None
+    loop: StreamingLoop,
+    point: GridPoint,
+    merged: dict,
+    jackknife: StreamingLoop | None = None,
+    *,
+    swept: dict[str, str] | None = None,
 ) -> outputs.RunResult:
-    """The final estimate of one point, its results.h5, TensorBoard and log line."""
+    """The final estimate of one point, its results.h5, TensorBoard and log line (``swept``:
+    the other keys that name the point there, :func:`~torchstereo.engine.outputs.swept_keys`)."""
     cfg, state, single = loop.cfg, loop.state, len(loop.points) == 1
     start = time.perf_counter()
     absent, present = loop.moments_of(point, merged)
     result = estimate(point, absent, present, final=True)
     loop_seconds = state.timing["total_s"]
-    images = cfg.n_images * len(loop.classes) * len(loop.points)
+    images = cfg.n_images * len(loop.classes)  # both classes, each image once in a sweep
     timing = dict(state.timing, estimate_s=time.perf_counter() - start)
-    timing["images_per_s"] = images / max(loop_seconds, 1e-12)
+    timing["wall_s"] = loop.elapsed()
+    timing["images_per_s"] = images / max(timing["wall_s"], 1e-12)
+    timing["loop_images_per_s"] = images / max(loop_seconds, 1e-12)
     if single:
-        loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")))
+        loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")), wall_s=timing["wall_s"])
     groups = {}
     if point.observer.background.test_streams is not None:
         groups["decision"] = decision_pass(point, result, timing)
@@ -120,9 +137,17 @@ def finish_point(
         with RunLogger(point.out / "tensorboard", enabled=bool(cfg.tensorboard)) as own:
             own.snr(result, cfg.n_images)
             outputs.log_tensorboard(own, point, result, datasets)
-    outputs.log_result(point.observer, result, loop_seconds, images=images)
+    label = outputs.point_label(point.cfg, swept)
+    outputs.log_result(
+        label,
+        result,
+        estimate_s=timing["estimate_s"],
+        images=images,
+        loop_s=loop_seconds,
+        wall_s=timing["wall_s"],
+    )
     if "decision" in groups:
-        log_decision(point, groups["decision"], result)
+        log_decision(label, groups["decision"], result)
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)
 
 
@@ -143,13 +168,13 @@ def decision_pass(point: GridPoint, result, timing: dict) -> dict:
     return group
 
 
-def log_decision(point: GridPoint, group: dict, result) -> None:
+def log_decision(label: str, group: dict, result) -> None:
     import logging
 
     logging.getLogger("torchstereo").info(
         "%s: empirical AUC = %.4f [%.4f, %.4f] (%s, %g%%) on %d + %d test images (%s); "
         "Φ(SNR/√2) = %.4f",
-        point.observer.name,
+        label,
         group["@auc"],
         group["@ci_low"],
         group["@ci_high"],
