@@ -90,6 +90,42 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "number > 0",
     ),
     "background.amplitude": ("blob amplitude", "data units", "finite number"),
+    "background.absent": (
+        "the signal-absent images (images.absent of experiment=user_images)",
+        "path",
+        "a file (.npy, .npz, .h5, .nii, .tif), a folder or a glob of PNG/TIFF files",
+    ),
+    "background.present": (
+        "the signal-present images (images.present), the shape of the absent ones",
+        "path",
+        "as background.absent",
+    ),
+    "background.layout": (
+        "what a 4-D stack holds (images.layout)",
+        "",
+        "null (3-D stacks: images) | images | views | volumes",
+    ),
+    "background.split": (
+        "which images train the template and which test it (images.split)",
+        "",
+        "holdout | resubstitution",
+    ),
+    "background.test_fraction": (
+        "fraction of each class held out for testing (images.test_fraction)",
+        "",
+        "number in (0, 1), leaving ≥ 1 test and ≥ 2 training images",
+    ),
+    "background.seed": ("the holdout permutation's seed (the run's `seed`)", "", "integer ≥ 0"),
+    "render.layout": (
+        "volumes: the given views are slices (Platiša designs, 3-D roi)",
+        "",
+        "null | images | views | volumes",
+    ),
+    "signal.values": (
+        "the known Δ of given images (images.signal)",
+        "data units",
+        "null (estimated from the class means), or a .npy image (H, W) or item",
+    ),
     "background.path": (
         "the file of volumes (.npy, .npz, .h5, .nii)",
         "path",
