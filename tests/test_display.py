@@ -403,3 +403,14 @@ def test_instantiates_from_a_hydra_config(tmp_path):
     assert lut(torch.full((1, 1, 1, 1), -4.0)).item() == 0.5  # level 0 reads the CSV
     by_hand = noise(xtalk(lut(q(x))), indices=range(3), seed=2)
     assert torch.equal(t(x, indices=range(3), seed=2), by_hand)
+
+
+def test_display_operators_take_numpy_images_as_tensors():
+    import numpy as np
+
+    from torchstereo.display import Crosstalk, Quantize
+
+    images = np.random.default_rng(0).normal(size=(3, 2, 4, 5)).astype(np.float32)
+    for op in (Quantize(bits=6), Crosstalk(left_to_right=0.05, right_to_left=0.02)):
+        expected = op(torch.from_numpy(images.copy()))
+        assert torch.equal(op(images), expected)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -41,6 +42,12 @@ class DisplayOperator(nn.Module):
     #: A hash of the data the operator read from a file (a measured map), else ``None``: part
     #: of a run's fingerprint, so that a changed file is never read back as the old result.
     content_fingerprint: str | None = None
+
+    def __call__(self, images, *args, **kwargs) -> Tensor:
+        """:meth:`forward`; a NumPy array is taken as the tensor it holds (on the CPU)."""
+        if isinstance(images, np.ndarray):
+            images = torch.from_numpy(images)
+        return super().__call__(images, *args, **kwargs)
 
     def forward(
         self, images: Tensor, *, indices: IndexLike = None, seed: int = 0, stream: int = 0
