@@ -406,8 +406,6 @@ def test_instantiates_from_a_hydra_config(tmp_path):
 
 
 def test_display_operators_take_numpy_images_as_tensors():
-    import numpy as np
-
     from torchstereo.display import Crosstalk, Quantize
 
     images = np.random.default_rng(0).normal(size=(3, 2, 4, 5)).astype(np.float32)
