@@ -81,6 +81,7 @@ class StreamingLoop:
             totals=leave_out_of is None,
         )
         self.leave_out_of = leave_out_of
+        self.tag = tag
         self.checkpoint = checkpoint_path(out, self.rank, tag)
         self.key = f"{fingerprint(cfg, points[0].observer.content_fingerprint)}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
@@ -153,8 +154,15 @@ class StreamingLoop:
                 progress.close()
         self._announce_estimates()
         merged = self.merged()
-        self._save(self.schedule.n_steps)
+        if self.tag == "train-" or self.cfg.get("keep_checkpoints") or self.fabric.world_size > 1:
+            # the training pass's moments outlive it (the main pass follows), and ranks resume
+            # only from checkpoints of one step; one process saves only if its finish fails
+            self.save_final()
         return merged
+
+    def save_final(self) -> None:
+        """Checkpoint every image of the pass (a rerun then recomputes none of them)."""
+        self._save(self.schedule.n_steps)
 
     def _images(self, per_class: int) -> int:
         """Images of both classes (every throughput counts them so): ``per_class`` × classes."""

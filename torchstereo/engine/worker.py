@@ -57,13 +57,18 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     try:
         loop = StreamingLoop(fabric, points, cfg, out, logger=logger)
         merged = loop.run()
-        jackknife = jackknife_pass(fabric, points, cfg, out, merged)
-        started = time.perf_counter()
-        results = (
-            [finish_point(loop, point, merged, jackknife, swept=plan.swept) for point in points]
-            if loop.rank == 0
-            else []
-        )
+        try:
+            jackknife = jackknife_pass(fabric, points, cfg, out, merged)
+            started = time.perf_counter()
+            results = (
+                [finish_point(loop, point, merged, jackknife, swept=plan.swept) for point in points]
+                if loop.rank == 0
+                else []
+            )
+        except BaseException:
+            if fabric.world_size == 1:  # (several ranks saved theirs at the end of the pass)
+                loop.save_final()
+            raise
         if loop.rank == 0:
             outputs.log_estimates_done(len(points), time.perf_counter() - started)
     finally:
