@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 #: (colour, marker) of each (backend, interpolation) in the speed-versus-error scatter.
@@ -44,22 +45,27 @@ def _save(plt, fig, path: Path) -> Path:
 
 
 def _speed_figure(plt, rows: list[dict], threads: str):
-    """One panel per method: views/s against the mean pixel error on white noise."""
+    """One panel per method: views/s against the mean pixel error on white noise, each panel
+    with the legend of the variants it shows."""
     labels = list(dict.fromkeys(r["method"] for r in rows))
-    fig, axes = plt.subplots(1, len(labels), figsize=(4.2 * len(labels), 3.8), sharey=True)
+    fig, axes = plt.subplots(1, len(labels), figsize=(4.6 * len(labels), 5.0), sharey=True)
     for ax, label in zip(axes, labels, strict=True):
         _speed_panel(ax, [r for r in rows if r["method"] == label])
         ax.set_title(label)
+        # below the panel: inside, it would hide the slow variants' points
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
+                  title="backend, interpolation", title_fontsize=7)  # fmt: skip
     axes[0].set_ylabel(f"throughput (views/s, CPU, {threads})")
-    axes[-1].legend(fontsize=7, loc="best")
-    fig.suptitle("Renderer speed versus pixel error, 32³ → 32², β = 30°")
+    fig.suptitle("Renderer speed versus pixel error, 32³ → 32², β = 30° (k: samples per voxel)")
     fig.tight_layout()
     return fig
 
 
 def _speed_panel(ax, rows: list[dict]) -> None:
-    """One method's variants, a line per (backend, interpolation) with its k annotated."""
-    for key, (color, marker) in STYLES.items():
+    """One method's variants, a line per (backend, interpolation), its points labelled by k
+    (:func:`_label_k`)."""
+    points = []
+    for line, (key, (color, marker)) in enumerate(STYLES.items()):
         sel = [r for r in rows if (r["backend"], r["interpolation"]) == key]
         if not sel:
             continue
@@ -70,20 +76,71 @@ def _speed_panel(ax, rows: list[dict]) -> None:
             marker=marker,
             linestyle="-" if len(sel) > 1 else "",
             markersize=10 if key[1] == "exact" else 6,
-            label=f"{key[0]} {key[1]}",
+            label=f"{key[0]}, {key[1]}",
         )
-        for r in sel:
-            if r["k"] is not None:
-                ax.annotate(
-                    f"k={r['k']}",
-                    (r["white_mean"], r["views_per_s"]),
-                    textcoords="offset points",
-                    xytext=(4, 3),
-                    fontsize=7,
-                )
+        points += [(r["white_mean"], r["views_per_s"], r["k"], color, line) for r in sel]
     ax.set_yscale("log")
     ax.set_xlabel("mean |pixel error| vs exact, white noise (data units)")
     ax.grid(True, which="both", alpha=0.3)
+    _label_k(ax, [p for p in points if p[2] is not None])
+
+
+#: Where a k label may go, in points from its marker, tried in this order.
+LABEL_OFFSETS = ((5, 3), (5, -10), (-5, 3), (-5, -10), (5, 12), (5, -19), (-5, 12), (-5, -19))
+
+
+def _label_k(ax, points: list[tuple]) -> None:
+    """Label the points ``(x, y, k, colour, line)`` of a log-y panel with their k without
+    overprinting: the points of a line that fall on one spot share one label (``k=2,4,8``),
+    and each label takes the first offset of :data:`LABEL_OFFSETS` whose box meets no label
+    placed before and no marker."""
+    ax.figure.canvas.draw()  # fixes the axis limits and the panel size
+    (x0, x1), (y0, y1) = ax.get_xlim(), np.log10(ax.get_ylim())
+    box = ax.get_window_extent()
+    scale = 72 / ax.figure.dpi  # display pixels → points
+    width, height = box.width * scale, box.height * scale
+
+    def where(x, y):  # in points from the panel's lower left corner
+        return (x - x0) / (x1 - x0) * width, (np.log10(y) - y0) / (y1 - y0) * height
+
+    spots: list[tuple] = []
+    for x, y, k, color, line in points:
+        px, py = where(x, y)
+        for spot in spots:
+            if spot[3] == line and abs(spot[0] - px) < 6 and abs(spot[1] - py) < 6:
+                spot[2].append(k)
+                break
+        else:
+            spots.append((px, py, [k], line, color, x, y))
+    markers = [where(x, y) for x, y, *_ in points]
+    taken: list[tuple[float, float, float, float]] = []
+    for px, py, ks, _, color, x, y in spots:
+        text = f"k={','.join(str(k) for k in ks)}"
+        w, h = 3.9 * len(text), 7.0
+        for dx, dy in LABEL_OFFSETS:
+            left = px + dx if dx > 0 else px + dx - w
+            rect = (left, py + dy, left + w, py + dy + h)
+            clear = not any(_overlap(rect, other) for other in taken)
+            clear = clear and not any(
+                rect[0] - 3 < mx < rect[2] + 3 and rect[1] - 3 < my < rect[3] + 3
+                for mx, my in markers
+            )
+            if clear:
+                break
+        taken.append(rect)
+        ax.annotate(
+            text,
+            (x, y),
+            textcoords="offset points",
+            xytext=(dx, dy),
+            ha="left" if dx > 0 else "right",
+            fontsize=7,
+            color=color,
+        )
+
+
+def _overlap(a: tuple, b: tuple) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
 def _convergence_figure(plt, conv: dict, threads: str):
@@ -99,7 +156,8 @@ def _convergence_figure(plt, conv: dict, threads: str):
     ax1.set_xscale("log")
     ax1.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:,.0f}"))
     ax1.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    ax1.set_xticks([c for c in (1000, 2000, 5000, 10000, 20000, 30000) if c <= n_last])
+    # one tick per half decade: 20,000 and 30,000 side by side would overprint
+    ax1.set_xticks([c for c in (1000, 3000, 10000, 30000, 100000) if c <= n_last])
     ax1.set_xlabel("images per class N")
     ax1.set_ylabel("SNR / reference (95% exact CI shaded)")
     ax1.legend(fontsize=8)
