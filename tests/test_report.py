@@ -7,7 +7,7 @@ import csv
 import pytest
 
 from torchstereo.config import compose
-from torchstereo.report import main, report
+from torchstereo.report import SUMMARY_FIELDS, main, report
 from torchstereo.runner import run
 
 SMALL = ["size=16", "progress=false", "batch_size=100", "log_every=0", "tensorboard=false"]
@@ -81,3 +81,45 @@ def test_report_platisa_designs_training_sizes_and_displays(tmp_path):
     assert len(rows) == 3 + 3 + 2 + 1  # the template-training runs (<run>/train) are left out
     labels = {row["channels"] for row in rows}
     assert {"ssCHO", "vCHO", "msCHO_b (n_train=300)", "msCHO_a (n_train=40)"} <= labels
+
+
+def test_summary_names_every_setting_that_differs(results_dir):
+    from scipy.stats import norm
+
+    report(results_dir)
+    rows = list(csv.DictReader(open(results_dir / "summary.csv")))
+    header = list(rows[0])
+    assert header[: len(SUMMARY_FIELDS)] == list(SUMMARY_FIELDS)
+    extra = header[len(SUMMARY_FIELDS) :]
+    assert extra == sorted(extra) and "display.bits" in extra
+    bits = {r["display_bits"] for r in rows if r["display"].startswith("Quantize")}
+    assert bits == {"3", "8"}
+    assert {r["display"] for r in rows if r["display_bits"] == "3"} == {
+        "Quantize(bits=3, rounding=nearest)"
+    }
+    for row in rows:
+        assert (results_dir / row["path"]).is_file()
+        assert row["estimator"] and row["seed"] == "0" and row["projection"] == "orthographic"
+        low, snr, high = (float(row[k]) for k in ("ci_low", "snr", "ci_high"))
+        assert float(row["auc_ci_low"]) == pytest.approx(norm.cdf(low / 2**0.5))
+        assert float(row["auc_ci_high"]) == pytest.approx(norm.cdf(high / 2**0.5))
+        assert float(row["auc_ci_low"]) <= float(row["auc"]) <= float(row["auc_ci_high"])
+        assert float(row["amplitude_data"]) == pytest.approx(float(row["amplitude"]) * 255 / 32)
+    stereo = [r for r in rows if r["observer"] == "Stereo_V"]
+    assert {int(r["n_absent"]) for r in stereo} == {int(r["n_images"]) for r in stereo}
+
+
+def test_report_merges_folders_into_out(results_dir, tmp_path, capsys):
+    out = tmp_path / "merged"
+    assert main([str(results_dir / "sweep"), str(results_dir / "bits3"), "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "summary.csv")))
+    assert len(rows) == 4 + 1
+    assert all((out / row["path"]).is_file() for row in rows)
+    assert (out / "fig10_snr_vs_beta.png").is_file()
+    assert not (results_dir / "sweep" / "summary.csv").exists()
+    # a folder given twice, or inside another, is read once
+    assert main([str(results_dir), str(results_dir / "sweep"), "--out", str(out)]) == 0
+    assert len(list(csv.DictReader(open(out / "summary.csv")))) == 4 + 3 + 2
+    capsys.readouterr()
+    assert main([str(results_dir / "sweep"), str(results_dir / "t")]) == 2  # where to?
+    assert "--out" in capsys.readouterr().err

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from torchstereo.config import NON_SEMANTIC_KEYS, PLATISA_DESIGNS, PLATISA_TWO_STAGE_DESIGNS
-from torchstereo.volumes import data_to_display
+from torchstereo.config import NON_SEMANTIC_KEYS, PLATISA_TWO_STAGE_DESIGNS
+from torchstereo.volumes import data_to_display, display_to_data
 
 Z95 = 1.959963984540054
 
@@ -72,8 +73,9 @@ class Run:
         return (self.snr["ci_high"] - self.snr["ci_low"]) / (2 * Z95)
 
 
-def load_runs(root: Path) -> list[Run]:
-    """Every complete results file under ``root``, sorted by observer, background, β, a′.
+def load_runs(roots: Path | list[Path]) -> list[Run]:
+    """Every complete results file under ``roots`` (a folder or several; a file found twice is
+    read once), sorted by observer, background, a′, β.
 
     The template-training runs of two-stage CHOs (``<run>/train``) are not results; skipped.
     """
@@ -81,8 +83,12 @@ def load_runs(root: Path) -> list[Run]:
 
     from torchstereo.io.results import read_results
 
+    paths = {}
+    for root in [roots] if isinstance(roots, Path) else roots:
+        for path in sorted(Path(root).rglob("results.h5")):
+            paths.setdefault(path.resolve(), path)
     runs = []
-    for path in sorted(root.rglob("results.h5")):
+    for path in paths.values():
         try:
             stored = read_results(path)
         except (OSError, ValueError) as error:
@@ -109,52 +115,164 @@ def load_runs(root: Path) -> list[Run]:
                 data={k: v for k, v in stored.items() if k not in ("attrs", "snr", "timing")},
             )
         )
-    runs.sort(key=lambda r: (r.observer, r.background, r.amplitude, r.beta))
+    runs.sort(key=lambda r: (r.observer, r.background, r.amplitude, r.beta, str(r.path)))
     return runs
 
 
+#: The columns of ``summary.csv`` every report has, in this order; after them come the
+#: configuration keys that differ between the runs summarised (:func:`varying_keys`).
 SUMMARY_FIELDS = (
     "observer",
     "background",
     "method",
+    "n_cameras",
+    "projection",
     "beta",
     "amplitude",
+    "amplitude_data",
+    "signal_units",
+    "display",
+    "display_bits",
+    "crosstalk",
+    "channels",
+    "estimator",
+    "pinv",
+    "seed",
     "n_images",
+    "n_absent",
+    "n_present",
     "snr",
     "ci_low",
     "ci_high",
+    "level",
+    "auc",
+    "auc_ci_low",
+    "auc_ci_high",
     "snr_biased",
     "snr2_unbiased",
-    "auc",
     "rank",
     "p",
-    "estimator",
-    "channels",
     "total_s",
     "path",
 )
 
+#: Configuration keys that a column of :data:`SUMMARY_FIELDS` already shows.
+SHOWN_KEYS = (
+    "observer.name",
+    "background._target_",
+    "render.method",
+    "display._target_",
+    "render.n_cameras",
+    "render.projection",
+    "render.beta",
+    "signal.amplitude",
+    "signal.units",
+    "estimator.name",
+    "seed",
+    "n_images",
+)
+
+
+def varying_keys(runs: list[Run]) -> list[str]:
+    """The flattened configuration keys whose values differ between ``runs`` (a key a run
+    lacks or sets to null counts as empty), sorted. Left out: the bookkeeping keys, which do
+    not change a result; the grid of a sweep (each point's own β and a′ are shown); the keys
+    :data:`SUMMARY_FIELDS` already shows."""
+    flats = [_flat(run.config) for run in runs]
+    keys = sorted({key for flat in flats for key in flat})
+    return [
+        key
+        for key in keys
+        if key not in SHOWN_KEYS
+        and key.split(".", 1)[0] not in (*NON_SEMANTIC_KEYS, "sweep")
+        and len({_text(flat.get(key)) for flat in flats}) > 1
+    ]
+
+
+def _text(value: Any) -> str:
+    return "" if value is None else str(value)
+
+
+def summary_rows(runs: list[Run], out: Path) -> list[dict[str, Any]]:
+    """The rows of ``summary.csv``: :data:`SUMMARY_FIELDS`, then :func:`varying_keys`.
+
+    ``amplitude`` is a′ on the paper's 0–1 display scale, ``amplitude_data`` the same amplitude
+    in data units (a = a′·255/32; docs/design.md, Units), whatever ``signal_units`` the run's
+    configuration used. The AUC interval is Φ(SNR/√2) at the ends of the SNR interval (the map
+    is increasing). ``path`` is relative to ``out``.
+    """
+    from torchstereo.stats import auc_from_snr
+
+    extra = varying_keys(runs)
+    rows = []
+    for run in runs:
+        cfg, flat = run.config, _flat(run.config)
+        row = {key: run.snr.get(key) for key in SUMMARY_FIELDS if key in run.snr}
+        for end in ("low", "high"):
+            if f"auc_ci_{end}" not in row and f"ci_{end}" in row:
+                row[f"auc_ci_{end}"] = float(auc_from_snr(float(row[f"ci_{end}"])))
+        row.update(
+            observer=run.observer,
+            background=run.background,
+            method=run.method,
+            n_cameras=int(cfg.render.get("n_cameras", 1)),
+            projection=str(cfg.render.get("projection", "orthographic")),
+            beta=run.beta,
+            amplitude=run.amplitude,
+            amplitude_data=float(display_to_data(run.amplitude)),
+            signal_units=str(cfg.signal.get("units", "display")),
+            display=display_label(cfg.display),
+            display_bits=_display_parameter(cfg.display, "bits"),
+            crosstalk=_display_parameter(cfg.display, "left_to_right"),
+            channels=_channels_label(run),
+            estimator=str(cfg.estimator.name),
+            seed=int(cfg.seed),
+            n_images=run.n_images,
+            total_s=run.timing.get("total_s"),
+            path=os.path.relpath(run.path, out),
+        )
+        row.update({key: flat.get(key, "") for key in extra})
+        rows.append(row)
+    return rows
+
 
 def write_summary(runs: list[Run], out: Path) -> Path:
+    rows = summary_rows(runs, out)
     path = out / "summary.csv"
     with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=SUMMARY_FIELDS)
+        writer = csv.DictWriter(handle, fieldnames=[*SUMMARY_FIELDS, *varying_keys(runs)])
         writer.writeheader()
-        for run in runs:
-            row = {key: run.snr.get(key) for key in SUMMARY_FIELDS if key in run.snr}
-            row.update(
-                observer=run.observer,
-                background=run.background,
-                method=run.method,
-                beta=run.beta,
-                amplitude=run.amplitude,
-                n_images=run.n_images,
-                channels=_channels_label(run),
-                total_s=run.timing.get("total_s"),
-                path=str(run.path.relative_to(out)),
-            )
-            writer.writerow(row)
+        writer.writerows(rows)
     return path
+
+
+def _display_ops(display: Any) -> list[Any]:
+    """The operators of a display, a ``Compose`` unpacked, in the order they act."""
+    if str(display.get("_target_", "")).endswith(".Compose"):
+        return [op for inner in display.ops for op in _display_ops(inner)]
+    return [display]
+
+
+def display_label(display: Any) -> str:
+    """A display as its operators with their set parameters: ``Quantize(bits=3)``, …"""
+    parts = []
+    for op in _display_ops(display):
+        name = str(op.get("_target_", "")).rsplit(".", 1)[-1]
+        values = [
+            f"{key}={value}"
+            for key, value in op.items()
+            if key != "_target_" and value is not None and not isinstance(value, (dict, list))
+        ]
+        parts.append(f"{name}({', '.join(values)})" if values else name)
+    return " → ".join(parts)
+
+
+def _display_parameter(display: Any, key: str) -> Any:
+    """``key`` of the first display operator that has it ("" for none)."""
+    for op in _display_ops(display):
+        if op.get(key) is not None:
+            return op.get(key)
+    return ""
 
 
 def _channels_label(run: Run) -> str:
@@ -298,188 +416,6 @@ def write_gains(rows: list[dict[str, Any]], out: Path) -> Path | None:
     return path
 
 
-def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(nrows, ncols, figsize=(size * ncols, size * nrows), squeeze=False)
-    return fig, axes
-
-
-def plot_snr_vs_beta(runs: list[Run], out: Path) -> Path | None:
-    stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup]
-    backgrounds = sorted({r.background for r in stereo})
-    if not stereo:
-        return None
-    fig, axes = _figure(len(backgrounds))
-    for ax, background in zip(axes[0], backgrounds):
-        subset = [r for r in stereo if r.background == background]
-        for amplitude in sorted({r.amplitude for r in subset}):
-            points = sorted((r for r in subset if r.amplitude == amplitude), key=lambda r: r.beta)
-            betas = [r.beta for r in points]
-            snr = np.array([r.snr["snr"] for r in points])
-            err = np.array(
-                [[r.snr["snr"] - r.snr["ci_low"], r.snr["ci_high"] - r.snr["snr"]] for r in points]
-            ).T
-            ax.errorbar(betas, snr, yerr=err, marker="o", capsize=3, label=f"a′ = {amplitude:g}")
-        ax.set_title(f"Stereo_V (MIP), {background}")
-        ax.set_xlabel("stereo angle β (degrees)")
-        ax.set_ylabel("SNR (unbiased, 95% exact interval)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    return _save(fig, out / "fig10_snr_vs_beta.png")
-
-
-def plot_convergence(runs: list[Run], out: Path) -> Path | None:
-    empirical = [r for r in runs if r.observer == "Ideal2D_E" and "convergence/n_images" in r.data]
-    theory = {(r.background, r.amplitude): r for r in runs if r.observer == "Ideal2D_T"}
-    if not empirical:
-        return None
-    fig, axes = _figure(2)
-    for run in empirical:
-        counts = run.data["convergence/n_images"]
-        snr = run.data["convergence/snr"]
-        low, high = run.data["convergence/ci_low"], run.data["convergence/ci_high"]
-        label = f"Ideal2D_E, {run.background}, a′ = {run.amplitude:g}"
-        axes[0, 0].errorbar(
-            counts, snr, yerr=[snr - low, high - snr], marker="o", capsize=3, label=label
-        )
-        match = theory.get((run.background, run.amplitude))
-        if match is not None:
-            truth = match.snr["snr"]
-            axes[0, 0].axhline(truth, color="k", ls="--", lw=1, label="Ideal2D_T")
-            axes[0, 1].plot(counts, 100 * (snr - truth) / truth, marker="o", label=label)
-    axes[0, 0].set_xscale("log")
-    axes[0, 0].set_xlabel("signal-absent images")
-    axes[0, 0].set_ylabel("SNR")
-    axes[0, 0].legend(fontsize=8)
-    axes[0, 1].set_xscale("log")
-    axes[0, 1].axhline(0, color="k", lw=1)
-    axes[0, 1].set_xlabel("signal-absent images")
-    axes[0, 1].set_ylabel("Ideal2D_E − Ideal2D_T (% of Ideal2D_T)")
-    for ax in axes[0]:
-        ax.grid(alpha=0.3)
-    return _save(fig, out / "fig6_convergence.png")
-
-
-def plot_stereo2d(runs: list[Run], out: Path) -> Path | None:
-    stereo = [r for r in runs if r.observer == "Stereo_2D"]
-    theory = [r for r in runs if r.observer == "Ideal2D_T"]
-    if not stereo or not theory:
-        return None
-    fig, axes = _figure(1)
-    ax = axes[0, 0]
-    entries = theory + stereo
-    for x, run in enumerate(entries):
-        err = [[run.snr["snr"] - run.snr["ci_low"]], [run.snr["ci_high"] - run.snr["snr"]]]
-        ax.errorbar([x], [run.snr["snr"]], yerr=err, marker="o", capsize=4)
-    ax.set_xticks(range(len(entries)))
-    ax.set_xticklabels(
-        [f"{r.observer}\n{r.background}, a′={r.amplitude:g}" for r in entries], fontsize=8
-    )
-    ax.set_ylabel("SNR (95% exact interval)")
-    ax.set_title("Stereo_2D(β = 0) against Ideal2D_T")
-    ax.grid(alpha=0.3)
-    return _save(fig, out / "fig8_stereo2d_vs_ideal2d.png")
-
-
-def plot_kprime(runs: list[Run], out: Path) -> Path | None:
-    stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup and "kprime" in r.data]
-    if not stereo:
-        return None
-    backgrounds = sorted({r.background for r in stereo})
-    betas = sorted({r.beta for r in stereo})
-    fig, axes = _figure(len(betas), len(backgrounds), size=3.2)
-    for i, background in enumerate(backgrounds):
-        for j, beta in enumerate(betas):
-            ax = axes[i, j]
-            match = [r for r in stereo if r.background == background and r.beta == beta]
-            ax.set_axis_off()
-            if match:
-                image = ax.imshow(match[0].data["kprime"], cmap="viridis")
-                fig.colorbar(image, ax=ax, fraction=0.046)
-                ax.set_title(f"K′, {background}, β = {beta:g}°", fontsize=9)
-    return _save(fig, out / "fig11_kprime.png")
-
-
-def plot_samples(runs: list[Run], out: Path) -> Path | None:
-    stereo = [
-        r
-        for r in runs
-        if r.observer == "Stereo_V" and r.paper_setup and "samples/present" in r.data
-    ]
-    chosen = {}
-    for run in stereo:
-        chosen.setdefault((run.background, run.beta), run)
-    if not chosen:
-        return None
-    fig, axes = _figure(2 * len(chosen), 1, size=2.6)
-    for k, ((background, beta), run) in enumerate(sorted(chosen.items())):
-        pair = run.data["samples/present"][0]
-        for v, name in enumerate(("left", "right")):
-            ax = axes[0, 2 * k + v]
-            ax.imshow(pair[v], cmap="gray")
-            ax.set_title(f"{background} β={beta:g}° {name}", fontsize=8)
-            ax.set_axis_off()
-    return _save(fig, out / "fig9_samples.png")
-
-
-def plot_displays(runs: list[Run], out: Path) -> Path | None:
-    """Multi-view and perspective displays: the views of one signal-present sample of each
-    multi-view run (top rows), and the SNR of every Stereo_V-type run with more than two
-    cameras or perspective rays beside the two-view orthographic runs of the same root."""
-    import matplotlib.pyplot as plt
-
-    def cameras(run: Run) -> int:
-        return int(run.config.render.get("n_cameras", 1))
-
-    def projection(run: Run) -> str:
-        return str(run.config.render.get("projection", "orthographic"))
-
-    special = [
-        r
-        for r in runs
-        if r.method != "volume" and (cameras(r) > 2 or projection(r) != "orthographic")
-    ]
-    if not special:
-        return None
-    compared = [
-        r
-        for r in runs
-        if r.method != "volume"
-        and cameras(r) >= 2
-        and r.config.get("channels") is None
-        and str(r.config.display.get("_target_", "")).endswith(".Identity")
-        and r.background in {s.background for s in special}
-    ]
-    multi = [r for r in special if cameras(r) > 2 and "samples/present" in r.data]
-    columns = max([cameras(r) for r in multi], default=4)
-    fig = plt.figure(figsize=(1.6 * columns, 1.7 * len(multi) + 3.6))
-    grid = fig.add_gridspec(len(multi) + 1, columns, height_ratios=[1] * len(multi) + [2.2])
-    for row, run in enumerate(multi):
-        views = run.data["samples/present"][0]
-        angles = np.linspace(-run.beta / 2, run.beta / 2, len(views))
-        for v, image in enumerate(views):
-            ax = fig.add_subplot(grid[row, v])
-            ax.imshow(image, cmap="gray")
-            ax.set_title(f"{angles[v]:+.1f}°", fontsize=8)
-            ax.set_axis_off()
-    ax = fig.add_subplot(grid[len(multi), :])
-    compared.sort(key=lambda r: (cameras(r), projection(r), r.beta))
-    labels = [
-        f"{cameras(r)} views, β={r.beta:g}°\n{projection(r)}, {r.background}" for r in compared
-    ]
-    x = np.arange(len(compared))
-    ax.errorbar(x, [r.snr["snr"] for r in compared], yerr=_interval_bars(compared), fmt="o",
-                capsize=3)  # fmt: skip
-    ax.set_xticks(x, labels, fontsize=7)
-    ax.set_ylabel("SNR (95% exact interval)")
-    ax.grid(alpha=0.3)
-    return _save(fig, out / "fig_displays.png")
-
-
 def _flat(config: Any) -> dict[str, Any]:
     from omegaconf import OmegaConf
 
@@ -494,66 +430,6 @@ def _flat(config: Any) -> dict[str, Any]:
 
     walk(OmegaConf.to_container(config, resolve=True), "")
     return out
-
-
-def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
-    """SNR against the one numeric config key that varies within a group of runs.
-
-    Runs are grouped by observer and by every config key except numeric ones; a group whose
-    runs differ in exactly one numeric key (a display's crosstalk, bit depth, β, …) is a
-    series of the figure ``fig_sweep_<observer>_<key>.png``, one series per group (labelled
-    by its background: e.g. user volumes read from a file beside the same background
-    generated). The paper's own figures are made above.
-    """
-    flats = [_flat(run.config) for run in runs]
-    groups: dict[tuple, list[tuple[Run, dict]]] = {}
-    for run, flat in zip(runs, flats):
-        fixed = tuple(
-            sorted(
-                (k, str(v))
-                for k, v in flat.items()
-                if not isinstance(v, (int, float)) or isinstance(v, bool)
-            )
-        )
-        groups.setdefault((run.observer, fixed), []).append((run, flat))
-    figures: dict[tuple[str, str], list[list[tuple[Run, dict]]]] = {}
-    for (observer, _), members in groups.items():
-        if len(members) < 2:
-            continue
-        keys = set(members[0][1])
-        varying = [
-            k
-            for k in sorted(keys)
-            if k not in NON_SEMANTIC_KEYS and len({str(flat.get(k)) for _, flat in members}) > 1
-        ]
-        if len(varying) != 1 or (observer == "Stereo_V" and varying[0] == "render.beta"):
-            continue
-        key = varying[0]
-        if key == "channels.n_train":  # plot_cho_training
-            continue
-        members.sort(key=lambda m: float(m[1][key]))
-        figures.setdefault((observer, key), []).append(members)
-    written = []
-    for (observer, key), series in figures.items():
-        fig, axes = _figure(1)
-        ax = axes[0, 0]
-        for offset, members in enumerate(series):
-            x = np.array([float(flat[key]) for _, flat in members])
-            if len(series) > 1:  # side by side, a little apart
-                x = x + 0.01 * (offset - (len(series) - 1) / 2) * (x.max() - x.min() or 1.0)
-            snr = np.array([run.snr["snr"] for run, _ in members])
-            label = f"{members[0][0].background}, {members[0][0].n_images:,} images"
-            ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in members]), marker="o",
-                        capsize=3, label=label)  # fmt: skip
-        ax.set_xlabel(key)
-        ax.set_ylabel("SNR (95% exact interval)")
-        backgrounds = sorted({members[0][0].background for members in series})
-        ax.set_title(f"{observer}, {', '.join(backgrounds)}")
-        if len(series) > 1:
-            ax.legend(fontsize=8)
-        ax.grid(alpha=0.3)
-        written.append(_save(fig, out / f"fig_sweep_{observer}_{key.replace('.', '_')}.png"))
-    return written
 
 
 #: Figure label of each Platiša design (mathtext; summary.csv drops the ``$``).
@@ -573,119 +449,34 @@ def _cho_design(run: Run) -> str | None:
     return str(channels.design)
 
 
-def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
-    """SNR of each Platiša CHO design, one panel per background (and display): sampled
-    estimates with their exact 95% intervals, analytic values (``estimator=theoretical``) as
-    open markers. A series holding one design several times (a training-size sweep, see
-    :func:`plot_cho_training`) is left out."""
-    panels: dict[str, dict[str, list[tuple[Run, str]]]] = {}
-    for run in runs:
-        design = _cho_design(run)
-        if design is None:
-            continue
-        display = str(run.config.display.get("_target_", "")).rsplit(".", 1)[-1]
-        panel = run.background + ("" if display == "Identity" else f" + {display}")
-        estimator = str(run.config.estimator.name)
-        series = "exact" if estimator == "theoretical" else f"{estimator}, {run.n_images:,} images"
-        panels.setdefault(panel, {}).setdefault(series, []).append((run, design))
-    for panel in panels.values():
-        for name in [n for n, items in panel.items() if len({d for _, d in items}) < len(items)]:
-            del panel[name]
-    panels = {name: series for name, series in panels.items() if series}
-    if not panels:
-        return None
-    fig, axes = _figure(len(panels))
-    for ax, (panel, series) in zip(axes[0], sorted(panels.items())):
-        for offset, (name, items) in enumerate(sorted(series.items())):
-            items.sort(key=lambda item: PLATISA_DESIGNS.index(item[1]))
-            x = np.array([PLATISA_DESIGNS.index(d) for _, d in items]) + 0.12 * offset
-            snr = np.array([run.snr["snr"] for run, _ in items])
-            if name == "exact":
-                ax.plot(x, snr, "o", mfc="none", ms=9, label=name)
-                continue
-            ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in items]), fmt="s", capsize=3,
-                        label=name)  # fmt: skip
-        ax.set_xticks(range(len(PLATISA_DESIGNS)), [CHO_LABELS[d] for d in PLATISA_DESIGNS])
-        ax.set_ylabel("SNR (95% exact interval)")
-        ax.set_title(panel)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    return _save(fig, out / "fig_cho_designs.png")
-
-
-def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
-    """SNR of the two-stage designs (msCHO_a, msCHO_b) against the number of training images
-    per class used to fit their slice templates, one line per design and background."""
-    lines: dict[str, list[Run]] = {}
-    for run in runs:
-        design = _cho_design(run)
-        if design in PLATISA_TWO_STAGE_DESIGNS and run.config.estimator.name != "theoretical":
-            label = f"{CHO_LABELS[design]}, {run.background}"
-            lines.setdefault(label, []).append(run)
-    lines = {k: v for k, v in lines.items() if len({r.config.channels.n_train for r in v}) > 1}
-    if not lines:
-        return None
-    fig, axes = _figure(1)
-    ax = axes[0, 0]
-    counts: set[int] = set()
-    for offset, (label, members) in enumerate(sorted(lines.items())):
-        members.sort(key=lambda r: int(r.config.channels.n_train))
-        x = np.array([int(r.config.channels.n_train) for r in members])
-        counts.update(int(n) for n in x)
-        snr = [r.snr["snr"] for r in members]
-        shifted = x * 1.03 ** (offset - (len(lines) - 1) / 2)  # side by side on the log axis
-        ax.errorbar(shifted, snr, yerr=_interval_bars(members), marker="o", capsize=3, label=label)
-    ax.set_xscale("log")
-    ax.set_xticks(sorted(counts), [f"{n:,}" for n in sorted(counts)])
-    ax.minorticks_off()
-    ax.set_xlabel("training images per class (slice templates)")
-    ax.set_ylabel("SNR (95% exact interval)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    return _save(fig, out / "fig_cho_training.png")
-
-
-def _interval_bars(members: list[Run]) -> np.ndarray:
-    """``yerr`` for matplotlib: distances from each SNR to its interval ends, ``(2, n)``."""
-    return np.array(
-        [[r.snr["snr"] - r.snr["ci_low"], r.snr["ci_high"] - r.snr["snr"]] for r in members]
-    ).T
-
-
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return path
-
-
-def report(root: str | Path) -> list[Path]:
-    """Write the tables and figures for every results file under ``root``; returns the paths."""
-    root = Path(root)
-    if not root.is_dir():
-        raise ValueError(f"report folder {root} does not exist")
-    runs = load_runs(root)
+def report(roots: str | Path | list[str | Path], out: str | Path | None = None) -> list[Path]:
+    """Write one set of tables and figures for every results file under ``roots`` into ``out``
+    (default: the one folder given); returns the paths written."""
+    roots = [Path(r) for r in ([roots] if isinstance(roots, (str, Path)) else roots)]
+    if not roots:
+        raise ValueError("report needs at least one folder")
+    for root in roots:
+        if not root.is_dir():
+            raise ValueError(f"report folder {root} does not exist")
+    if out is None:
+        if len(roots) > 1:
+            raise ValueError(f"--out is needed to merge {len(roots)} folders")
+        out = roots[0]
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    runs = load_runs(roots)
     if not runs:
-        raise ValueError(f"no complete results.h5 under {root}")
-    written = [write_summary(runs, root), write_gains(gains(runs), root)]
-    plots = (
-        plot_snr_vs_beta,
-        plot_convergence,
-        plot_stereo2d,
-        plot_kprime,
-        plot_samples,
-        plot_cho_designs,
-        plot_cho_training,
-        plot_displays,
-    )
-    for plot in plots:
-        path = plot(runs, root)
-        if path is None:
-            print(f"{plot.__name__}: no runs of that kind under {root}; skipped")
-        written.append(path)
-    written += plot_parameter_sweeps(runs, root)
+        raise ValueError(f"no complete results.h5 under {', '.join(map(str, roots))}")
+    out.mkdir(parents=True, exist_ok=True)
+    from torchstereo.figures import FIGURES
+
+    written = [write_summary(runs, out), write_gains(gains(runs), out)]
+    for plot in FIGURES:
+        paths = plot(runs, out)
+        if not paths:
+            print(f"{plot.__name__}: no runs of that kind; skipped")
+        written += paths if isinstance(paths, list) else [paths]
     return [p for p in written if p is not None]
 
 
@@ -695,10 +486,13 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("dir", help="a run or multirun folder")
+    parser.add_argument("dirs", nargs="+", metavar="DIR", help="run or multirun folders")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="folder for the tables and figures (default: DIR)"
+    )
     options = parser.parse_args(argv)
     try:
-        paths = report(options.dir)
+        paths = report(options.dirs, options.out)
     except ValueError as error:
         print(f"torchstereo.report: {error}", file=sys.stderr)
         return 2
