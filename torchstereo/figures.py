@@ -13,6 +13,7 @@ import numpy as np
 
 from torchstereo.config import NON_SEMANTIC_KEYS, PLATISA_DESIGNS, PLATISA_TWO_STAGE_DESIGNS
 from torchstereo.report import CHO_LABELS, Run, _cho_design, _flat
+from torchstereo.volumes import display_to_data
 
 
 def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
@@ -25,122 +26,249 @@ def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
     return fig, axes
 
 
+def _caption(runs: list[Run]) -> str:
+    """N per class and the estimator of ``runs``, for a title: "N = 30,000 per class,
+    unknown-means estimator" (a range or a list where they differ; "+ exact" where some are
+    analytic values)."""
+    sampled = [r for r in runs if r.config.estimator.name != "theoretical"]
+    if not sampled:
+        return "exact (theoretical) values"
+    counts = sorted({r.n_images for r in sampled})
+    estimators = sorted({str(r.config.estimator.name).replace("_", "-") for r in sampled})
+    text = f"N = {counts[0]:,}" + (f"–{counts[-1]:,}" if len(counts) > 1 else "")
+    text += f" per class, {', '.join(estimators)} estimator{'s' if len(estimators) > 1 else ''}"
+    return text + (" + exact" if len(sampled) < len(runs) else "")
+
+
+def _amplitude_label(amplitude: float) -> str:
+    """a′ on the paper's 0–1 display scale with the same amplitude in data units (a = a′·255/32,
+    docs/design.md, Units; white noise has σ = 1 data unit)."""
+    return f"a′ = {amplitude:g} (a = {float(display_to_data(amplitude)):.3g})"
+
+
+#: Legend title that says what the labels of :func:`_amplitude_label` are in.
+AMPLITUDE_LEGEND = "a′: 0–1 display scale, a: data units"
+
+
+def _dodge(index: int, count: int, spread: float) -> float:
+    """Offset of series ``index`` of ``count`` so that their points spread over ``spread``
+    around the true x (the points stay readable where the intervals overlap)."""
+    return 0.0 if count < 2 else spread * (index / (count - 1) - 0.5)
+
+
 def plot_snr_vs_beta(runs: list[Run], out: Path) -> Path | None:
+    """SNR of Stereo_V against β per a′, one panel per background (paper Fig. 10). The series
+    are dodged along β; a single angle gives points, not lines."""
     stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup]
-    backgrounds = sorted({r.background for r in stereo})
     if not stereo:
         return None
-    fig, axes = _figure(len(backgrounds))
+    backgrounds = sorted({r.background for r in stereo})
+    fig, axes = _figure(len(backgrounds), size=4.6)
     for ax, background in zip(axes[0], backgrounds):
         subset = [r for r in stereo if r.background == background]
-        for amplitude in sorted({r.amplitude for r in subset}):
-            points = sorted((r for r in subset if r.amplitude == amplitude), key=lambda r: r.beta)
-            betas = [r.beta for r in points]
-            snr = np.array([r.snr["snr"] for r in points])
-            err = np.array(
-                [[r.snr["snr"] - r.snr["ci_low"], r.snr["ci_high"] - r.snr["snr"]] for r in points]
-            ).T
-            ax.errorbar(betas, snr, yerr=err, marker="o", capsize=3, label=f"a′ = {amplitude:g}")
-        ax.set_title(f"Stereo_V (MIP), {background}")
+        series = sorted({(r.amplitude, r.n_images) for r in subset})  # runs of other N apart
+        betas = sorted({r.beta for r in subset})
+        step = float(np.min(np.diff(betas))) if len(betas) > 1 else 1.0
+        for i, (amplitude, count) in enumerate(series):
+            points = sorted(
+                (r for r in subset if (r.amplitude, r.n_images) == (amplitude, count)),
+                key=lambda r: r.beta,
+            )
+            label = _amplitude_label(amplitude)
+            if len({n for _, n in series}) > 1:
+                label += f", N = {count:,}"
+            ax.errorbar(
+                np.array([r.beta for r in points]) + _dodge(i, len(series), 0.3 * step),
+                [r.snr["snr"] for r in points],
+                yerr=_interval_bars(points),
+                marker="o",
+                markersize=4,
+                capsize=2,
+                linestyle="-" if len(points) > 1 else "none",
+                label=label,
+            )
+        ax.set_xticks(betas)
+        ax.set_title(f"Stereo_V (MIP), {background}\n{_caption(subset)}", fontsize=9)
         ax.set_xlabel("stereo angle β (degrees)")
         ax.set_ylabel("SNR (unbiased, 95% exact interval)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        # below the panel: inside, it would hide points
+        ax.legend(fontsize=7, title=AMPLITUDE_LEGEND, title_fontsize=7, loc="upper center",
+                  bbox_to_anchor=(0.5, -0.14), ncol=2)  # fmt: skip
+    fig.set_size_inches(fig.get_size_inches()[0], 6.0)
     return _save(fig, out / "fig10_snr_vs_beta.png")
 
 
 def plot_convergence(runs: list[Run], out: Path) -> Path | None:
+    """Ideal2D_E against the number of images, beside Ideal2D_T (paper Fig. 6): the SNR with
+    its interval (left), the error and the interval relative to Ideal2D_T in % (right)."""
+    import matplotlib.ticker
+
     empirical = [r for r in runs if r.observer == "Ideal2D_E" and "convergence/n_images" in r.data]
     theory = {(r.background, r.amplitude): r for r in runs if r.observer == "Ideal2D_T"}
     if not empirical:
         return None
-    fig, axes = _figure(2)
+    fig, axes = _figure(2, size=4.6)
+    counts_shown: set[int] = set()
     for run in empirical:
-        counts = run.data["convergence/n_images"]
-        snr = run.data["convergence/snr"]
+        counts = np.asarray(run.data["convergence/n_images"])
+        counts_shown.update(int(n) for n in counts)
+        snr = np.asarray(run.data["convergence/snr"])
         low, high = run.data["convergence/ci_low"], run.data["convergence/ci_high"]
-        label = f"Ideal2D_E, {run.background}, a′ = {run.amplitude:g}"
-        axes[0, 0].errorbar(
-            counts, snr, yerr=[snr - low, high - snr], marker="o", capsize=3, label=label
-        )
+        style = dict(marker="o", markersize=4, linestyle="-" if len(counts) > 1 else "none")
+        label = f"Ideal2D_E, {run.background}, {_amplitude_label(run.amplitude)}"
+        axes[0, 0].errorbar(counts, snr, yerr=[snr - low, high - snr], capsize=3, label=label,
+                            **style)  # fmt: skip
         match = theory.get((run.background, run.amplitude))
         if match is not None:
             truth = match.snr["snr"]
-            axes[0, 0].axhline(truth, color="k", ls="--", lw=1, label="Ideal2D_T")
-            axes[0, 1].plot(counts, 100 * (snr - truth) / truth, marker="o", label=label)
-    axes[0, 0].set_xscale("log")
-    axes[0, 0].set_xlabel("signal-absent images")
-    axes[0, 0].set_ylabel("SNR")
-    axes[0, 0].legend(fontsize=8)
-    axes[0, 1].set_xscale("log")
-    axes[0, 1].axhline(0, color="k", lw=1)
-    axes[0, 1].set_xlabel("signal-absent images")
-    axes[0, 1].set_ylabel("Ideal2D_E − Ideal2D_T (% of Ideal2D_T)")
+            axes[0, 0].axhline(truth, color="k", ls="--", lw=1, label="Ideal2D_T (exact)")
+            percent = [100 * (np.asarray(v) - truth) / truth for v in (snr, low, high)]
+            line = axes[0, 1].plot(counts, percent[0], label=label, **style)[0]
+            axes[0, 1].fill_between(counts, percent[1], percent[2], color=line.get_color(),
+                                    alpha=0.2, label="95% exact interval")  # fmt: skip
     for ax in axes[0]:
+        ax.set_xscale("log")
+        ax.set_xticks(sorted(counts_shown), [f"{n:,}" for n in sorted(counts_shown)])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.tick_params(axis="x", labelrotation=30 if len(counts_shown) > 4 else 0)
+        ax.set_xlabel("signal-absent images N (Δ known)")
         ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0, 0].set_ylabel("SNR (95% exact interval)")
+    axes[0, 1].axhline(0, color="k", lw=1)
+    axes[0, 1].set_ylabel("Ideal2D_E − Ideal2D_T (% of Ideal2D_T)")
+    estimators = ", ".join(sorted({str(r.snr.get("estimator", "")) for r in empirical}))
+    fig.suptitle(f"Ideal2D_E converging to Ideal2D_T\n{estimators.replace('_', '-')} estimator",
+                 fontsize=9)  # fmt: skip
     return _save(fig, out / "fig6_convergence.png")
 
 
 def plot_stereo2d(runs: list[Run], out: Path) -> Path | None:
+    """Stereo_2D(β = 0) beside Ideal2D_T (paper Fig. 8), the exact values as dashed lines."""
     stereo = [r for r in runs if r.observer == "Stereo_2D"]
     theory = [r for r in runs if r.observer == "Ideal2D_T"]
     if not stereo or not theory:
         return None
-    fig, axes = _figure(1)
+    fig, axes = _figure(1, size=4.6)
     ax = axes[0, 0]
     entries = theory + stereo
     for x, run in enumerate(entries):
-        err = [[run.snr["snr"] - run.snr["ci_low"]], [run.snr["ci_high"] - run.snr["snr"]]]
-        ax.errorbar([x], [run.snr["snr"]], yerr=err, marker="o", capsize=4)
-    ax.set_xticks(range(len(entries)))
-    ax.set_xticklabels(
-        [f"{r.observer}\n{r.background}, a′={r.amplitude:g}" for r in entries], fontsize=8
-    )
+        ax.errorbar([x], [run.snr["snr"]], yerr=_interval_bars([run]), marker="o", capsize=4)
+    for run in theory:
+        ax.axhline(run.snr["snr"], color="k", ls="--", lw=0.8)
+    labels = [
+        f"{r.observer}\n{r.background}\n{_amplitude_label(r.amplitude)}\n"
+        + ("exact" if r.config.estimator.name == "theoretical" else f"N = {r.n_images:,}")
+        for r in entries
+    ]
+    ax.set_xticks(range(len(entries)), labels, fontsize=7)
+    ax.set_xlim(-0.5, len(entries) - 0.5)
     ax.set_ylabel("SNR (95% exact interval)")
-    ax.set_title("Stereo_2D(β = 0) against Ideal2D_T")
+    ax.set_title(f"Stereo_2D(β = 0) against Ideal2D_T\n{_caption(stereo)}", fontsize=9)
     ax.grid(alpha=0.3)
     return _save(fig, out / "fig8_stereo2d_vs_ideal2d.png")
 
 
 def plot_kprime(runs: list[Run], out: Path) -> Path | None:
+    """K′ (Eq. 25–27) of Stereo_V per background (rows) and β (columns), paper Fig. 11.
+
+    Axes are pixel offsets (dx, dy), zero at the centre; the right view sits below the left
+    one, so the left–right covariance appears at dy = ±height. Each cell of K′ is drawn as a
+    block of screen pixels (no interpolation), so a single-pixel spot of white noise shows.
+    """
     stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup and "kprime" in r.data]
     if not stereo:
         return None
     backgrounds = sorted({r.background for r in stereo})
     betas = sorted({r.beta for r in stereo})
-    fig, axes = _figure(len(betas), len(backgrounds), size=3.2)
+    shape = np.shape(stereo[0].data["kprime"])
+    cell = 3.6 / shape[0]  # inches per K′ cell: 3.6 in per panel height, ≥ 4 pixels at 32²
+    fig, axes = _figure(len(betas), len(backgrounds), size=1.0)
+    fig.set_size_inches(max(len(betas) * (cell * shape[1] + 1.6), 5.0), len(backgrounds) * 4.6)
+    shown: list[Run] = []
+    same_n = len({max(r.n_images for r in stereo if (r.background, r.beta) == key)
+                  for key in {(r.background, r.beta) for r in stereo}}) == 1  # fmt: skip
     for i, background in enumerate(backgrounds):
         for j, beta in enumerate(betas):
             ax = axes[i, j]
             match = [r for r in stereo if r.background == background and r.beta == beta]
-            ax.set_axis_off()
-            if match:
-                image = ax.imshow(match[0].data["kprime"], cmap="viridis")
-                fig.colorbar(image, ax=ax, fraction=0.046)
-                ax.set_title(f"K′, {background}, β = {beta:g}°", fontsize=9)
-    return _save(fig, out / "fig11_kprime.png")
+            if not match:
+                ax.set_axis_off()
+                continue
+            run = max(match, key=lambda r: r.n_images)  # of several, the most precise
+            shown.append(run)
+            kprime = np.asarray(run.data["kprime"])
+            dy, dx = (kprime.shape[0] - 1) / 2, (kprime.shape[1] - 1) / 2
+            image = ax.imshow(kprime, cmap="viridis", interpolation="nearest",
+                              extent=(-dx - 0.5, dx + 0.5, dy + 0.5, -dy - 0.5))  # fmt: skip
+            bar = fig.colorbar(image, ax=ax, fraction=0.08, pad=0.04)
+            bar.set_label("K′ (data units²)", fontsize=7)
+            bar.ax.tick_params(labelsize=6)
+            title = f"{background}, β = {beta:g}°"
+            ax.set_title(title if same_n else f"{title}\nN = {run.n_images:,}", fontsize=8)
+            ax.set_xlabel("dx (pixels)", fontsize=7)
+            ax.set_ylabel("dy (pixels; ±height: left–right)" if j == 0 else "dy (pixels)",
+                          fontsize=7)  # fmt: skip
+            ax.tick_params(labelsize=6)
+    fig.suptitle(f"Stationary covariance K′ of Stereo_V (MIP)\n{_caption(shown)}", fontsize=9)
+    return _save(fig, out / "fig11_kprime.png", dpi=150)
 
 
 def plot_samples(runs: list[Run], out: Path) -> Path | None:
+    """One signal-absent and one signal-present left/right pair per background and β (paper
+    Fig. 5, 9), at the largest a′ of the runs; one grey scale per background (data units).
+    """
     stereo = [
         r
         for r in runs
         if r.observer == "Stereo_V" and r.paper_setup and "samples/present" in r.data
     ]
-    chosen = {}
-    for run in stereo:
-        chosen.setdefault((run.background, run.beta), run)
+    chosen: dict[tuple[str, float], Run] = {}
+    for run in stereo:  # sorted by a′: the last one kept has the largest
+        chosen[(run.background, run.beta)] = run
     if not chosen:
         return None
-    fig, axes = _figure(2 * len(chosen), 1, size=2.6)
-    for k, ((background, beta), run) in enumerate(sorted(chosen.items())):
-        pair = run.data["samples/present"][0]
-        for v, name in enumerate(("left", "right")):
-            ax = axes[0, 2 * k + v]
-            ax.imshow(pair[v], cmap="gray")
-            ax.set_title(f"{background} β={beta:g}° {name}", fontsize=8)
-            ax.set_axis_off()
-    return _save(fig, out / "fig9_samples.png")
+    backgrounds = sorted({b for b, _ in chosen})
+    betas = sorted({beta for _, beta in chosen})
+    rows = [(b, c) for b in backgrounds for c in ("absent", "present")]
+    fig, axes = _figure(2 * len(betas), len(rows), size=1.7)
+    fig.set_size_inches(1.6 * 2 * len(betas) + 1.2, 1.75 * len(rows) + 0.5)
+    fig.set_layout_engine("constrained")
+    for b, background in enumerate(backgrounds):
+        runs_here = {beta: run for (name, beta), run in chosen.items() if name == background}
+        shown = [run.data[f"samples/{kind}"][0] for run in runs_here.values()
+                 for kind in ("absent", "present")]  # fmt: skip
+        values = np.concatenate([np.ravel(pair) for pair in shown])
+        low, high = np.percentile(values, [0.5, 99.5])
+        image = None
+        for c, kind in enumerate(("absent", "present")):
+            i = 2 * b + c
+            for j, beta in enumerate(betas):
+                for v, eye in enumerate(("left", "right")):
+                    ax = axes[i, 2 * j + v]
+                    ax.set_xticks([])
+                    ax.set_yticks([])
+                    if beta not in runs_here:
+                        ax.set_axis_off()
+                        continue
+                    pair = runs_here[beta].data[f"samples/{kind}"][0]
+                    image = ax.imshow(pair[v], cmap="gray", vmin=low, vmax=high,
+                                      interpolation="nearest")  # fmt: skip
+                    if i == 0:
+                        ax.set_title(f"β = {beta:g}°, {eye}", fontsize=8)
+            label = f"{background}\nsignal {kind}"
+            if kind == "present":
+                label += f"\n{_amplitude_label(max(r.amplitude for r in runs_here.values()))}"
+            axes[i, 0].set_ylabel(label, fontsize=7)
+        if image is not None:
+            bar = fig.colorbar(image, ax=list(axes[2 * b : 2 * b + 2].ravel()), fraction=0.02,
+                               pad=0.01)  # fmt: skip
+            bar.set_label("data units", fontsize=7)
+            bar.ax.tick_params(labelsize=6)
+    fig.suptitle("Stereo_V (MIP) sample images\none grey scale per background (0.5–99.5% of "
+                 "its pixels)", fontsize=9)  # fmt: skip
+    return _save(fig, out / "fig9_samples.png", tight=False)
 
 
 def plot_displays(runs: list[Run], out: Path) -> Path | None:
@@ -162,6 +290,7 @@ def plot_displays(runs: list[Run], out: Path) -> Path | None:
     ]
     if not special:
         return None
+    setups = {(s.background, s.amplitude, s.n_images) for s in special}
     compared = [
         r
         for r in runs
@@ -169,32 +298,59 @@ def plot_displays(runs: list[Run], out: Path) -> Path | None:
         and cameras(r) >= 2
         and r.config.get("channels") is None
         and str(r.config.display.get("_target_", "")).endswith(".Identity")
-        and r.background in {s.background for s in special}
+        and (r.background, r.amplitude, r.n_images) in setups
     ]
     multi = [r for r in special if cameras(r) > 2 and "samples/present" in r.data]
     columns = max([cameras(r) for r in multi], default=4)
-    fig = plt.figure(figsize=(1.6 * columns, 1.7 * len(multi) + 3.6))
-    grid = fig.add_gridspec(len(multi) + 1, columns, height_ratios=[1] * len(multi) + [2.2])
+    chart_height = 1.2 + 0.45 * len(compared)
+    fig = plt.figure(figsize=(max(1.6 * columns + 1.0, 8.0), 1.8 * len(multi) + chart_height + 0.8),
+                     layout="constrained")  # fmt: skip
+    grid = fig.add_gridspec(len(multi) + 1, columns,
+                            height_ratios=[1.8] * len(multi) + [chart_height])  # fmt: skip
     for row, run in enumerate(multi):
         views = run.data["samples/present"][0]
         angles = np.linspace(-run.beta / 2, run.beta / 2, len(views))
-        for v, image in enumerate(views):
-            ax = fig.add_subplot(grid[row, v])
-            ax.imshow(image, cmap="gray")
-            ax.set_title(f"{angles[v]:+.1f}°", fontsize=8)
-            ax.set_axis_off()
+        low, high = np.percentile(views, [0.5, 99.5])
+        axes = [fig.add_subplot(grid[row, v]) for v in range(len(views))]
+        for ax, angle, view in zip(axes, angles, views):
+            image = ax.imshow(view, cmap="gray", vmin=low, vmax=high, interpolation="nearest")
+            ax.set_title(f"{angle:+.1f}°", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        axes[0].set_ylabel(f"{run.background}, signal present\n{_amplitude_label(run.amplitude)}",
+                           fontsize=7)  # fmt: skip
+        bar = fig.colorbar(image, ax=axes, fraction=0.02, pad=0.01)
+        bar.set_label("data units", fontsize=7)
+        bar.ax.tick_params(labelsize=6)
     ax = fig.add_subplot(grid[len(multi), :])
-    compared.sort(key=lambda r: (cameras(r), projection(r), r.beta))
+    compared.sort(key=lambda r: (r.background, cameras(r), projection(r), r.beta))
     labels = [
-        f"{cameras(r)} views, β={r.beta:g}°\n{projection(r)}, {r.background}" for r in compared
+        f"{cameras(r)} views, β = {r.beta:g}°, {projection(r)}\n"
+        f"{r.background}, {_amplitude_label(r.amplitude)}"
+        for r in compared
     ]
-    x = np.arange(len(compared))
-    ax.errorbar(x, [r.snr["snr"] for r in compared], yerr=_interval_bars(compared), fmt="o",
+    y = np.arange(len(compared))[::-1]  # the first one on top
+    ax.errorbar([r.snr["snr"] for r in compared], y, xerr=_interval_bars(compared), fmt="o",
                 capsize=3)  # fmt: skip
-    ax.set_xticks(x, labels, fontsize=7)
-    ax.set_ylabel("SNR (95% exact interval)")
+    ax.set_yticks(y, labels, fontsize=7)
+    ax.set_ylim(-0.6, len(compared) - 0.4)
+    ax.set_xlabel("SNR (95% exact interval)")
+    ax.set_title(_caption(compared), fontsize=8)
     ax.grid(alpha=0.3)
-    return _save(fig, out / "fig_displays.png")
+    return _save(fig, out / "fig_displays.png", tight=False)
+
+
+#: Axis labels of the configuration keys that sweeps usually vary (others: the key itself).
+SWEEP_AXES = {
+    "display.bits": "display bit depth (bits)",
+    "display.left_to_right": "crosstalk, left into right (fraction of the other view)",
+    "display.right_to_left": "crosstalk, right into left (fraction of the other view)",
+    "display.std": "display noise σ (data units)",
+    "render.beta": "stereo angle β (degrees)",
+    "render.n_cameras": "views",
+    "signal.amplitude": "signal amplitude a′ (0–1 display scale)",
+    "channels.n_channels": "channels",
+}
 
 
 def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
@@ -236,22 +392,25 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
         figures.setdefault((observer, key), []).append(members)
     written = []
     for (observer, key), series in figures.items():
-        fig, axes = _figure(1)
+        fig, axes = _figure(1, size=4.6)
         ax = axes[0, 0]
+        values = np.array([float(flat[key]) for members in series for _, flat in members])
+        spread = 0.04 * (values.max() - values.min() or 1.0)
         for offset, members in enumerate(series):
             x = np.array([float(flat[key]) for _, flat in members])
-            if len(series) > 1:  # side by side, a little apart
-                x = x + 0.01 * (offset - (len(series) - 1) / 2) * (x.max() - x.min() or 1.0)
             snr = np.array([run.snr["snr"] for run, _ in members])
-            label = f"{members[0][0].background}, {members[0][0].n_images:,} images"
-            ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in members]), marker="o",
+            label = f"{members[0][0].background}, {members[0][0].n_images:,} images per class"
+            ax.errorbar(x + _dodge(offset, len(series), spread), snr,
+                        yerr=_interval_bars([r for r, _ in members]), marker="o", markersize=4,
                         capsize=3, label=label)  # fmt: skip
-        ax.set_xlabel(key)
+        ax.set_xticks(sorted(set(values)))
+        ax.set_xlabel(SWEEP_AXES.get(key, key))
         ax.set_ylabel("SNR (95% exact interval)")
-        backgrounds = sorted({members[0][0].background for members in series})
-        ax.set_title(f"{observer}, {', '.join(backgrounds)}")
+        members = [run for m in series for run, _ in m]
+        backgrounds = sorted({run.background for run in members})
+        ax.set_title(f"{observer}, {', '.join(backgrounds)}\n{_caption(members)}", fontsize=9)
         if len(series) > 1:
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
         written.append(_save(fig, out / f"fig_sweep_{observer}_{key.replace('.', '_')}.png"))
     return written
@@ -260,8 +419,8 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
 def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
     """SNR of each Platiša CHO design, one panel per background (and display): sampled
     estimates with their exact 95% intervals, analytic values (``estimator=theoretical``) as
-    open markers. A series holding one design several times (a training-size sweep, see
-    :func:`plot_cho_training`) is left out."""
+    open markers. A design that a series holds several times (a training-size sweep, see
+    :func:`plot_cho_training`) is left out of that series."""
     panels: dict[str, dict[str, list[tuple[Run, str]]]] = {}
     for run in runs:
         design = _cho_design(run)
@@ -273,12 +432,15 @@ def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
         series = "exact" if estimator == "theoretical" else f"{estimator}, {run.n_images:,} images"
         panels.setdefault(panel, {}).setdefault(series, []).append((run, design))
     for panel in panels.values():
-        for name in [n for n, items in panel.items() if len({d for _, d in items}) < len(items)]:
-            del panel[name]
+        for name, items in list(panel.items()):
+            designs = [d for _, d in items]
+            panel[name] = [(r, d) for r, d in items if designs.count(d) == 1]
+            if not panel[name]:
+                del panel[name]
     panels = {name: series for name, series in panels.items() if series}
     if not panels:
         return None
-    fig, axes = _figure(len(panels))
+    fig, axes = _figure(len(panels), size=4.6)
     for ax, (panel, series) in zip(axes[0], sorted(panels.items())):
         for offset, (name, items) in enumerate(sorted(series.items())):
             items.sort(key=lambda item: PLATISA_DESIGNS.index(item[1]))
@@ -291,9 +453,10 @@ def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
                         label=name)  # fmt: skip
         ax.set_xticks(range(len(PLATISA_DESIGNS)), [CHO_LABELS[d] for d in PLATISA_DESIGNS])
         ax.set_ylabel("SNR (95% exact interval)")
-        ax.set_title(panel)
+        members = [run for items in series.values() for run, _ in items]
+        ax.set_title(f"Platiša CHO designs, {panel}\n{_caption(members)}", fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     return _save(fig, out / "fig_cho_designs.png")
 
 
@@ -324,6 +487,8 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
     ax.minorticks_off()
     ax.set_xlabel("training images per class (slice templates)")
     ax.set_ylabel("SNR (95% exact interval)")
+    members = [run for runs_ in lines.values() for run in runs_]
+    ax.set_title(f"Two-stage CHOs against training size\n{_caption(members)}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, out / "fig_cho_training.png")
@@ -336,9 +501,10 @@ def _interval_bars(members: list[Run]) -> np.ndarray:
     ).T
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+def _save(fig, path: Path, dpi: int = 120, tight: bool = True) -> Path:
+    if tight:
+        fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
     import matplotlib.pyplot as plt
 
     plt.close(fig)

@@ -1,8 +1,13 @@
-"""``python -m torchstereo.report DIR``: tables and figures from every ``results.h5`` under DIR.
+"""``python -m torchstereo.report DIR [DIR ...] [--out OUT]``: tables and figures from every
+``results.h5`` under the folders DIR, merged into one set.
 
-Writes into DIR:
+Writes into OUT (default: the one DIR given; several need ``--out``):
 
-- ``summary.csv``: one row per run (observer, background, β, a′, N, SNR and interval, rank, …);
+- ``summary.csv``: one row per run: the setup (observer, background, renderer, cameras,
+  projection, β, a′ on the display scale and in data units, display with its bit depth and
+  crosstalk, channels, estimator, seed), N per class, SNR with its exact interval, AUC with
+  the interval Φ(SNR/√2) maps it to, rank, time; then every configuration key that differs
+  between the runs summarised (:func:`summary_rows`);
 - ``gain.csv``: Stereo_V gains SNR(β)/SNR(0) − 1 per background and amplitude, with an interval
   that treats the two runs as independent (delta method on the exact intervals' half-widths)
   and, for runs made with ``paired_blocks``, the paired interval from blocks of shared images
@@ -16,9 +21,11 @@ Writes into DIR:
   per background, sampled estimates beside the exact values; ``fig_cho_training.png``: the
   two-stage designs against the number of images their slice templates were fitted on;
 - ``fig_displays.png``: the views of multi-view runs and the SNR of multi-view and
-  perspective displays beside two-view orthographic runs.
+  perspective displays beside two-view orthographic runs;
+- ``fig_sweep_<observer>_<key>.png``: SNR against the one numeric key a series of runs varies.
 
-A figure is skipped, with a line saying so, when DIR holds no run of the kind it needs.
+The figures are drawn by :mod:`torchstereo.figures`, one function each. A figure is skipped,
+with a line saying so, when no run is of the kind it needs.
 """
 
 from __future__ import annotations
