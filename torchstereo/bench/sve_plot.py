@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import torch
 
 #: (colour, marker) of each (backend, interpolation) in the speed-versus-error scatter.
@@ -85,62 +84,49 @@ def _speed_panel(ax, rows: list[dict]) -> None:
     _label_k(ax, [p for p in points if p[2] is not None])
 
 
-#: Where a k label may go, in points from its marker, tried in this order.
-LABEL_OFFSETS = ((5, 3), (5, -10), (-5, 3), (-5, -10), (5, 12), (5, -19), (-5, 12), (-5, -19))
+#: Where a k label may go, in points from its marker, tried in this order: beside the marker,
+#: then farther above and below it.
+LABEL_OFFSETS = tuple((dx, dy) for dy in (3, -10, 12, -19, 21, -28, 30, -37) for dx in (5, -5))
 
 
 def _label_k(ax, points: list[tuple]) -> None:
-    """Label the points ``(x, y, k, colour, line)`` of a log-y panel with their k without
-    overprinting: the points of a line that fall on one spot share one label (``k=2,4,8``),
-    and each label takes the first offset of :data:`LABEL_OFFSETS` whose box meets no label
-    placed before and no marker."""
+    """Label the points ``(x, y, k, colour, line)`` of a panel with their k without
+    overprinting: the points of a line that fall on one spot (within 6 screen points) share
+    one label (``k=2,4,8``), and each label takes the first offset of :data:`LABEL_OFFSETS`
+    where its drawn box meets no label placed before and no marker."""
     ax.figure.canvas.draw()  # fixes the axis limits and the panel size
-    (x0, x1), (y0, y1) = ax.get_xlim(), np.log10(ax.get_ylim())
-    box = ax.get_window_extent()
-    scale = 72 / ax.figure.dpi  # display pixels → points
-    width, height = box.width * scale, box.height * scale
-
-    def where(x, y):  # in points from the panel's lower left corner
-        return (x - x0) / (x1 - x0) * width, (np.log10(y) - y0) / (y1 - y0) * height
-
+    renderer = ax.figure.canvas.get_renderer()
+    to_points = 72 / ax.figure.dpi
     spots: list[tuple] = []
     for x, y, k, color, line in points:
-        px, py = where(x, y)
+        px, py = ax.transData.transform((x, y)) * to_points
         for spot in spots:
             if spot[3] == line and abs(spot[0] - px) < 6 and abs(spot[1] - py) < 6:
                 spot[2].append(k)
                 break
         else:
             spots.append((px, py, [k], line, color, x, y))
-    markers = [where(x, y) for x, y, *_ in points]
-    taken: list[tuple[float, float, float, float]] = []
-    for px, py, ks, _, color, x, y in spots:
+    markers = [ax.transData.transform((x, y)) for x, y, *_ in points]
+    taken: list = []
+    for *_, ks, _, color, x, y in spots:
         text = f"k={','.join(str(k) for k in ks)}"
-        w, h = 3.9 * len(text), 7.0
         for dx, dy in LABEL_OFFSETS:
-            left = px + dx if dx > 0 else px + dx - w
-            rect = (left, py + dy, left + w, py + dy + h)
-            clear = not any(_overlap(rect, other) for other in taken)
-            clear = clear and not any(
-                rect[0] - 3 < mx < rect[2] + 3 and rect[1] - 3 < my < rect[3] + 3
-                for mx, my in markers
+            label = ax.annotate(
+                text,
+                (x, y),
+                textcoords="offset points",
+                xytext=(dx, dy),
+                ha="left" if dx > 0 else "right",
+                fontsize=7,
+                color=color,
             )
-            if clear:
+            box = label.get_window_extent(renderer).padded(1)
+            hits_marker = any(box.padded(2).contains(mx, my) for mx, my in markers)
+            if not hits_marker and not any(box.overlaps(other) for other in taken):
                 break
-        taken.append(rect)
-        ax.annotate(
-            text,
-            (x, y),
-            textcoords="offset points",
-            xytext=(dx, dy),
-            ha="left" if dx > 0 else "right",
-            fontsize=7,
-            color=color,
-        )
-
-
-def _overlap(a: tuple, b: tuple) -> bool:
-    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+            if (dx, dy) != LABEL_OFFSETS[-1]:  # else: the last place, crowded or not
+                label.remove()
+        taken.append(box)
 
 
 def _convergence_figure(plt, conv: dict, threads: str):
