@@ -81,7 +81,7 @@ def _speed_panel(ax, rows: list[dict]) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("mean |pixel error| vs exact, white noise (data units)")
     ax.grid(True, which="both", alpha=0.3)
-    _label_k(ax, [p for p in points if p[2] is not None])
+    _label_k(ax, points)
 
 
 #: Where a k label may go, in points from its marker, tried in this order: beside the marker,
@@ -90,15 +90,18 @@ LABEL_OFFSETS = tuple((dx, dy) for dy in (3, -10, 12, -19, 21, -28, 30, -37) for
 
 
 def _label_k(ax, points: list[tuple]) -> None:
-    """Label the points ``(x, y, k, colour, line)`` of a panel with their k without
-    overprinting: the points of a line that fall on one spot (within 6 screen points) share
-    one label (``k=2,4,8``), and each label takes the first offset of :data:`LABEL_OFFSETS`
-    where its drawn box meets no label placed before and no marker."""
+    """Label the points ``(x, y, k, colour, line)`` of a panel with their k (``None``: a
+    marker with no label, the exact traversal) without overprinting: the points of a line
+    that fall on one spot (within 6 screen points) share one label (``k=2,4,8``), and each
+    label takes the first offset of :data:`LABEL_OFFSETS` where its drawn box meets no label
+    placed before and no marker."""
     ax.figure.canvas.draw()  # fixes the axis limits and the panel size
     renderer = ax.figure.canvas.get_renderer()
     to_points = 72 / ax.figure.dpi
     spots: list[tuple] = []
     for x, y, k, color, line in points:
+        if k is None:
+            continue
         px, py = ax.transData.transform((x, y)) * to_points
         for spot in spots:
             if spot[3] == line and abs(spot[0] - px) < 6 and abs(spot[1] - py) < 6:
