@@ -170,49 +170,71 @@ def plot_stereo2d(runs: list[Run], out: Path) -> Path | None:
     return _save(fig, out / "fig8_stereo2d_vs_ideal2d.png")
 
 
+#: Half-width in pixels of the zoomed K′ window along dx, and its margin along dy.
+KPRIME_ZOOM = (10, 3)
+
+
 def plot_kprime(runs: list[Run], out: Path) -> Path | None:
-    """K′ (Eq. 25–27) of Stereo_V per background (rows) and β (columns), paper Fig. 11.
+    """K′ (Eq. 25–27) of Stereo_V per background and β (columns), paper Fig. 11.
 
     Axes are pixel offsets (dx, dy), zero at the centre; the right view sits below the left
     one, so the left–right covariance appears at dy = ±height. Each cell of K′ is drawn as a
-    block of screen pixels (no interpolation), so a single-pixel spot of white noise shows.
+    block of screen pixels (no interpolation). Under each map, a zoom on |dx| ≤ 10 and
+    −3 ≤ dy ≤ height + 3 (K′ is point symmetric, so this half holds all of it) shows the
+    single-pixel spots of white noise and their spreading with β at a readable size.
     """
+    import matplotlib.pyplot as plt
+
     stereo = [r for r in runs if r.observer == "Stereo_V" and r.paper_setup and "kprime" in r.data]
     if not stereo:
         return None
     backgrounds = sorted({r.background for r in stereo})
     betas = sorted({r.beta for r in stereo})
-    shape = np.shape(stereo[0].data["kprime"])
-    cell = 3.6 / shape[0]  # inches per K′ cell: 3.6 in per panel height, ≥ 4 pixels at 32²
-    fig, axes = _figure(len(betas), len(backgrounds), size=1.0)
-    fig.set_size_inches(max(len(betas) * (cell * shape[1] + 1.6), 5.0), len(backgrounds) * 4.6)
+    rows, cols = np.shape(stereo[0].data["kprime"])
+    height = (rows + 1) // 4  # of one view: K′ of two stacked views has 4·height − 1 rows
+    wide, margin = KPRIME_ZOOM
+    full_h, zoom_h = 3.6, 0.06 * (height + 2 * margin + 1)
+    fig, axes = plt.subplots(
+        2 * len(backgrounds),
+        len(betas),
+        squeeze=False,
+        figsize=(max(len(betas) * (3.6 * cols / rows + 1.6), 5.0),
+                 len(backgrounds) * (full_h + zoom_h + 1.4) + 0.6),
+        gridspec_kw={"height_ratios": [full_h, zoom_h] * len(backgrounds)},
+        layout="constrained",
+    )  # fmt: skip
     shown: list[Run] = []
     same_n = len({max(r.n_images for r in stereo if (r.background, r.beta) == key)
                   for key in {(r.background, r.beta) for r in stereo}}) == 1  # fmt: skip
     for i, background in enumerate(backgrounds):
         for j, beta in enumerate(betas):
-            ax = axes[i, j]
+            ax, zoom = axes[2 * i, j], axes[2 * i + 1, j]
             match = [r for r in stereo if r.background == background and r.beta == beta]
             if not match:
                 ax.set_axis_off()
+                zoom.set_axis_off()
                 continue
             run = max(match, key=lambda r: r.n_images)  # of several, the most precise
             shown.append(run)
             kprime = np.asarray(run.data["kprime"])
             dy, dx = (kprime.shape[0] - 1) / 2, (kprime.shape[1] - 1) / 2
-            image = ax.imshow(kprime, cmap="viridis", interpolation="nearest",
-                              extent=(-dx - 0.5, dx + 0.5, dy + 0.5, -dy - 0.5))  # fmt: skip
-            bar = fig.colorbar(image, ax=ax, fraction=0.08, pad=0.04)
+            for panel in (ax, zoom):
+                image = panel.imshow(kprime, cmap="viridis", interpolation="nearest",
+                                     extent=(-dx - 0.5, dx + 0.5, dy + 0.5, -dy - 0.5))  # fmt: skip
+                panel.tick_params(labelsize=6)
+                panel.set_xlabel("dx (pixels)", fontsize=7)
+            bar = fig.colorbar(image, ax=[ax, zoom], fraction=0.08, pad=0.03)
             bar.set_label("K′ (data units²)", fontsize=7)
             bar.ax.tick_params(labelsize=6)
+            zoom.set_xlim(-min(wide, dx) - 0.5, min(wide, dx) + 0.5)
+            zoom.set_ylim(height + margin + 0.5, -margin - 0.5)
+            zoom.set_title(f"zoom: dy = 0 … {height}", fontsize=7)
             title = f"{background}, β = {beta:g}°"
             ax.set_title(title if same_n else f"{title}\nN = {run.n_images:,}", fontsize=8)
-            ax.set_xlabel("dx (pixels)", fontsize=7)
-            ax.set_ylabel("dy (pixels; ±height: left–right)" if j == 0 else "dy (pixels)",
-                          fontsize=7)  # fmt: skip
-            ax.tick_params(labelsize=6)
+            ax.set_ylabel(f"dy (pixels; ±{height}: left–right)", fontsize=7)
+            zoom.set_ylabel("dy (pixels)", fontsize=7)
     fig.suptitle(f"Stationary covariance K′ of Stereo_V (MIP)\n{_caption(shown)}", fontsize=9)
-    return _save(fig, out / "fig11_kprime.png", dpi=150)
+    return _save(fig, out / "fig11_kprime.png", dpi=150, tight=False)
 
 
 def plot_samples(runs: list[Run], out: Path) -> Path | None:
