@@ -74,6 +74,9 @@ def test_caption_and_display_label():
     assert _caption([run(3000, "unknown_means")]) == "N = 3,000 per class, unknown-means estimator"
     both = _caption([run(1000, "unknown_means"), run(3000, "unknown_means"), run(5, "theoretical")])
     assert both == "N = 1,000–3,000 per class, unknown-means estimator + exact"
+    ruled = run(3000, "unknown_means")
+    ruled.snr["pinv"] = "structural"
+    assert _caption([ruled]).endswith("unknown-means estimator (structural rank)")
     assert display_label(compose(["display=quantize", "display.bits=3"]).display) == (
         "Quantize(bits=3, rounding=nearest)"
     )

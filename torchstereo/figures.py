@@ -27,9 +27,9 @@ def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
 
 
 def _caption(runs: list[Run]) -> str:
-    """N per class and the estimator of ``runs``, for a title: "N = 30,000 per class,
-    unknown-means estimator" (a range or a list where they differ; "+ exact" where some are
-    analytic values)."""
+    """N per class, the estimator and its pseudo-inverse rule of ``runs``, for a title:
+    "N = 30,000 per class, unknown-means estimator (structural rank)" (a range or a list where
+    they differ; "+ exact" where some are analytic values)."""
     sampled = [r for r in runs if r.config.estimator.name != "theoretical"]
     if not sampled:
         return "exact (theoretical) values"
@@ -37,6 +37,9 @@ def _caption(runs: list[Run]) -> str:
     estimators = sorted({str(r.config.estimator.name).replace("_", "-") for r in sampled})
     text = f"N = {counts[0]:,}" + (f"–{counts[-1]:,}" if len(counts) > 1 else "")
     text += f" per class, {', '.join(estimators)} estimator{'s' if len(estimators) > 1 else ''}"
+    rules = sorted({str(r.snr["pinv"]) for r in sampled if r.snr.get("pinv")})
+    if rules:  # the pseudo-inverse rule (docs/design.md, Notation and rank)
+        text += f" ({', '.join(rules)} rank)"
     return text + (" + exact" if len(sampled) < len(runs) else "")
 
 
@@ -150,7 +153,7 @@ def plot_stereo2d(runs: list[Run], out: Path) -> Path | None:
     theory = [r for r in runs if r.observer == "Ideal2D_T"]
     if not stereo or not theory:
         return None
-    fig, axes = _figure(1, size=4.6)
+    fig, axes = _figure(1, size=5.4)
     ax = axes[0, 0]
     entries = theory + stereo
     for x, run in enumerate(entries):
@@ -414,7 +417,7 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
         figures.setdefault((observer, key), []).append(members)
     written = []
     for (observer, key), series in figures.items():
-        fig, axes = _figure(1, size=4.6)
+        fig, axes = _figure(1, size=5.2)
         ax = axes[0, 0]
         values = np.array([float(flat[key]) for members in series for _, flat in members])
         spread = 0.04 * (values.max() - values.min() or 1.0)
