@@ -44,22 +44,27 @@ def _save(plt, fig, path: Path) -> Path:
 
 
 def _speed_figure(plt, rows: list[dict], threads: str):
-    """One panel per method: views/s against the mean pixel error on white noise."""
+    """One panel per method: views/s against the mean pixel error on white noise, each panel
+    with the legend of the variants it shows."""
     labels = list(dict.fromkeys(r["method"] for r in rows))
-    fig, axes = plt.subplots(1, len(labels), figsize=(4.2 * len(labels), 3.8), sharey=True)
+    fig, axes = plt.subplots(1, len(labels), figsize=(4.6 * len(labels), 5.0), sharey=True)
     for ax, label in zip(axes, labels, strict=True):
         _speed_panel(ax, [r for r in rows if r["method"] == label])
         ax.set_title(label)
+        # below the panel: inside, it would hide the slow variants' points
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
+                  title="backend, interpolation", title_fontsize=7)  # fmt: skip
     axes[0].set_ylabel(f"throughput (views/s, CPU, {threads})")
-    axes[-1].legend(fontsize=7, loc="best")
-    fig.suptitle("Renderer speed versus pixel error, 32³ → 32², β = 30°")
+    fig.suptitle("Renderer speed versus pixel error, 32³ → 32², β = 30° (k: samples per voxel)")
     fig.tight_layout()
     return fig
 
 
 def _speed_panel(ax, rows: list[dict]) -> None:
-    """One method's variants, a line per (backend, interpolation) with its k annotated."""
-    for key, (color, marker) in STYLES.items():
+    """One method's variants, a line per (backend, interpolation), its points labelled by k
+    (:func:`_label_k`)."""
+    points = []
+    for line, (key, (color, marker)) in enumerate(STYLES.items()):
         sel = [r for r in rows if (r["backend"], r["interpolation"]) == key]
         if not sel:
             continue
@@ -70,20 +75,61 @@ def _speed_panel(ax, rows: list[dict]) -> None:
             marker=marker,
             linestyle="-" if len(sel) > 1 else "",
             markersize=10 if key[1] == "exact" else 6,
-            label=f"{key[0]} {key[1]}",
+            label=f"{key[0]}, {key[1]}",
         )
-        for r in sel:
-            if r["k"] is not None:
-                ax.annotate(
-                    f"k={r['k']}",
-                    (r["white_mean"], r["views_per_s"]),
-                    textcoords="offset points",
-                    xytext=(4, 3),
-                    fontsize=7,
-                )
+        points += [(r["white_mean"], r["views_per_s"], r["k"], color, line) for r in sel]
     ax.set_yscale("log")
     ax.set_xlabel("mean |pixel error| vs exact, white noise (data units)")
     ax.grid(True, which="both", alpha=0.3)
+    _label_k(ax, points)
+
+
+#: Where a k label may go, in points from its marker, tried in this order: beside the marker,
+#: then farther above and below it.
+LABEL_OFFSETS = tuple((dx, dy) for dy in (3, -10, 12, -19, 21, -28, 30, -37) for dx in (5, -5))
+
+
+def _label_k(ax, points: list[tuple]) -> None:
+    """Label the points ``(x, y, k, colour, line)`` of a panel with their k (``None``: a
+    marker with no label, the exact traversal) without overprinting: the points of a line
+    that fall on one spot (within 6 screen points) share one label (``k=2,4,8``), and each
+    label takes the first offset of :data:`LABEL_OFFSETS` where its drawn box meets no label
+    placed before and no marker."""
+    ax.figure.canvas.draw()  # fixes the axis limits and the panel size
+    renderer = ax.figure.canvas.get_renderer()
+    to_points = 72 / ax.figure.dpi
+    spots: list[tuple] = []
+    for x, y, k, color, line in points:
+        if k is None:
+            continue
+        px, py = ax.transData.transform((x, y)) * to_points
+        for spot in spots:
+            if spot[3] == line and abs(spot[0] - px) < 6 and abs(spot[1] - py) < 6:
+                spot[2].append(k)
+                break
+        else:
+            spots.append((px, py, [k], line, color, x, y))
+    markers = [ax.transData.transform((x, y)) for x, y, *_ in points]
+    taken: list = []
+    for *_, ks, _, color, x, y in spots:
+        text = f"k={','.join(str(k) for k in ks)}"
+        for dx, dy in LABEL_OFFSETS:
+            label = ax.annotate(
+                text,
+                (x, y),
+                textcoords="offset points",
+                xytext=(dx, dy),
+                ha="left" if dx > 0 else "right",
+                fontsize=7,
+                color=color,
+            )
+            box = label.get_window_extent(renderer).padded(1)
+            hits_marker = any(box.padded(2).contains(mx, my) for mx, my in markers)
+            if not hits_marker and not any(box.overlaps(other) for other in taken):
+                break
+            if (dx, dy) != LABEL_OFFSETS[-1]:  # else: the last place, crowded or not
+                label.remove()
+        taken.append(box)
 
 
 def _convergence_figure(plt, conv: dict, threads: str):
@@ -99,7 +145,8 @@ def _convergence_figure(plt, conv: dict, threads: str):
     ax1.set_xscale("log")
     ax1.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:,.0f}"))
     ax1.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    ax1.set_xticks([c for c in (1000, 2000, 5000, 10000, 20000, 30000) if c <= n_last])
+    # one tick per half decade: 20,000 and 30,000 side by side would overprint
+    ax1.set_xticks([c for c in (1000, 3000, 10000, 30000, 100000) if c <= n_last])
     ax1.set_xlabel("images per class N")
     ax1.set_ylabel("SNR / reference (95% exact CI shaded)")
     ax1.legend(fontsize=8)
