@@ -363,3 +363,23 @@ def test_command_line_known_signal(tmp_path):
     snr_true = float(np.linalg.norm(signal))
     assert result.snr["estimator"] == "known_difference"
     assert result.snr["ci_low"] < snr_true < result.snr["ci_high"]
+
+
+def test_report_tabulates_and_draws_the_roc_of_given_images(tmp_path):
+    import csv
+
+    from torchstereo.report import report
+
+    rng = np.random.default_rng(16)
+    absent, present = gaussian_pair(rng, 300, (8, 8), spot((8, 8), 0.5))
+    for channels in (None, "laguerre_gauss"):
+        name = channels or "pixels"
+        observe(absent, present, channels=channels, output_dir=tmp_path / "runs" / name)
+    written = report(tmp_path / "runs", tmp_path / "report")
+    assert tmp_path / "report" / "roc.png" in written
+    with open(tmp_path / "report" / "summary.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 2 and {row["split"] for row in rows} == {"holdout"}
+    for row in rows:
+        assert float(row["auc_empirical_ci_low"]) < float(row["auc_empirical"])
+        assert float(row["auc_empirical"]) < float(row["auc_empirical_ci_high"])

@@ -519,6 +519,51 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
     return _save(fig, out / "fig_cho_training.png")
 
 
+def plot_roc(runs: list[Run], out: Path) -> Path | None:
+    """Empirical ROC curves of the runs on given images (their test images' decision
+    variables); the legend gives the empirical AUC with its interval (DeLong or bootstrap, at
+    the run's level) and Φ(SNR/√2) of the training estimate; one panel per split."""
+    from torchstereo.stats.roc import plot_roc as draw_roc
+    from torchstereo.stats.roc import roc_curve
+
+    tested = [run for run in runs if run.decision and "decision/t_absent" in run.data]
+    if not tested:
+        return None
+    splits = sorted({str(run.decision["split"]) for run in tested})
+    fig, axes = _figure(len(splits), size=5.0)
+    for ax, split in zip(axes[0], splits):
+        members = [run for run in tested if run.decision["split"] == split]
+        for run in members:
+            fpr, tpr, _ = roc_curve(run.data["decision/t_absent"], run.data["decision/t_present"])
+            d = run.decision
+            label = (
+                f"{_roc_label(run, members)}: AUC {d['auc']:.3f} "
+                f"[{d['ci_low']:.3f}, {d['ci_high']:.3f}]; Φ(SNR/√2) {run.snr['auc']:.3f}"
+            )
+            draw_roc(ax, fpr, tpr, label=label)
+        first = members[0].decision
+        trained = _caption(members).replace(" per class, ", " per class,\n")
+        ax.set_title(
+            f"{split}: tested on {int(first['n_absent']):,} + {int(first['n_present']):,} "
+            f"images\ntrained on {trained}",
+            fontsize=9,
+        )
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles))  # one "chance" entry, however many curves
+        ax.legend(unique.values(), unique.keys(), loc="lower right", fontsize=7)
+    return _save(fig, out / "roc.png")
+
+
+def _roc_label(run: Run, members: list[Run]) -> str:
+    """What tells the run apart among ``members``: its channels, or its folder."""
+    from torchstereo.report import _channels_label
+
+    names = {_channels_label(other) for other in members}
+    if len(names) == len(members):
+        return _channels_label(run) or "pixels"
+    return run.path.parent.name[:40]
+
+
 def _interval_bars(members: list[Run]) -> np.ndarray:
     """``yerr`` for matplotlib: distances from each SNR to its interval ends, ``(2, n)``."""
     return np.array(
@@ -547,4 +592,5 @@ FIGURES = (
     plot_cho_training,
     plot_displays,
     plot_parameter_sweeps,
+    plot_roc,
 )

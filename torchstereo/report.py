@@ -62,6 +62,8 @@ class Run:
     timing: dict[str, float]
     config: Any
     data: dict[str, Any] = field(default_factory=dict)
+    #: Given images: the test images' empirical AUC (``/decision`` attributes), else empty.
+    decision: dict[str, Any] = field(default_factory=dict)
 
     @property
     def paper_setup(self) -> bool:
@@ -104,7 +106,7 @@ def load_runs(roots: Path | list[Path]) -> list[Run]:
         cfg = OmegaConf.create(stored["attrs"]["config"])
         if cfg.get("class_streams") is not None:  # a two-stage CHO's template training run
             continue
-        amplitude = float(cfg.signal.amplitude)
+        amplitude = float(cfg.signal.get("amplitude", math.nan))  # given images: none
         if cfg.signal.get("units", "display") == "data":
             amplitude = float(data_to_display(amplitude))
         runs.append(
@@ -115,11 +117,16 @@ def load_runs(roots: Path | list[Path]) -> list[Run]:
                 beta=float(cfg.render.get("beta", 0.0)),
                 amplitude=round(amplitude, 6),
                 n_images=int(cfg.n_images),
-                method=str(cfg.render.method),
+                method=str(cfg.render.get("method", "given")),
                 snr=stored["snr"],
                 timing=stored["timing"],
                 config=cfg,
-                data={k: v for k, v in stored.items() if k not in ("attrs", "snr", "timing")},
+                data={
+                    k: v
+                    for k, v in stored.items()
+                    if k not in ("attrs", "snr", "timing", "decision")
+                },
+                decision=stored.get("decision", {}),
             )
         )
     runs.sort(key=lambda r: (r.observer, r.background, r.amplitude, r.beta, str(r.path)))
@@ -155,6 +162,10 @@ SUMMARY_FIELDS = (
     "auc",
     "auc_ci_low",
     "auc_ci_high",
+    "auc_empirical",
+    "auc_empirical_ci_low",
+    "auc_empirical_ci_high",
+    "split",
     "snr_biased",
     "snr2_unbiased",
     "rank",
@@ -206,7 +217,9 @@ def summary_rows(runs: list[Run], out: Path) -> list[dict[str, Any]]:
     ``amplitude`` is a′ on the paper's 0–1 display scale, ``amplitude_data`` the same amplitude
     in data units (a = a′·255/32; docs/design.md, Units), whatever ``signal_units`` the run's
     configuration used. The AUC interval is Φ(SNR/√2) at the ends of the SNR interval (the map
-    is increasing). ``path`` is relative to ``out``.
+    is increasing). Runs on given images add the test images' empirical AUC (Mann–Whitney)
+    with its interval and the split (``auc_empirical*``, ``split``). ``path`` is relative to
+    ``out``.
     """
     from torchstereo.stats import auc_from_snr
 
@@ -238,6 +251,13 @@ def summary_rows(runs: list[Run], out: Path) -> list[dict[str, Any]]:
             total_s=run.timing.get("total_s"),
             path=os.path.relpath(run.path, out),
         )
+        if run.decision:
+            row.update(
+                auc_empirical=run.decision["auc"],
+                auc_empirical_ci_low=run.decision["ci_low"],
+                auc_empirical_ci_high=run.decision["ci_high"],
+                split=run.decision["split"],
+            )
         row.update({key: flat.get(key, "") for key in extra})
         rows.append(row)
     return rows
