@@ -7,11 +7,19 @@
   one slice or all slices (each method one :class:`RenderingMethod` of
   :data:`RENDERING_METHODS`); ``backend="plan"`` (exact voxel traversal or sampled, precomputed
   once per rig) or ``"grid_sample"``; ``matrix()`` and ``adjoint()`` for
-  the linear methods;
+  the linear methods; exact MIP/MinIP about y from a per-volume table, one tap per voxel or,
+  with the pairwise extrema of x-neighbours, per z-slab (:class:`SlabPlan`);
 - :func:`traverse`: the exact ordered ray–voxel traversal ("voxels as boxes").
 """
 
-from torchstereo.render.plan import RayPlan, build_depth_plan, build_plan, sample_parameters
+from torchstereo.render.plan import (
+    RayPlan,
+    SlabPlan,
+    build_depth_plan,
+    build_plan,
+    build_slab_plan,
+    sample_parameters,
+)
 from torchstereo.render.reference import render_reference
 from torchstereo.render.renderer import (
     BACKENDS,
@@ -20,6 +28,7 @@ from torchstereo.render.renderer import (
     MAXIMUM,
     METHODS,
     MINIMUM,
+    MIP_TAPS,
     RENDERING_METHODS,
     Extremum,
     Renderer,
@@ -39,14 +48,17 @@ __all__ = [
     "MAXIMUM",
     "METHODS",
     "MINIMUM",
+    "MIP_TAPS",
     "PROJECTIONS",
     "RENDERING_METHODS",
     "RayPlan",
     "Renderer",
     "RenderingMethod",
     "Rig",
+    "SlabPlan",
     "build_depth_plan",
     "build_plan",
+    "build_slab_plan",
     "ray_box",
     "ray_weights",
     "render_reference",

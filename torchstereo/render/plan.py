@@ -19,6 +19,15 @@ plan: ``camera_map`` sends each camera to its unique view.
 
 Padding: samples past ``count[r]`` repeat sample 0's taps (harmless for max/min) and have
 length 0; rays with ``count = 0`` miss the cube.
+
+Slabs (:class:`SlabPlan`, exact MIP/MinIP of a ``rows`` plan). A ray of the (z, x) plane that
+is steeper than 45° (|tan θ| ≤ 1, i.e. |β/2| ≤ 45° about y) meets, in each z-slab
+[k, k + 1), one voxel or two x-neighbours. The extremum of Eq. (14) over the voxels it meets is
+then the extremum, over the slabs it crosses, of one entry of a table holding every voxel and
+the pairwise extremum of every pair of x-neighbours: at most D taps per ray instead of one per
+voxel, with the same result (max and min are exact). :func:`build_slab_plan` reads the slabs
+off the exact plan itself, so it visits exactly the voxels the traversal visits (grazed edges
+and corners excluded alike), and declines (returns None) where some slab holds more voxels.
 """
 
 from __future__ import annotations
@@ -299,3 +308,55 @@ def build_depth_plan(rig: Rig, depth_indices: Tensor, *, interpolation: str = "e
         volume_shape=shape,
         image_shape=rig.image_shape,
     )
+
+
+@dataclass
+class SlabPlan:
+    """One tap per z-slab for each ray of an exact ``rows`` plan (see the module docstring).
+
+    The table of a volume has ``2·D·W`` rows: row ``k·W + i`` is voxel (k, i) of the (z, x)
+    plane, row ``D·W + k·W + i`` the extremum of voxels (k, i) and (k, i + 1) (never read for
+    i = W − 1).
+
+    Attributes:
+        index: int64 ``(R, T)`` table rows, one per slab the ray crosses, T = the most slabs a
+            ray crosses (≤ D); past ``count`` the ray's first tap is repeated.
+        count: int64 ``(R,)`` slabs crossed (0: the ray misses the cube).
+    """
+
+    index: Tensor
+    count: Tensor
+
+
+def build_slab_plan(plan: RayPlan) -> SlabPlan | None:
+    """The slab taps of an exact ``rows`` plan, or None where a ray meets more than two voxels,
+    or two that are not x-neighbours, in some z-slab (|tan θ| > 1: use the plan itself).
+
+    Raises:
+        ValueError: if ``plan`` is not a ``rows`` plan with one tap of weight 1 per sample.
+    """
+    n_rays, n_samples, n_taps = plan.index.shape
+    live = torch.arange(n_samples)[None, :] < plan.count[:, None]
+    if plan.mode != "rows" or n_taps != 1 or not bool((plan.weight[live] == 1).all()):
+        raise ValueError("plan must be an exact rows plan (one tap of weight 1 per sample)")
+    depth, _, width = plan.volume_shape
+    cell = plan.index[..., 0][live]
+    ray = torch.arange(n_rays)[:, None].expand(n_rays, n_samples)[live]
+    slab, x = cell // width, cell % width
+    key = ray * depth + slab
+    voxels = torch.zeros(n_rays * depth, dtype=torch.long).index_add_(0, key, torch.ones_like(key))
+    x_lo = torch.full_like(voxels, width).scatter_reduce(0, key, x, "amin")
+    x_hi = torch.full_like(voxels, -1).scatter_reduce(0, key, x, "amax")
+    crossed = voxels > 0
+    if bool((voxels > 2).any()) or bool((x_hi - x_lo + 1)[crossed].ne(voxels[crossed]).any()):
+        return None
+    k = torch.arange(depth).repeat(n_rays)
+    row = torch.where(voxels == 2, depth * width, 0) + k * width + x_lo.clamp_max(width - 1)
+    crossed, row = crossed.view(n_rays, depth), row.view(n_rays, depth)
+    order = torch.argsort((~crossed).to(torch.int8), dim=1, stable=True)
+    count = crossed.sum(dim=1)
+    taps = max(1, int(count.max()) if count.numel() else 1)
+    row = torch.gather(row, 1, order[:, :taps])
+    first = torch.where(count[:, None] > 0, row[:, :1], torch.zeros_like(row[:, :1]))
+    row = torch.where(torch.arange(taps)[None, :] < count[:, None], row, first)
+    return SlabPlan(index=row.contiguous(), count=count)

@@ -43,7 +43,11 @@ Backends (same interface, same sample positions):
   its default) or sampled positions with nearest/trilinear weights. A batch is then a gather
   plus a reduction (``index_select`` + ``amax``) or a weighted gather-sum (``embedding_bag``).
   With Ω4 = y and orthographic rays the plan is one (z, x) table shared by all rows; cameras with
-  equal rotations (β = 0) are rendered once and copied.
+  equal rotations (β = 0) are rendered once and copied. Exact MIP/MinIP of such rigs gathers
+  from a table built once per volume, of the (z, x) voxel rows, and for |β/2| ≤ 45° also of
+  the pairwise extrema of x-neighbours, which turn each z-slab of a ray into one tap
+  (:class:`~torchstereo.render.plan.SlabPlan`): ``mip_taps`` picks one tap per voxel or per
+  slab, or the plan's own gather (the reference); all give the same pixels, bit for bit.
 - ``"grid_sample"``: the reference design: resample the volume on each ray's samples with
   :func:`torch.nn.functional.grid_sample` (``"nearest"`` or ``"trilinear"``, its default;
   border padding inside the cube, samples outside masked) and reduce along the ray.
@@ -69,8 +73,10 @@ from torch import Tensor, nn
 from torchstereo.render.plan import (
     INTERPOLATIONS,
     RayPlan,
+    SlabPlan,
     build_depth_plan,
     build_plan,
+    build_slab_plan,
     inside,
     sample_parameters,
     unique_rotations,
@@ -79,6 +85,8 @@ from torchstereo.render.plan import (
 from torchstereo.render.rig import Rig, as_int
 
 BACKENDS = ("plan", "grid_sample")
+#: Taps of exact MIP/MinIP with Ω4 = y orthographic rays (``Renderer(mip_taps=...)``).
+MIP_TAPS = ("auto", "slabs", "voxels", "plan")
 
 #: Value of a pixel whose ray never enters the cube.
 BACKGROUND = 0.0
@@ -87,6 +95,7 @@ BACKGROUND = 0.0
 # stay in cache, larger where the voxel-major table's rows (one value per volume) must be long.
 _CPU_CHUNK_BYTES = {
     "gather": 3 << 20,
+    "table": 2 << 20,
     "bag": 2 << 20,
     "rays_bag": 8 << 20,
     "rays_interp": 32 << 20,
@@ -105,18 +114,21 @@ class Extremum:
     """A non-linear reduction x along a ray: its largest sample (MIP, Eq. 14) or its smallest.
 
     Attributes:
-        reduce: ``reduce(samples, dim=d)``, the extremum of a tensor along ``d``.
+        reduce: ``reduce(samples, dim=d, out=None)``, the extremum of a tensor along ``d``.
         loses: the value a masked sample (outside the cube) takes so that it is never chosen.
         of_values: the extremum of a plain sequence of floats (the reference renderer).
+        pairwise: ``pairwise(a, b, out=None)``, the elementwise extremum of two tensors (the
+            slab table of x-neighbours); None: one tap per voxel only.
     """
 
     reduce: Callable[..., Tensor]
     loses: float
     of_values: Callable[[Iterable[float]], float]
+    pairwise: Callable[..., Tensor] | None = None
 
 
-MAXIMUM = Extremum(reduce=torch.amax, loses=-math.inf, of_values=max)
-MINIMUM = Extremum(reduce=torch.amin, loses=math.inf, of_values=min)
+MAXIMUM = Extremum(reduce=torch.amax, loses=-math.inf, of_values=max, pairwise=torch.maximum)
+MINIMUM = Extremum(reduce=torch.amin, loses=math.inf, of_values=min, pairwise=torch.minimum)
 
 #: ``weights(valid, order, length, opacity, normalize)`` → float64 ``(R, L)``: the weight of
 #: each sample of each ray (order 0 nearest the camera; ``length`` its path length); invalid
@@ -297,6 +309,13 @@ class Renderer(nn.Module):
         normalize: ``"absorption"`` only: divide by the accumulated opacity.
         chunk_bytes: working-set budget per chunk of the batch; default small on CPU (cache),
             large on CUDA.
+        mip_taps: exact MIP/MinIP of an orthographic Ω4 = y rig (one of :data:`MIP_TAPS`):
+            ``"slabs"`` gathers one tap per z-slab from the table of voxels and pairwise
+            extrema of x-neighbours (where a slab holds at most two voxels of a ray,
+            |tan(β/2)| ≤ 1; ``"voxels"`` elsewhere), ``"voxels"`` one tap per voxel from the
+            table of voxels, ``"plan"`` the plan's own gather (the reference); ``"auto"`` (the
+            default) whichever of slabs and voxels reads fewer table rows. The same pixels in
+            every case; other renderers ignore it.
     """
 
     def __init__(
@@ -311,6 +330,7 @@ class Renderer(nn.Module):
         slice_index: int | None = None,
         normalize: bool = False,
         chunk_bytes: int | None = None,
+        mip_taps: str = "auto",
     ) -> None:
         super().__init__()
         if not isinstance(rig, Rig):
@@ -357,6 +377,8 @@ class Renderer(nn.Module):
             if as_int(chunk_bytes) is None or as_int(chunk_bytes) < 1:
                 raise ValueError(f"chunk_bytes must be a positive int, got {chunk_bytes!r}")
             chunk_bytes = as_int(chunk_bytes)
+        if mip_taps not in MIP_TAPS:
+            raise ValueError(f"mip_taps must be one of {MIP_TAPS}, got {mip_taps!r}")
 
         self.rig = rig
         self.method = method
@@ -370,6 +392,7 @@ class Renderer(nn.Module):
         self.slice_index = slice_index
         self.normalize = bool(normalize)
         self.chunk_bytes = chunk_bytes
+        self.mip_taps = mip_taps
         self._sampled = interpolation != "exact" and not entry.reads_slices
         self._opacity = sample_opacity(alpha, samples_per_voxel) if self._sampled else alpha
         _, camera_map = unique_rotations(rig)
@@ -499,9 +522,53 @@ class Renderer(nn.Module):
             self._row_resample = plan.row_index.shape[1] > 1
             self.register_buffer("_row_index", plan.row_index.reshape(-1), False)
             self.register_buffer("_row_weight", plan.row_weight, False)
+        self._setup_table(plan)
         valid = plan.pixel_valid()
         self._all_valid = bool(valid.all())
         self.register_buffer("_pixel_valid", valid, False)
+
+    def _setup_table(self, plan: RayPlan) -> None:
+        """The taps and the two transpositions of the table paths (``rows_slabs``,
+        ``rows_voxels``; see :meth:`_render_table`) where they apply, and which of them.
+
+        The table of a volume has the D·W (z, x) rows of H′ image-row values, then for slabs
+        the D·W pairwise extrema of x-neighbours (:class:`~torchstereo.render.plan.SlabPlan`).
+        ``"auto"`` counts the rows a volume reads: one per tap of each ray, plus the D·(W − 1)
+        pairs computed for slabs (a pair costs about what a gathered row does: each moves
+        three rows of H′ values through the cache).
+        """
+        extremum = self.rendering_method.extremum
+        self.slab_plan: SlabPlan | None = None
+        self._table_pairs = False
+        index = None
+        if (
+            self.mip_taps != "plan"
+            and self._rows
+            and self.interpolation == "exact"
+            and extremum is not None
+        ):
+            index = plan.index[..., 0]
+            if self.mip_taps != "voxels" and extremum.pairwise is not None:
+                self.slab_plan = build_slab_plan(plan)
+            if self.slab_plan is not None:
+                d, _, w = self.rig.volume_shape
+                slab_rows = self.slab_plan.index.numel() + d * (w - 1)
+                if self.mip_taps == "slabs" or slab_rows < index.numel():
+                    index, self._table_pairs = self.slab_plan.index, True
+        if index is None:
+            for name in ("_table_index", "_table_transpose", "_table_untranspose"):
+                self.register_buffer(name, None, False)
+            return
+        w = self.rig.volume_shape[2]
+        hp, wp = self.rig.image_shape
+        # Table row (z, x) holds the image rows j of voxel column (z, row_index[j], x):
+        # element x·H′ + j of a transposed z-plane is element row_index[j]·W + x of the plane.
+        rows = plan.row_index[:, 0]
+        transpose = (rows[None, :] * w + torch.arange(w)[:, None]).reshape(-1)
+        untranspose = (torch.arange(wp)[None, :] * hp + torch.arange(hp)[:, None]).reshape(-1)
+        self.register_buffer("_table_index", index.contiguous(), False)
+        self.register_buffer("_table_transpose", transpose, False)
+        self.register_buffer("_table_untranspose", untranspose, False)
 
     def _setup_grid(self) -> None:
         rig = self.rig
@@ -595,10 +662,19 @@ class Renderer(nn.Module):
             volumes = volumes.to(torch.float32)
         return volumes.contiguous()
 
+    @property
+    def path(self) -> str:
+        """How a batch is rendered: ``"grid_sample"``, or the plan backend's gather
+        (``"rows_slabs"``, ``"rows_voxels"``: :meth:`_render_table`; the others:
+        :meth:`_render_plan`)."""
+        return self._path() if self.backend == "plan" else "grid_sample"
+
     def _path(self) -> str:
         """Which gather the plan backend uses (see :meth:`_render_plan`)."""
         if self._depth_indices is not None:
             return "points"
+        if self._table_index is not None:
+            return "rows_slabs" if self._table_pairs else "rows_voxels"
         pick = not self.is_linear and self._tap_weight is None
         if not self._rows:
             return "rays_pick" if pick else "rays"
@@ -625,6 +701,12 @@ class Renderer(nn.Module):
                 per_volume = 4 * d * h * w + 4 * n_rays * (1 if self.is_linear else width)
             elif path == "rows_pick":
                 key, per_volume = "gather", 4 * hp * (d * w + n_rays * width)
+            elif path in ("rows_slabs", "rows_voxels"):
+                # The table (voxels, and pairs), the gathered taps, the reduced rays.
+                halves = 2 if self._table_pairs else 1
+                table_taps = self._table_index.shape[1]
+                key = "table"
+                per_volume = 4 * hp * (halves * d * w + n_rays * (table_taps + 1))
             else:
                 # Table copy and output rows; the expanded bag index and weights of the chunk
                 # (cached) stream through once, and count only against the large CUDA budget.
@@ -678,6 +760,8 @@ class Renderer(nn.Module):
         views = self._n_unique * self.views_per_camera
         n_rays, width, taps = self._shape
         path = self._path()
+        if path in ("rows_slabs", "rows_voxels"):
+            path = "rows_pick"  # the same pixels, differentiable (see :meth:`forward`)
         if path == "points":
             x = xb.reshape(c, d * h * w)
             if taps == 1:
@@ -713,6 +797,57 @@ class Renderer(nn.Module):
                 y = self._reduce_along(y.view(c, n_rays, width, hp), dim=2)
         return y.view(c, views, wp, hp).transpose(2, 3)
 
+    def _table_rows(self, step: int) -> Tensor:
+        """Rows of the chunk table ``(halves, step, D·W)`` (each volume's voxels, then its
+        pairs) read by the taps of ``step`` volumes, volume-major; cached per chunk size."""
+        index = self._table_index
+        key = ("_table_rows", step, index.device)
+        if key not in self._cast_cache:
+            d, _, w = self.rig.volume_shape
+            half, row = index // (d * w), index % (d * w)
+            volume = torch.arange(step, device=index.device).view(step, 1, 1)
+            rows = (half[None] * step + volume) * (d * w) + row[None]
+            self._cast_cache = {k: v for k, v in self._cast_cache.items() if k[0] != "_table_rows"}
+            self._cast_cache[key] = rows.reshape(-1)
+        return self._cast_cache[key]
+
+    def _table_workspace(self, step: int, like: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Buffers of one chunk of ``step`` volumes, reused by every chunk of a batch: the
+        table ``(halves, step, D, W, H′)``, the gathered taps and the reduced rays."""
+        d, _, w = self.rig.volume_shape
+        hp = self.rig.image_shape[0]
+        n_rays, taps = self._table_index.shape
+        table = like.new_empty(2 if self._table_pairs else 1, step, d, w, hp)
+        return table, like.new_empty(step * n_rays * taps, hp), like.new_empty(step, n_rays, hp)
+
+    def _render_table(self, xb: Tensor, out: Tensor, work: tuple[Tensor, Tensor, Tensor]) -> None:
+        """One chunk ``(c, D, H, W)`` into ``out`` ``(c, views, H′, W′)`` from the table.
+
+        Per volume: the (z, x) rows of H′ image-row values (one gather transposes each
+        z-plane and picks the image rows), for slabs the pairwise extrema of x-neighbours
+        beside them, then each ray's taps gathered and reduced (Eq. 14), and the rays
+        transposed back into image rows. Every step writes into ``work``: a batch allocates
+        its buffers once.
+        """
+        c, d, h, w = xb.shape
+        hp, wp = self.rig.image_shape
+        table, samples, reduced = work
+        extremum = self.rendering_method.extremum
+        voxels = table[0, :c]
+        # A gather transposes a 32² plane about twice as fast as a strided copy on CPU.
+        planes = voxels.view(c * d, w * hp)
+        torch.index_select(xb.reshape(c * d, h * w), 1, self._table_transpose, out=planes)
+        if self._table_pairs:
+            extremum.pairwise(voxels[:, :, :-1], voxels[:, :, 1:], out=table[1, :c, :, :-1])
+        n_rays, taps = self._table_index.shape
+        rows = self._table_rows(table.shape[1])[: c * n_rays * taps]
+        picked = samples[: c * n_rays * taps]
+        torch.index_select(table.view(-1, hp), 0, rows, out=picked)
+        extremum.reduce(picked.view(c, n_rays, taps, hp), dim=2, out=reduced[:c])
+        rays = reduced[:c].view(c * self._n_unique, wp * hp)
+        images = out.view(c * self._n_unique, hp * wp)
+        torch.index_select(rays, 1, self._table_untranspose, out=images)
+
     def _render_grid(self, xb: Tensor) -> Tensor:
         c = xb.shape[0]
         hp, wp = self.rig.image_shape
@@ -742,9 +877,16 @@ class Renderer(nn.Module):
         per_camera = self.views_per_camera
         out = x.new_empty(batch, self._n_unique * per_camera, hp, wp)
         step = self._chunk(batch, x.device)
-        render = self._render_plan if self.backend == "plan" else self._render_grid
-        for b0 in range(0, batch, step):
-            out[b0 : b0 + step] = render(x[b0 : b0 + step])
+        # The table paths write into buffers (out=), which autograd does not follow.
+        table = self.backend == "plan" and self._table_index is not None
+        if table and not (x.requires_grad and torch.is_grad_enabled()):
+            work = self._table_workspace(step, x)
+            for b0 in range(0, batch, step):
+                self._render_table(x[b0 : b0 + step], out[b0 : b0 + step], work)
+        else:
+            render = self._render_plan if self.backend == "plan" else self._render_grid
+            for b0 in range(0, batch, step):
+                out[b0 : b0 + step] = render(x[b0 : b0 + step])
         if not self._all_valid:
             mask = self._pixel_valid.reshape(1, -1, hp, wp)
             out = out.masked_fill(~mask, BACKGROUND)
