@@ -6,8 +6,12 @@ Rates are printed next to the raw ``torch.randn`` rate and, per method, as a rat
 (``× grid_tri``) to the trilinear ``grid_sample`` path with 2 samples per voxel (1 for
 ``slice``/``volume``) measured in the same process, with repeats interleaved across
 configurations, so the ratios survive a noisy shared machine. Errors are the maximum and mean
-absolute pixel differences from the exact traversal (``plan``/``exact``) on 16 volumes.
-``--device cuda`` runs the same on a GPU (timings synchronised).
+absolute pixel differences from the exact traversal (``plan``/``exact``, the plan's own gather)
+on 16 volumes. Exact MIP and MinIP are timed with each of ``mip_taps``: the plan's gather (the
+reference), the per-volume table with one tap per voxel, with one tap per z-slab, and
+``auto`` (the default); ``path`` names the gather each renderer uses. The run loop renders with
+one thread: pass ``--threads 1`` for its rates. ``--device cuda`` runs the same on a GPU
+(timings synchronised).
 """
 
 from __future__ import annotations
@@ -18,21 +22,36 @@ import statistics
 import torch
 
 from torchstereo.bench._common import header, median_seconds, plain, randn_rate
-from torchstereo.render import METHODS, Renderer, Rig
+from torchstereo.render import METHODS, RENDERING_METHODS, Renderer, Rig
 
-# (backend, interpolation, samples per voxel); slice/volume read one point per pixel, so k = 1.
+# (backend, interpolation, samples per voxel, mip_taps); slice/volume read one point per pixel,
+# so k = 1; mip_taps other than "plan" only for exact MIP/MinIP (others ignore it).
+EXACT = ("plan", "exact", 1, "plan")
 CONFIGS = (
-    ("plan", "exact", 1),
-    ("plan", "nearest", 1),
-    ("plan", "nearest", 2),
-    ("plan", "trilinear", 1),
-    ("plan", "trilinear", 2),
-    ("grid_sample", "nearest", 1),
-    ("grid_sample", "nearest", 2),
-    ("grid_sample", "trilinear", 1),
-    ("grid_sample", "trilinear", 2),
+    EXACT,
+    ("plan", "exact", 1, "voxels"),
+    ("plan", "exact", 1, "slabs"),
+    ("plan", "exact", 1, "auto"),
+    ("plan", "nearest", 1, "plan"),
+    ("plan", "nearest", 2, "plan"),
+    ("plan", "trilinear", 1, "plan"),
+    ("plan", "trilinear", 2, "plan"),
+    ("grid_sample", "nearest", 1, "plan"),
+    ("grid_sample", "nearest", 2, "plan"),
+    ("grid_sample", "trilinear", 1, "plan"),
+    ("grid_sample", "trilinear", 2, "plan"),
 )
-BASELINE = ("grid_sample", "trilinear", 2)
+BASELINE = ("grid_sample", "trilinear", 2, "plan")
+#: Exact MIP with the default taps against the trilinear grid_sample baseline (issue #16).
+TARGET_RATIO = 45.0
+
+
+def _configs(method: str) -> list[tuple[str, str, int, str]]:
+    if method in ("slice", "volume"):
+        return [c for c in CONFIGS if c[2] == 1 and c[3] == "plan"]
+    if RENDERING_METHODS[method].extremum is None:
+        return [c for c in CONFIGS if c[3] == "plan"]
+    return list(CONFIGS)
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
@@ -77,11 +96,11 @@ def main(argv: list[str]) -> None:
 
     summary = {}
     print(
-        f"{'method':<11}{'backend':<12}{'interp':<10}{'k':>2}{'views/s':>12}"
-        f"{'× grid_tri':>12}{'max err':>10}{'mean err':>10}"
+        f"{'method':<11}{'backend':<12}{'interp':<10}{'k':>2}  {'taps':<7}{'path':<12}"
+        f"{'views/s':>10}{'× grid_tri':>12}{'max err':>10}{'mean err':>10}"
     )
     for method in args.methods:
-        configs = [c for c in CONFIGS if method not in ("slice", "volume") or c[2] == 1]
+        configs = _configs(method)
         renderers = [
             Renderer(
                 rig=rig,
@@ -90,8 +109,9 @@ def main(argv: list[str]) -> None:
                 backend=backend,
                 interpolation=interpolation,
                 samples_per_voxel=k,
+                mip_taps=taps,
             ).to(device)
-            for backend, interpolation, k in configs
+            for backend, interpolation, k, taps in configs
         ]
         exact = renderers[0](check)
         # Repeats are interleaved across configurations, so that a change of load on a shared
@@ -103,22 +123,26 @@ def main(argv: list[str]) -> None:
             for r, ts in zip(renderers, times, strict=True):
                 ts.append(median_seconds(lambda r=r: call(r), repeats=1, warmup=0))
         rows = []
-        for (backend, interpolation, k), r, ts in zip(configs, renderers, times, strict=True):
+        for config, r, ts in zip(configs, renderers, times, strict=True):
             err = (r(check) - exact).abs()
             views = args.batch * r.output_shape(rig.volume_shape)[0]
             rate = views / statistics.median(ts)
-            rows.append((backend, interpolation, k, rate, float(err.max()), float(err.mean())))
-        base = {(b, i, k): rate for b, i, k, rate, _, _ in rows}
-        ref_rate = base.get(BASELINE) or base[("grid_sample", "trilinear", 1)]
-        for backend, interpolation, k, rate, emax, emean in rows:
+            rows.append((config, r.path, rate, float(err.max()), float(err.mean())))
+        base = {config: rate for config, _, rate, _, _ in rows}
+        ref_rate = base.get(BASELINE) or base[("grid_sample", "trilinear", 1, "plan")]
+        for (backend, interpolation, k, taps), path, rate, emax, emean in rows:
+            taps = taps if interpolation == "exact" and len(configs) == len(CONFIGS) else ""
             print(
-                f"{method:<11}{backend:<12}{interpolation:<10}{k:>2}{rate:>12,.0f}"
-                f"{rate / ref_rate:>11.1f}×{emax:>10.2e}{emean:>10.2e}"
+                f"{method:<11}{backend:<12}{interpolation:<10}{k:>2}  {taps:<7}{path:<12}"
+                f"{rate:>10,.0f}{rate / ref_rate:>11.1f}×{emax:>10.2e}{emean:>10.2e}"
             )
-        summary[method] = (base[("plan", "exact", 1)], ref_rate)
+        if len(configs) == len(CONFIGS):
+            summary[method] = (base[("plan", "exact", 1, "auto")], base[EXACT], ref_rate)
     if "mip" in summary:
-        plan, grid = summary["mip"]
+        default, plan, grid = summary["mip"]
         print(
-            f"plan MIP: {plan:,.0f} views/s (target ≥ 20,000 on 2 CPU cores), "
-            f"{plan / grid:.1f}× trilinear grid_sample with 2 samples/voxel (target ≥ 10×)"
+            f"exact MIP, default taps: {default:,.0f} views/s, {default / grid:.1f}× trilinear "
+            f"grid_sample with 2 samples/voxel (target ≥ {TARGET_RATIO:g}× on one thread); "
+            f"the plan's gather: {plan:,.0f} views/s ({plan / grid:.1f}×), "
+            f"{torch.get_num_threads()} thread(s)"
         )
