@@ -20,14 +20,15 @@ plan: ``camera_map`` sends each camera to its unique view.
 Padding: samples past ``count[r]`` repeat sample 0's taps (harmless for max/min) and have
 length 0; rays with ``count = 0`` miss the cube.
 
-Slabs (:class:`SlabPlan`, exact MIP/MinIP of a ``rows`` plan). A ray of the (z, x) plane that
-is steeper than 45° (|tan θ| ≤ 1, i.e. |β/2| ≤ 45° about y) meets, in each z-slab
-[k, k + 1), one voxel or two x-neighbours. The extremum of Eq. (14) over the voxels it meets is
-then the extremum, over the slabs it crosses, of one entry of a table holding every voxel and
-the pairwise extremum of every pair of x-neighbours: at most D taps per ray instead of one per
-voxel, with the same result (max and min are exact). :func:`build_slab_plan` reads the slabs
-off the exact plan itself, so it visits exactly the voxels the traversal visits (grazed edges
-and corners excluded alike), and declines (returns None) where some slab holds more voxels.
+Slabs (:class:`SlabPlan`, exact MIP/MinIP of a ``rows`` plan). A ray of the (z, x) plane at
+most 45° from z (|tan θ| ≤ 1: |β/2| ≤ 45° about y) advances at most one voxel along x per
+z-slab [k, k + 1), so it meets one voxel or two x-neighbours in each. The extremum of
+Eq. (14) over the voxels it meets is then the extremum, over the slabs it crosses, of one entry
+of a table holding every voxel and the pairwise extremum of every pair of x-neighbours: at
+most D taps per ray instead of one per voxel, with the same result (max and min are exact).
+:func:`build_slab_plan` reads the slabs off the exact plan itself, so it visits exactly the
+voxels the traversal visits (grazed edges and corners excluded alike), and declines (returns
+None) where some slab holds more voxels.
 """
 
 from __future__ import annotations
