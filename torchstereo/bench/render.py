@@ -17,11 +17,10 @@ one thread: pass ``--threads 1`` for its rates. ``--device cuda`` runs the same 
 from __future__ import annotations
 
 import argparse
-import statistics
 
 import torch
 
-from torchstereo.bench._common import header, median_seconds, plain, randn_rate
+from torchstereo.bench._common import header, interleaved_medians, plain, randn_rate
 from torchstereo.render import METHODS, RENDERING_METHODS, Renderer, Rig
 
 # (backend, interpolation, samples per voxel, mip_taps); slice/volume read one point per pixel,
@@ -63,6 +62,9 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--beta", type=float, default=30.0, help="stereo angle in degrees")
     p.add_argument("--batch", type=int, default=256, help="volumes per call (default 256)")
     p.add_argument("--repeats", type=int, default=5, help="timed repeats (median reported)")
+    p.add_argument(
+        "--min-seconds", type=float, default=0.2, help="shortest timing window of a repeat"
+    )
     p.add_argument("--alpha", type=float, default=0.1, help="opacity of absorption")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (CPU)")
@@ -115,18 +117,20 @@ def main(argv: list[str]) -> None:
         ]
         exact = renderers[0](check)
         # Repeats are interleaved across configurations, so that a change of load on a shared
-        # machine hits all of them alike; each rate is the median over repeats.
-        times: list[list[float]] = [[] for _ in renderers]
+        # machine hits all of them alike; each repeat times a renderer over at least
+        # --min-seconds (a fast one over many calls), and each rate is the median over repeats.
         for r in renderers:
             call(r)
-        for _ in range(args.repeats):
-            for r, ts in zip(renderers, times, strict=True):
-                ts.append(median_seconds(lambda r=r: call(r), repeats=1, warmup=0))
+        seconds = interleaved_medians(
+            [lambda r=r: call(r) for r in renderers],
+            repeats=args.repeats,
+            min_seconds=args.min_seconds,
+        )
         rows = []
-        for config, r, ts in zip(configs, renderers, times, strict=True):
+        for config, r, per_call in zip(configs, renderers, seconds, strict=True):
             err = (r(check) - exact).abs()
             views = args.batch * r.output_shape(rig.volume_shape)[0]
-            rate = views / statistics.median(ts)
+            rate = views / per_call
             rows.append((config, r.path, rate, float(err.max()), float(err.mean())))
         base = {config: rate for config, _, rate, _, _ in rows}
         ref_rate = base.get(BASELINE) or base[("grid_sample", "trilinear", 1, "plan")]
