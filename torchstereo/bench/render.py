@@ -99,7 +99,7 @@ def main(argv: list[str]) -> None:
     summary = {}
     print(
         f"{'method':<11}{'backend':<12}{'interp':<10}{'k':>2}  {'taps':<7}{'path':<12}"
-        f"{'views/s':>10}{'× grid_tri':>12}{'max err':>10}{'mean err':>10}"
+        f"{'views/s':>12}{'× grid_tri':>12}{'max err':>10}{'mean err':>10}"
     )
     for method in args.methods:
         configs = _configs(method)
@@ -138,7 +138,7 @@ def main(argv: list[str]) -> None:
             taps = taps if interpolation == "exact" and len(configs) == len(CONFIGS) else ""
             print(
                 f"{method:<11}{backend:<12}{interpolation:<10}{k:>2}  {taps:<7}{path:<12}"
-                f"{rate:>10,.0f}{rate / ref_rate:>11.1f}×{emax:>10.2e}{emean:>10.2e}"
+                f"{rate:>12,.0f}{rate / ref_rate:>11.1f}×{emax:>10.2e}{emean:>10.2e}"
             )
         if len(configs) == len(CONFIGS):
             summary[method] = (base[("plan", "exact", 1, "auto")], base[EXACT], ref_rate)
