@@ -57,7 +57,10 @@ def test_table_paths_equal_the_plan_bit_for_bit(shape, method):
                 expected = reference(v)
                 for taps in TABLE_TAPS:
                     r = Renderer(rig=rig, method=method, mip_taps=taps)
-                    assert r.path in ("rows_slabs", "rows_voxels")
+                    # |β/2| ≤ 45°: at most two voxels of a ray per slab, so slabs always apply
+                    # (past it they apply where no ray happens to meet three).
+                    if taps == "voxels" or abs(beta) <= 90.0:
+                        assert r.path == f"rows_{taps}"
                     assert torch.equal(r(v), expected), (beta, ratio, n_cameras, taps)
                     assert torch.equal(r(v[1:2]), expected[1:2])
 
