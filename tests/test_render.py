@@ -577,3 +577,13 @@ def test_absorption_weights_are_the_front_to_back_recursion(alpha, normalize):
             color /= 1.0 - transmittance
         got = float((weights[ray] * values[ray]).sum())
         assert got == pytest.approx(color, rel=1e-12, abs=1e-15)
+
+
+def test_the_renderer_takes_numpy_volumes_as_tensors():
+    import numpy as np
+
+    from torchstereo.render import Renderer, Rig
+
+    volumes = np.random.default_rng(0).normal(size=(2, 8, 8, 8)).astype(np.float32)
+    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=8), method="mip")
+    assert torch.equal(renderer(volumes), renderer(torch.from_numpy(volumes.copy())))

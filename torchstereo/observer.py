@@ -238,12 +238,13 @@ class Observer(nn.Module):
         stream = self.class_streams[cls]
         return self.background.sample(indices, seed, stream=stream, device=self.device, out=out)
 
-    def render(self, volumes: Tensor, cls: str) -> Tensor:
+    def render(self, volumes: Tensor, cls: str, *, out: Tensor | None = None) -> Tensor:
         """S, with the signal added in its space for the signal-present class (unless the
-        images hold it already: ``signal.added`` is False)."""
+        images hold it already: ``signal.added`` is False). ``out``: a buffer shaped like
+        ``volumes`` for ``volumes + s`` (a run reuses one instead of a fresh batch of pages)."""
         present = cls == "present" and self.signal.added
         if present and self.signal.space == "volume":
-            volumes = volumes + self.signal_values
+            volumes = torch.add(volumes, self.signal_values, out=out)
         with _render_threads(volumes.device):
             views = self.renderer(volumes)
         if present and self.signal.space == "image":

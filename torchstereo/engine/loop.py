@@ -87,6 +87,7 @@ class StreamingLoop:
         self.logger = logger or RunLogger(out, enabled=False)
         shape = (cfg.batch_size, *points[0].observer.background.shape)
         self.buffer = torch.empty(shape, device=self.device)  # reused: fresh pages cost faults
+        self._with_signal: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ one batch
     def process(self, indices: torch.Tensor) -> None:
@@ -105,10 +106,16 @@ class StreamingLoop:
         volumes = first.sample(indices, self.cfg.seed, "present", out=self.buffer[: len(indices)])
         t0 = self._tick("generate_s", t0)
         for point in self.points:
-            views = point.observer.render(volumes, "present")
+            views = point.observer.render(volumes, "present", out=self._signal_buffer(volumes))
             t0 = self._tick("render_s", t0)
             self._accumulate(point.present_key, point, views, indices, "present")
             t0 = time.perf_counter()
+
+    def _signal_buffer(self, volumes: torch.Tensor) -> torch.Tensor:
+        """A second volume buffer, reused, for ``volumes + s`` of the signal-present class."""
+        if self._with_signal is None:
+            self._with_signal = torch.empty_like(self.buffer)
+        return self._with_signal[: len(volumes)]
 
     def _one_point_per_angle(self) -> list[GridPoint]:
         unique: dict[str, GridPoint] = {}

@@ -66,6 +66,7 @@ import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -646,8 +647,12 @@ class Renderer(nn.Module):
         return self._cast_cache[key]
 
     def _check(self, volumes: Tensor) -> Tensor:
+        if isinstance(volumes, np.ndarray):  # NumPy is taken as the tensor it holds
+            volumes = torch.from_numpy(volumes)
         if not isinstance(volumes, Tensor):
-            raise ValueError(f"volumes must be a torch.Tensor, got {type(volumes).__name__}")
+            raise ValueError(
+                f"volumes must be a torch.Tensor or a NumPy array, got {type(volumes).__name__}"
+            )
         if volumes.ndim != 4 or tuple(volumes.shape[1:]) != self.rig.volume_shape:
             raise ValueError(
                 "volumes must have shape (B, D, H, W) with (D, H, W) = "
