@@ -40,6 +40,13 @@ def test_every_experiment_composes_and_instantiates(experiment, tmp_path):
         np.save(tmp_path / "volumes.npy", volumes)  # constant data would be refused
         overrides += [f"background.path={tmp_path / 'volumes.npy'}", "n_images=32"]
         overrides += ["background.standardize=false"]  # constant data cannot be standardized
+    if "images" in compose(overrides):  # the user's own images: two stand-in stacks
+        import numpy as np
+
+        rng = np.random.default_rng(1)
+        for name in ("absent", "present"):
+            np.save(tmp_path / f"{name}.npy", rng.normal(size=(40, 4, 4)).astype(np.float32))
+            overrides.append(f"images.{name}={tmp_path / f'{name}.npy'}")
     cfg = compose(overrides)
     pipe = build_points(cfg)[0].observer
     assert pipe.p >= 1

@@ -161,6 +161,7 @@ class StreamingLoop:
                 progress.close()
         self._announce_estimates()
         merged = self.merged()
+        self.state.timing["total_s"] = self.elapsed()
         if self.tag == "train-" or self.cfg.get("keep_checkpoints") or self.fabric.world_size > 1:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
             # only from checkpoints of one step; one process saves only if its finish fails
