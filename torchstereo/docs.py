@@ -288,7 +288,12 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
     ),
     "estimator.pinv.rtol": ("keep eigenvalues λ > rtol·λmax", "", "null or number ≥ 0"),
     # fabric (Lightning Fabric's own arguments)
-    "fabric._target_": ("Lightning Fabric", "", "lightning_fabric.Fabric"),
+    "fabric._target_": (
+        "what launches the ranks",
+        "",
+        "torchstereo.engine.single.make_fabric (one process: no Lightning import) | "
+        "lightning_fabric.Fabric",
+    ),
     "fabric.accelerator": ("device kind", "", "auto | cpu | gpu | cuda | mps"),
     "fabric.devices": (
         "devices (processes) per node; -1: every visible GPU",

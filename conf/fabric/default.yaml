@@ -1,5 +1,6 @@
-# Lightning Fabric: one process on the best available device (CPU fallback).
-_target_: lightning_fabric.Fabric
+# One process on the best available device (CPU fallback): Lightning Fabric's interface
+# without importing Lightning for a world of one; any other setting builds a Fabric.
+_target_: torchstereo.engine.single.make_fabric
 accelerator: auto
 devices: 1
 strategy: auto

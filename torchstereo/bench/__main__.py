@@ -13,7 +13,7 @@ import sys
 
 from torchstereo.bench._common import plain
 
-BENCHMARKS = ("volumes", "render", "stats", "e2e", "speed_vs_error", "peer", "gpu")
+BENCHMARKS = ("volumes", "render", "stats", "e2e", "scaling", "speed_vs_error", "peer", "gpu")
 
 
 def summary(name: str) -> str:
