@@ -73,7 +73,7 @@ def _startup(repeats: int, tmp: Path) -> None:
 
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="python -m torchstereo.bench scaling")
-    parser.add_argument("--n-images", type=int, nargs="*", default=[1000, 3000, 10000, 30000])
+    parser.add_argument("--n-images", type=int, nargs="*", default=[1100, 3000, 10000, 30000])
     parser.add_argument("--sizes", type=int, nargs="*", default=[16, 32, 48, 64])
     parser.add_argument("--size-images", type=int, default=5000, help="images per class")
     parser.add_argument("--roi-above", type=int, default=48, help="edges above it get roi=32")
