@@ -400,3 +400,13 @@ def test_stereo_cho_outputs_feed_the_stats_estimators():
     # covariance (2m − 2 degrees of freedom) relative variance ≈ SNR²/(4m).
     se_u = math.sqrt(2 / m + exact**2 / (4 * m) + 2 * 8 / (m**2 * exact**2))
     assert abs(unknown.snr - exact) < 4 * se_u and unknown.ci_low < exact < unknown.ci_high
+
+
+def test_channelizer_takes_numpy_images_as_tensors():
+    import numpy as np
+
+    from torchstereo.channels import Channelizer, laguerre_gauss_2d
+
+    cho = Channelizer(channels=laguerre_gauss_2d(3, 6.0, 16))
+    images = np.random.default_rng(0).normal(size=(4, 2, 16, 16)).astype(np.float32)
+    assert torch.equal(cho(images), cho(torch.from_numpy(images.copy())))

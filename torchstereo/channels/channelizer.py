@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -75,7 +76,10 @@ class Channelizer(nn.Module):
             raise ValueError(f"images have {layout} = {got} but the channels expect {want}")
 
     def forward(self, images: Tensor) -> Tensor:
-        """Channel outputs ``Tensor[B, n_outputs]`` (float64) of ``images[B, views, H, W]``."""
+        """Channel outputs ``Tensor[B, n_outputs]`` (float64) of ``images[B, views, H, W]`` (a
+        tensor or a NumPy array)."""
+        if isinstance(images, np.ndarray):
+            images = torch.from_numpy(images)
         b, v, h, w = check_images(images)
         self._check_shape(v, h, w)
         x = images.to(torch.float64)
