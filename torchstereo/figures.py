@@ -132,7 +132,8 @@ def plot_convergence(runs: list[Run], out: Path) -> Path | None:
                                     alpha=0.2, label="95% exact interval")  # fmt: skip
     for ax in axes[0]:
         ax.set_xscale("log")
-        ax.set_xticks(sorted(counts_shown), [f"{n:,}" for n in sorted(counts_shown)])
+        ticks = _log_ticks(counts_shown)
+        ax.set_xticks(ticks, [f"{n:,}" for n in ticks])
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.tick_params(axis="x", labelrotation=30 if len(counts_shown) > 4 else 0)
         ax.set_xlabel("signal-absent images N (Δ known)")
@@ -508,7 +509,8 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
         shifted = x * 1.03 ** (offset - (len(lines) - 1) / 2)  # side by side on the log axis
         ax.errorbar(shifted, snr, yerr=_interval_bars(members), marker="o", capsize=3, label=label)
     ax.set_xscale("log")
-    ax.set_xticks(sorted(counts), [f"{n:,}" for n in sorted(counts)])
+    ticks = _log_ticks(counts)
+    ax.set_xticks(ticks, [f"{n:,}" for n in ticks])
     ax.minorticks_off()
     ax.set_xlabel("training images per class (slice templates)")
     ax.set_ylabel("SNR (95% exact interval)")
@@ -562,6 +564,16 @@ def _roc_label(run: Run, members: list[Run]) -> str:
     if len(names) == len(members):
         return _channels_label(run) or "pixels"
     return run.path.parent.name[:40]
+
+
+def _log_ticks(counts, ratio: float = 1.4) -> list[int]:
+    """Image counts to label on a log axis: the largest, then each one at least ``ratio`` below
+    the last kept, so that neighbouring labels (128,000 and 160,000) never overprint."""
+    kept: list[int] = []
+    for n in sorted(counts, reverse=True):
+        if not kept or kept[-1] / n >= ratio:
+            kept.append(n)
+    return sorted(kept)
 
 
 def _interval_bars(members: list[Run]) -> np.ndarray:
