@@ -122,6 +122,12 @@ class Observer(nn.Module):
         """The first stage of a two-stage CHO on the training streams, sharing every stage."""
         if self.trainable is None:
             raise ValueError(f"{self.name} has no readout to train")
+        return self.on_streams(TRAINING_STREAMS, internal_noise=False)
+
+    def on_streams(self, streams: tuple[int, int], *, internal_noise: bool = True) -> Observer:
+        """The same chain, sharing every stage, on other class streams (absent, present):
+        template training or the test images of given ones. ``internal_noise=False`` leaves
+        the channel noise out (a first stage has none)."""
         return Observer(
             name=self.name,
             background=self.background,
@@ -130,7 +136,8 @@ class Observer(nn.Module):
             display=self.display,
             roi=self.roi,
             channels=self.channels,
-            class_streams=dict(zip(CLASS_STREAMS, TRAINING_STREAMS)),
+            internal_noise=self.internal_noise if internal_noise else None,
+            class_streams=dict(zip(CLASS_STREAMS, streams)),
         ).to(self.device)
 
     def fit_readout(self, delta: Tensor, covariance: Tensor, *, pinv=None) -> Tensor:

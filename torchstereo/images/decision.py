@@ -24,19 +24,7 @@ __all__ = ["decision_group", "decision_variables", "test_observer"]
 
 def test_observer(observer):
     """The observer's chain on the test streams (:data:`TEST_STREAMS`), sharing every stage."""
-    from torchstereo.observer import CLASS_STREAMS, Observer
-
-    return Observer(
-        name=observer.name,
-        background=observer.background,
-        signal=observer.signal,
-        renderer=observer.renderer,
-        display=observer.display,
-        roi=observer.roi,
-        channels=observer.channels,
-        internal_noise=observer.internal_noise,
-        class_streams=dict(zip(CLASS_STREAMS, TEST_STREAMS)),
-    ).to(observer.device)
+    return observer.on_streams(TEST_STREAMS)
 
 
 @torch.no_grad()

@@ -327,22 +327,12 @@ class ImageStack:
         return block
 
     def _check_finite(self, block: np.ndarray, positions: np.ndarray) -> None:
-        finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
-        if finite.all():
-            return
-        first = int(np.flatnonzero(~finite)[0])
-        item = block[first]
-        what = " and ".join(
-            name
-            for name, found in (("NaN", np.isnan(item).any()), ("Inf", np.isinf(item).any()))
-            if found
-        )
-        wide = any(d.kind == "f" and d.itemsize > 4 for d in self._reader.dtypes)
-        beyond = " (or values beyond the float32 range)" if "Inf" in what and wide else ""
-        raise ValueError(
-            f"{self.where}: image {int(positions[first])} holds {what}{beyond}; images must be "
-            "finite"
-        )
+        from torchstereo.volumes.from_file import refuse_non_finite
+
+        refuse_non_finite(
+            block, positions, self._reader.dtypes, where=f"{self.where}: image", position="",
+            rule="images must be finite",
+        )  # fmt: skip
 
     def chunks(self):
         """``(positions, block)`` over the whole stack in order, blocks of ~CHUNK_BYTES."""

@@ -55,6 +55,27 @@ _HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")
 _LAYOUTS = "(N, D, H, W) or (D, H, W)"
 
 
+def refuse_non_finite(
+    block: np.ndarray, positions: np.ndarray, dtypes, *, where: str, position: str, rule: str
+) -> None:
+    """One ValueError naming the first item of ``block`` (items along axis 0, at ``positions``)
+    that holds NaN or ±Inf, ``"{where} {position number} {position}holds NaN; {rule}"``; a float64
+    source is told that values beyond the float32 range read as Inf."""
+    finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
+    if finite.all():
+        return
+    first = int(np.flatnonzero(~finite)[0])
+    item = block[first]
+    what = " and ".join(
+        name
+        for name, found in (("NaN", np.isnan(item).any()), ("Inf", np.isinf(item).any()))
+        if found
+    )
+    wide = any(d.kind == "f" and d.itemsize > 4 for d in dtypes)
+    beyond = " (or values beyond the float32 range)" if "Inf" in what and wide else ""
+    raise ValueError(f"{where} {int(positions[first])} {position}holds {what}{beyond}; {rule}")
+
+
 def _suffix(path: Path) -> str:
     name = path.name.lower()
     return ".nii.gz" if name.endswith(".nii.gz") else path.suffix.lower()
@@ -343,22 +364,10 @@ class FileVolumes(Background):
 
     def _check_finite(self, block: np.ndarray, positions: np.ndarray) -> None:
         """Refuse volumes holding NaN or ±Inf, naming the first one's file position."""
-        finite = np.isfinite(block).reshape(len(block), -1).all(axis=1)
-        if finite.all():
-            return
-        first = int(np.flatnonzero(~finite)[0])
-        volume = block[first]
-        what = " and ".join(
-            name
-            for name, found in (("NaN", np.isnan(volume).any()), ("Inf", np.isinf(volume).any()))
-            if found
-        )
-        wide = any(d.kind == "f" and d.itemsize > 4 for d in self._source.dtypes)
-        beyond = " (or values beyond the float32 range)" if "Inf" in what and wide else ""
-        raise ValueError(
-            f"{self.path}: volume {int(positions[first])} (file position) holds {what}{beyond}; "
-            "a background must be finite"
-        )
+        refuse_non_finite(
+            block, positions, self._source.dtypes, where=f"{self.path}: volume",
+            position="(file position) ", rule="a background must be finite",
+        )  # fmt: skip
 
     #: Volumes are scanned in blocks of about this many bytes of float64.
     CHUNK_BYTES = 64 * 2**20
