@@ -10,20 +10,12 @@ import torch
 
 from torchstereo.bench import speed_vs_error
 from torchstereo.volumes import ClusteredLumpy
-from torchstereo.volumes.clustered import TAIL_SLAB, blobs_reference
+from torchstereo.volumes.clustered import TAIL_SLAB
 from torchstereo.volumes.random import volume_generators
 
 
 def reference(texture: ClusteredLumpy, positions, rotations) -> torch.Tensor:
-    return blobs_reference(
-        positions,
-        rotations,
-        texture.shape,
-        lengths=texture.lengths,
-        alpha=texture.alpha,
-        beta=texture.beta,
-        amplitude=texture.amplitude,
-    )
+    return texture.reference(positions, rotations)
 
 
 def drawn(texture: ClusteredLumpy, count: int, seed: int = 0):

@@ -29,7 +29,7 @@ import torch
 from torchstereo.bench._common import fmt, interleaved_medians, markdown
 from torchstereo.volumes import ClusteredLumpy
 from torchstereo.volumes._parallel import volume_threads
-from torchstereo.volumes.clustered import TAIL_SLAB, blobs_reference
+from torchstereo.volumes.clustered import TAIL_SLAB
 from torchstereo.volumes.random import volume_generators
 
 #: Volumes compared with the reference (each costs seconds of float64 at 32³); ``--quick``: 2.
@@ -108,15 +108,7 @@ def clustered_part(args: argparse.Namespace) -> list[dict]:
 
 
 def _reference(texture: ClusteredLumpy, positions, rotations) -> torch.Tensor:
-    return blobs_reference(
-        positions,
-        rotations,
-        texture.shape,
-        lengths=texture.lengths,
-        alpha=texture.alpha,
-        beta=texture.beta,
-        amplitude=texture.amplitude,
-    )
+    return texture.reference(positions, rotations)
 
 
 def _draw_and_evaluate(texture: ClusteredLumpy, seed: int, indices, tail_radius) -> torch.Tensor:

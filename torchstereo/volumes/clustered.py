@@ -218,6 +218,19 @@ class ClusteredLumpy(Background):
         blobs = [item for chunk in parallel_chunks(draw, len(generators)) for item in chunk]
         return self.evaluate(blobs, out=out)
 
+    def reference(self, positions: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
+        """One volume of these blobs by the direct float64 sum (:func:`blobs_reference`), with
+        this texture's blob shape and amplitude: what :meth:`evaluate` is tested against."""
+        return blobs_reference(
+            positions,
+            rotations,
+            self.shape,
+            lengths=self.lengths,
+            alpha=self.alpha,
+            beta=self.beta,
+            amplitude=self.amplitude,
+        )
+
     def evaluate(
         self,
         blobs: list[tuple[torch.Tensor, torch.Tensor]],
