@@ -383,3 +383,14 @@ def test_report_tabulates_and_draws_the_roc_of_given_images(tmp_path):
     for row in rows:
         assert float(row["auc_empirical_ci_low"]) < float(row["auc_empirical"])
         assert float(row["auc_empirical"]) < float(row["auc_empirical_ci_high"])
+
+
+def test_a_known_signal_given_as_values_is_part_of_the_run_identity(tmp_path):
+    rng = np.random.default_rng(17)
+    signal = spot((6, 6), 0.5)
+    absent, present = gaussian_pair(rng, 300, (6, 6), signal)
+    observe(absent, present, signal=signal, output_dir=tmp_path / "run")
+    again = observe(absent, present, signal=signal, output_dir=tmp_path / "run")  # read back
+    assert again.snr["estimator"] == "known_difference"
+    with pytest.raises(ConfigError, match="another configuration"):
+        observe(absent, present, signal=2 * signal, output_dir=tmp_path / "run")

@@ -201,6 +201,7 @@ class SignalSpec:
     center: tuple[float, ...] | None = None
     added = True  # the chain adds s to the signal-present class
     known = True
+    content_fingerprint = None  # the config keys describe it
 
     @property
     def space(self) -> str:

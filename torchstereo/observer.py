@@ -158,9 +158,13 @@ class Observer(nn.Module):
 
     @property
     def content_fingerprint(self) -> str | None:
-        """A hash of the files the stages read (stored volumes, a measured display map), or
-        ``None`` when every stage is simulated."""
-        parts = [self.background.content_fingerprint, self.display.content_fingerprint]
+        """A hash of the data the stages read (stored volumes or images, a measured display map,
+        a known Δ given as values), or ``None`` when the config describes every stage."""
+        parts = [
+            self.background.content_fingerprint,
+            self.display.content_fingerprint,
+            self.signal.content_fingerprint,
+        ]
         return ",".join(part for part in parts if part) or None
 
     @property

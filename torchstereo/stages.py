@@ -49,6 +49,8 @@ class SignalStage(Protocol):
     added: bool
     #: s is known, so Δ = U T S s is too (False: Δ only from the class means).
     known: bool
+    #: A hash of values given as data (a user's known Δ), ``None`` when the config says it all.
+    content_fingerprint: str | None
 
     def volume(self, *, device=None) -> Tensor: ...
 

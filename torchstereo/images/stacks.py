@@ -112,7 +112,7 @@ class _FileSource:
 
     kind = "file"
 
-    def __init__(self, path: Path, dataset: str | None, item_ndim: int) -> None:
+    def __init__(self, path: Path, dataset: str | None, item_ndim: int | None) -> None:
         from torchstereo.volumes.from_file import _Source
 
         self.path = path
@@ -238,20 +238,7 @@ def _open(source, dataset: str | None, layout: str | None, where: str):
         return _TiffSource(path)
     if path.suffix.lower() == ".png":
         raise ValueError(f"{path}: one PNG is one image; give the folder of a class's images")
-    item_ndim = LAYOUTS[layout] if layout is not None else None
-    if item_ndim is None:
-        item_ndim = 3 if _stored_ndim(path, dataset) == 4 else 2
-    return _FileSource(path, dataset, item_ndim)
-
-
-def _stored_ndim(path: Path, dataset: str | None) -> int:
-    """Axes of the stored array, to pick the reader's item shape when no layout is named."""
-    from torchstereo.volumes.from_file import _Source
-
-    try:
-        return len(_Source(path, dataset, item_ndim=3).raw_shape)
-    except ValueError:
-        return 3
+    return _FileSource(path, dataset, LAYOUTS[layout] if layout is not None else None)
 
 
 class ImageStack:
@@ -292,14 +279,10 @@ class ImageStack:
             raise ValueError(f"{self.where}: cannot be read ({error})") from None
         except (OSError, KeyError, EOFError) as error:
             raise ValueError(f"{self.where}: cannot be read ({error})") from None
-        for dtype in self._reader.dtypes:
-            if dtype.kind == "c":
-                raise ValueError(
-                    f"{self.where}: the images are complex ({dtype}); an observer reads real "
-                    "values: store the magnitude or the real part"
-                )
-            if dtype.kind not in "biuf":
-                raise ValueError(f"{self.where}: the images must hold numbers; got dtype {dtype}")
+        if self._reader.kind != "file":  # (the file reader refuses them itself)
+            from torchstereo.volumes.from_file import refuse_dtypes
+
+            refuse_dtypes(self._reader.dtypes, self.where, "images")
         shape = tuple(int(s) for s in self._reader.raw_shape)
         self.layout = as_layout(layout, len(shape), self.where)
         self.n = shape[0]

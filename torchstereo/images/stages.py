@@ -154,9 +154,7 @@ class UserImages(Background):
             )
 
     def _fill(self, index: Tensor, seed: int, stream: int, out: Tensor) -> Tensor:
-        stack = self.stacks[
-            stream % 2 if stream not in TEST_STREAMS else TEST_STREAMS.index(stream)
-        ]
+        stack = self.stacks[stream % 2]  # even streams read the absent class, odd the present
         block = stack.read(self._positions[stream][index.numpy()])
         return out.copy_(torch.from_numpy(np.ascontiguousarray(block)))
 
@@ -287,6 +285,11 @@ class InDataSignal:
         self._values = values.contiguous()
         return self
 
+    @property
+    def content_fingerprint(self) -> str | None:
+        """SHA-256 of a known Δ's values (given as data, not by config keys), else ``None``."""
+        return _values_fingerprint(self._values) if self.known else None
+
     def volume(self, *, device=None) -> Tensor:
         if self._values is None:
             raise ValueError("InDataSignal: bind(shape) first")
@@ -294,3 +297,10 @@ class InDataSignal:
 
     def image(self, shape: tuple[int, int], *, device=None) -> Tensor:
         raise ValueError("the signal of given images is an item (views, H, W), not an image")
+
+
+def _values_fingerprint(values: Tensor) -> str:
+    import hashlib
+
+    array = values.detach().cpu().contiguous().numpy()
+    return hashlib.sha256(str(array.shape).encode() + array.tobytes()).hexdigest()

@@ -55,6 +55,18 @@ _HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")
 _LAYOUTS = "(N, D, H, W) or (D, H, W)"
 
 
+def refuse_dtypes(dtypes, where: str, what: str) -> None:
+    """One ValueError for stored data an observer cannot read: complex or non-numeric."""
+    for dtype in dtypes:
+        if dtype.kind == "c":
+            raise ValueError(
+                f"{where}: the {what} are complex ({dtype}); an observer reads real values: "
+                "store the magnitude or the real part"
+            )
+        if dtype.kind not in "biuf":
+            raise ValueError(f"{where}: the {what} must hold numbers; got dtype {dtype}")
+
+
 def refuse_non_finite(
     block: np.ndarray, positions: np.ndarray, dtypes, *, where: str, position: str, rule: str
 ) -> None:
@@ -84,13 +96,13 @@ def _suffix(path: Path) -> str:
 class _Source:
     """Random access to items stored in one file: volumes ``[N, D, H, W]`` (``item_ndim=3``,
     the default) or any stack whose leading axis counts the items (``item_ndim=2``: images
-    ``[N, H, W]``). A file holding ``item_ndim`` axes is a single item."""
+    ``[N, H, W]``). A file holding ``item_ndim`` axes is a single item. ``item_ndim=None``: a
+    stack whatever its items, ``[N, H, W]`` or ``[N, V, H, W]`` (the file is opened once)."""
 
-    def __init__(self, path: Path, dataset: str | None, *, item_ndim: int = 3) -> None:
+    def __init__(self, path: Path, dataset: str | None, *, item_ndim: int | None = 3) -> None:
         self.path = path
         self.dataset = dataset
-        self.item_ndim = int(item_ndim)
-        layouts = _LAYOUTS if self.item_ndim == 3 else "(N, H, W)"
+        self.item_ndim = None if item_ndim is None else int(item_ndim)
         suffix = _suffix(path)
         if suffix == ".npy":
             self.kind = "npy"
@@ -121,23 +133,24 @@ class _Source:
                 f"{path}: unsupported file type {suffix!r}; expected .npy, .npz, "
                 ".h5/.hdf5/.hdf, or .nii/.nii.gz"
             )
+        if self.item_ndim is None:  # a stack: its items have one axis fewer than the file
+            if len(self.raw_shape) not in (3, 4):
+                raise ValueError(
+                    f"{path}: images must be stored as (N, H, W) or (N, V, H, W); got shape "
+                    f"{self.raw_shape}"
+                )
+            self.item_ndim = len(self.raw_shape) - 1
+        layouts = _LAYOUTS if self.item_ndim == 3 else "(N, H, W)"
         ndims = (self.item_ndim, self.item_ndim + 1)
+        what = "volumes" if self.item_ndim == 3 else "images"
         if len(self.raw_shape) not in ndims or min(self.raw_shape, default=0) < 1:
-            what = "volumes" if self.item_ndim == 3 else "images"
             raise ValueError(
                 f"{path}: {what} must be stored as {layouts}; got shape {self.raw_shape}"
             )
         self.single = len(self.raw_shape) == self.item_ndim
         self.n = 1 if self.single else self.raw_shape[0]
         self.volume_shape = tuple(self.raw_shape[-self.item_ndim :])
-        for dtype in self.dtypes:
-            if dtype.kind == "c":
-                raise ValueError(
-                    f"{path}: the volumes are complex ({dtype}); a background must be real: "
-                    "store the magnitude, or the real part, yourself"
-                )
-            if dtype.kind not in "biuf":
-                raise ValueError(f"{path}: the volumes must hold numbers; got dtype {dtype}")
+        refuse_dtypes(self.dtypes, str(path), what)
 
     def _init_hdf5(self) -> None:
         import h5py
@@ -161,7 +174,8 @@ class _Source:
                         f"(D, H, W); name one dataset with dataset= (members: {members})"
                     )
                 shapes = {tuple(node[k].shape) for k in datasets}
-                if len(shapes) != 1 or len(next(iter(shapes))) != self.item_ndim:
+                dims = (self.item_ndim,) if self.item_ndim is not None else (2, 3)
+                if len(shapes) != 1 or len(next(iter(shapes))) not in dims:
                     raise ValueError(
                         f"{self.path}: the datasets of group {node.name!r} must all be volumes "
                         f"(D, H, W) of one shape; got shapes {sorted(shapes)}"

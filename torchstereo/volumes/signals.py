@@ -156,6 +156,14 @@ class GivenSignal:
         self.values = values.detach().clone()
 
     @property
+    def content_fingerprint(self) -> str:
+        """SHA-256 of the values: given as data, they are part of a run's identity."""
+        import hashlib
+
+        array = self.values.contiguous().numpy()
+        return hashlib.sha256(str(array.shape).encode() + array.tobytes()).hexdigest()
+
+    @property
     def space(self) -> str:
         return "volume" if self.values.ndim == 3 else "image"
 
