@@ -3,6 +3,7 @@ the helpers they rely on (float32 Chan and naive accumulation, the analytic SNR 
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 
@@ -53,6 +54,26 @@ def test_render_part_exact_row_and_backend_twins(capsys):
             assert r["white_mean"] == pytest.approx(twin["white_mean"], rel=1e-4, abs=1e-6)
     # trilinear samples blend neighbouring voxels: never the exact traversal's images
     assert all(r["white_mean"] > 0 for r in rows if r["interpolation"] == "trilinear")
+
+
+def test_figures_keep_the_rows_and_replot_draws_them_again(capsys, tmp_path):
+    measured = speed_vs_error.main([*TINY, "--parts", "render", "--figures", str(tmp_path)])
+    saved = json.loads((tmp_path / speed_vs_error.ROWS_FILE).read_text())
+    assert saved["setup"]["size"] == 8 and saved["setup"]["beta"] == 30.0
+    assert saved["render"] == measured["render"]
+    capsys.readouterr()
+    again = tmp_path / "again"
+    replotted = speed_vs_error.main(
+        ["--replot", str(tmp_path / speed_vs_error.ROWS_FILE), "--figures", str(again)]
+    )
+    out = capsys.readouterr().out
+    assert "baseline torch.randn" not in out and "wrote" in out  # drawn, nothing timed
+    assert replotted["render"] == measured["render"]
+    assert (again / "speed_vs_error.png").stat().st_size > 0
+    bad = tmp_path / "bad.json"
+    bad.write_text("[1, 2]")
+    with pytest.raises(SystemExit, match="not a file written by --figures"):
+        speed_vs_error.main(["--replot", str(bad)])
 
 
 def test_snr_part_paired_and_analytic(capsys):

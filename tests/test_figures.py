@@ -56,8 +56,10 @@ def test_speed_figure_has_a_legend_in_every_panel():
     ]
     rows += [dict(method=m, backend="plan", interpolation="exact", k=None, white_mean=0.0,
                   views_per_s=3e4) for m in ("MIP", "abs α=1")]  # fmt: skip
-    fig = _speed_figure(plt, rows, "1 thread")
+    fig = _speed_figure(plt, rows, "1 thread", 24, 12.5)
     assert all(ax.get_legend() is not None for ax in fig.axes)
+    # the title says what was measured, not a fixed size and angle
+    assert "24³ → 24², β = 12.5°" in fig._suptitle.get_text()
     plt.close(fig)
 
 

@@ -42,13 +42,17 @@ Five parts (``--parts``, all by default), each printed as a Markdown table:
     the raw ``torch.randn`` rate of the same process (:mod:`torchstereo.bench.sve_lumpy`).
 
 ``--quick`` shrinks every size for a smoke run; ``--figures DIR`` writes the plots
-``speed_vs_error.png`` and ``speed_vs_error_convergence.png`` (and the clustered rows as
-``speed_vs_error_clustered.csv``).
+``speed_vs_error.png`` and ``speed_vs_error_convergence.png``, every measured row with the
+settings they were measured with as ``speed_vs_error.json`` (and the clustered rows as
+``speed_vs_error_clustered.csv``). ``--replot DIR/speed_vs_error.json`` redraws the plots from
+those rows without measuring again.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
 import time
 from pathlib import Path
 
@@ -127,6 +131,14 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     p.add_argument("--figures", type=Path, default=None, help="folder for the PNG plots")
+    p.add_argument(
+        "--replot",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="redraw the plots from the rows a --figures run saved (into --figures, by "
+        "default the JSON file's folder), measuring nothing",
+    )
     args = p.parse_args(argv)
     defaults = QUICK if args.quick else FULL
     for key, value in defaults.items():
@@ -152,18 +164,61 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     return args
 
 
+#: The file of ``--figures DIR`` that keeps every row and the settings that made them.
+ROWS_FILE = "speed_vs_error.json"
+
+
 def main(argv: list[str]) -> dict:
-    """Run the selected parts; returns their rows (also printed as Markdown tables)."""
+    """Run the selected parts; returns their rows (also printed as Markdown tables) and, under
+    ``"setup"``, the settings they were measured with."""
     args = _parse(argv)
+    if args.replot is not None:
+        return _replot(args.replot, args.figures)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     header(f"speed versus error: {', '.join(args.parts)}{' (quick)' if args.quick else ''}")
-    results = {}
+    results: dict = {"setup": _setup(args)}
     for name in args.parts:
         start = time.perf_counter()
         results[name] = PARTS[name](args)
         print(f"[{name}: {time.perf_counter() - start:.1f} s]\n")
     if args.figures is not None:
+        args.figures.mkdir(parents=True, exist_ok=True)
+        rows_path = args.figures / ROWS_FILE
+        rows_path.write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+        print(f"wrote {rows_path}")
         for path in plot(results, args.figures):
             print(f"wrote {path}")
+    return results
+
+
+def _setup(args: argparse.Namespace) -> dict:
+    """What the figures' titles and a later reader need to know about the measurement."""
+    return dict(
+        parts=list(args.parts),
+        quick=args.quick,
+        size=args.size,
+        snr_size=args.snr_size,
+        beta=args.beta,
+        alpha=args.alpha,
+        batch=args.batch,
+        ks=list(args.ks),
+        repeats=args.repeats,
+        seed=args.seed,
+        threads=torch.get_num_threads(),
+        torch=torch.__version__,
+        date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    )
+
+
+def _replot(rows_path: Path, folder: Path | None) -> dict:
+    """Redraw the figures of a saved ``--figures`` run."""
+    try:
+        results = json.loads(rows_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise SystemExit(f"--replot: cannot read {rows_path}: {err}") from None
+    if not isinstance(results, dict) or "setup" not in results:
+        raise SystemExit(f"--replot: {rows_path} is not a file written by --figures")
+    for path in plot(results, rows_path.parent if folder is None else folder):
+        print(f"wrote {path}")
     return results

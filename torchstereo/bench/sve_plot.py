@@ -18,18 +18,20 @@ STYLES = {
 
 
 def plot(results: dict, folder: Path) -> list[Path]:
-    """The speed-versus-error scatter and the convergence plot (those parts that ran)."""
+    """The speed-versus-error scatter and the convergence plot (those parts that ran), titled
+    with the settings in ``results["setup"]``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     folder.mkdir(parents=True, exist_ok=True)
-    n = torch.get_num_threads()
+    setup = results.get("setup", {})
+    n = setup.get("threads", torch.get_num_threads())
     threads = f"{n} thread{'s' if n > 1 else ''}"
     written = []
     if "render" in results:
-        fig = _speed_figure(plt, results["render"], threads)
+        fig = _speed_figure(plt, results["render"], threads, setup.get("size"), setup.get("beta"))
         written.append(_save(plt, fig, folder / "speed_vs_error.png"))
     if "convergence" in results:
         fig = _convergence_figure(plt, results["convergence"], threads)
@@ -43,9 +45,10 @@ def _save(plt, fig, path: Path) -> Path:
     return path
 
 
-def _speed_figure(plt, rows: list[dict], threads: str):
+def _speed_figure(plt, rows: list[dict], threads: str, size: int | None, beta: float | None):
     """One panel per method: views/s against the mean pixel error on white noise, each panel
-    with the legend of the variants it shows."""
+    with the legend of the variants it shows; the title gives the volume size and stereo
+    angle the rows were measured at."""
     labels = list(dict.fromkeys(r["method"] for r in rows))
     fig, axes = plt.subplots(1, len(labels), figsize=(4.6 * len(labels), 5.0), sharey=True)
     for ax, label in zip(axes, labels, strict=True):
@@ -55,7 +58,12 @@ def _speed_figure(plt, rows: list[dict], threads: str):
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
                   title="backend, interpolation", title_fontsize=7)  # fmt: skip
     axes[0].set_ylabel(f"throughput (views/s, CPU, {threads})")
-    fig.suptitle("Renderer speed versus pixel error, 32³ → 32², β = 30° (k: samples per voxel)")
+    where = [] if size is None else [f"{size}³ → {size}²"]
+    where += [] if beta is None else [f"β = {beta:g}°"]
+    fig.suptitle(
+        f"Renderer speed versus pixel error{', ' if where else ''}{', '.join(where)} "
+        "(k: samples per voxel)"
+    )
     fig.tight_layout()
     return fig
 
