@@ -66,3 +66,4 @@ hydra:
           - fabric.strategy
           - fabric.num_nodes
           - fabric.precision
+          - render.mip_taps

@@ -8,6 +8,7 @@ from omegaconf import OmegaConf
 
 from torchstereo.config import (
     NON_SEMANTIC_KEYS,
+    NON_SEMANTIC_SUBKEYS,
     PLATISA_DESIGNS,
     PLATISA_TWO_STAGE_DESIGNS,
     compose,
@@ -26,7 +27,8 @@ def test_run_folder_names_hold_every_key_of_the_fingerprint():
     assert len(excluded) == len(set(excluded))
     top_level = {key for key in excluded if "." not in key}
     assert top_level == set(NON_SEMANTIC_KEYS)
-    assert all(key.split(".")[0] in NON_SEMANTIC_KEYS for key in excluded)
+    below = {key for key in excluded if key.split(".")[0] not in NON_SEMANTIC_KEYS}
+    assert below == set(NON_SEMANTIC_SUBKEYS)
     cfg = compose()
     missing = object()
     for key in excluded:  # a misspelt key would silently put its value in folder names
@@ -57,3 +59,21 @@ def test_platisa_designs_have_one_config_option_each():
     for name in two_stage:  # templates can be given; null fits them first
         assert "templates" in OmegaConf.load(CONF / "channels" / f"{name}.yaml"), name
     assert set(CHO_LABELS) == set(PLATISA_DESIGNS)
+
+
+def test_mip_taps_reaches_the_renderer_but_not_the_fingerprint():
+    """The gathers give the same pixels (tests/test_render_slab.py), so switching them
+    reuses a finished run: no new fingerprint, folder name or hparams row."""
+    from hydra.utils import instantiate
+
+    from torchstereo.config import sweep_name
+    from torchstereo.engine.outputs import fingerprint, hparams
+
+    base = compose(["render.beta=30"])
+    plan = compose(["render.beta=30", "render.mip_taps=plan"])
+    assert instantiate(base.render).mip_taps == "auto"
+    assert instantiate(plan.render).mip_taps == "plan"
+    assert fingerprint(base) == fingerprint(plan)
+    assert fingerprint(base) != fingerprint(compose(["render.beta=20"]))
+    assert "render.mip_taps" not in hparams(plan)
+    assert sweep_name(["render.mip_taps=plan", "render.beta=30"]) == "render.beta=30"

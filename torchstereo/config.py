@@ -54,16 +54,39 @@ NON_SEMANTIC_KEYS = (
     "fabric",
 )
 
+#: Keys inside a group that change how a run is executed, never its pixels: which of the
+#: equal gathers renders exact MIP (``render.mip_taps``). Left out of the fingerprint and of
+#: folder names like :data:`NON_SEMANTIC_KEYS`.
+NON_SEMANTIC_SUBKEYS = ("render.mip_taps",)
+
+
+def is_non_semantic(key: str) -> bool:
+    """Whether the dotted config ``key`` (an override's, ``+``/``~`` allowed) only changes how a
+    run is executed or logged: a :data:`NON_SEMANTIC_KEYS` key or one below it, or one of
+    :data:`NON_SEMANTIC_SUBKEYS`."""
+    key = key.lstrip("+~")
+    return key.split(".", 1)[0] in NON_SEMANTIC_KEYS or key in NON_SEMANTIC_SUBKEYS
+
+
+def semantic_container(cfg: Any) -> dict:
+    """The resolved configuration as a dict without the keys of :func:`is_non_semantic`."""
+    from omegaconf import OmegaConf
+
+    container = OmegaConf.to_container(cfg, resolve=True)
+    for key in NON_SEMANTIC_KEYS:
+        container.pop(key, None)
+    for key in NON_SEMANTIC_SUBKEYS:
+        group, leaf = key.rsplit(".", 1)
+        node = container.get(group)
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return container
+
 
 def sweep_name(overrides: Sequence[str]) -> str:
-    """The folder name of a ``-m`` sweep: its command-line overrides without the
-    :data:`NON_SEMANTIC_KEYS`, sorted, so that the same sweep finds its folder again."""
-    kept = sorted(
-        str(o)
-        for o in overrides
-        if str(o).split("=", 1)[0].lstrip("+~") not in NON_SEMANTIC_KEYS
-        and not str(o).split("=", 1)[0].lstrip("+~").startswith("fabric.")
-    )
+    """The folder name of a ``-m`` sweep: its command-line overrides without the keys of
+    :func:`is_non_semantic`, sorted, so that the same sweep finds its folder again."""
+    kept = sorted(str(o) for o in overrides if not is_non_semantic(str(o).split("=", 1)[0]))
     return ",".join(kept).replace("/", "_") or "default"
 
 
@@ -142,6 +165,7 @@ def make_renderer(
     slice_index: int | None = None,
     distance: float | None = None,
     fov: float | None = None,
+    mip_taps: str = "auto",
 ):
     """Build the visualization operator S (Eq. 8) from flat keys.
 
@@ -182,6 +206,7 @@ def make_renderer(
         interpolation=interpolation,
         samples_per_voxel=int(samples_per_voxel),
         slice_index=slice_index,
+        mip_taps=mip_taps,
     )
 
 

@@ -201,6 +201,13 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "integer ≥ 1",
     ),
     "render.slice_index": (None, "slice", "null or integer in [0, D)"),
+    "render.mip_taps": (
+        "how exact MIP/MinIP reads its rays (orthographic, axis y): one tap per z-slab, one "
+        "per voxel, or the plan's gather; auto picks the fewer reads. The pixels are the same "
+        "every way, so the key is not in the run fingerprint",
+        "",
+        "auto | slabs | voxels | plan",
+    ),
     # display
     "display._target_": ("the display operator class Hydra instantiates", "", "a class name"),
     "display.left_to_right": (

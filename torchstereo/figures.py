@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from torchstereo.config import NON_SEMANTIC_KEYS, PLATISA_DESIGNS, PLATISA_TWO_STAGE_DESIGNS
+from torchstereo.config import PLATISA_DESIGNS, PLATISA_TWO_STAGE_DESIGNS, is_non_semantic
 from torchstereo.report import CHO_LABELS, Run, _cho_design, _flat
 from torchstereo.volumes import display_to_data
 
@@ -407,7 +407,7 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
         varying = [
             k
             for k in sorted(keys)
-            if k not in NON_SEMANTIC_KEYS and len({str(flat.get(k)) for _, flat in members}) > 1
+            if not is_non_semantic(k) and len({str(flat.get(k)) for _, flat in members}) > 1
         ]
         if len(varying) != 1 or (observer == "Stereo_V" and varying[0] == "render.beta"):
             continue

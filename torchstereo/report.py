@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from torchstereo.config import NON_SEMANTIC_KEYS, PLATISA_TWO_STAGE_DESIGNS
+from torchstereo.config import PLATISA_TWO_STAGE_DESIGNS, is_non_semantic
 from torchstereo.volumes import data_to_display, display_to_data
 
 Z95 = 1.959963984540054
@@ -202,7 +202,8 @@ def varying_keys(runs: list[Run]) -> list[str]:
         key
         for key in keys
         if key not in SHOWN_KEYS
-        and key.split(".", 1)[0] not in (*NON_SEMANTIC_KEYS, "sweep")
+        and not is_non_semantic(key)
+        and key.split(".", 1)[0] != "sweep"
         and len({_text(flat.get(key)) for flat in flats}) > 1
     ]
 

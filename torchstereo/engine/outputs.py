@@ -12,7 +12,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 import torchstereo
-from torchstereo.config import NON_SEMANTIC_KEYS
+from torchstereo.config import is_non_semantic, semantic_container
 from torchstereo.io.results import COVARIANCE_MAX_P, write_results
 from torchstereo.io.tensorboard import RunLogger
 
@@ -36,9 +36,7 @@ def fingerprint(cfg: DictConfig, content: str | None = None) -> str:
     that only change how a run is executed or logged, and the ``content`` fingerprint of the
     data it reads (a user file's bytes, so that changed data are never read back as the old
     result)."""
-    container = OmegaConf.to_container(cfg, resolve=True)
-    for key in NON_SEMANTIC_KEYS:
-        container.pop(key, None)
+    container = semantic_container(cfg)
     text = OmegaConf.to_yaml(OmegaConf.create(container), sort_keys=True)
     if content is not None:
         text += f"\ncontent: {content}"
@@ -185,10 +183,7 @@ def hparams(cfg: DictConfig) -> dict[str, Any]:
     that the runs of any sweep differ in the TensorBoard hparams table by the keys they vary."""
     from torchstereo.io.tensorboard import flat_hparams
 
-    container = OmegaConf.to_container(cfg, resolve=True)
-    for key in NON_SEMANTIC_KEYS:
-        container.pop(key, None)
-    return flat_hparams(container)
+    return flat_hparams(semantic_container(cfg))
 
 
 #: Always named in a point's label; other keys join them when a sweep varies them.
@@ -220,7 +215,7 @@ def swept_keys() -> dict[str, str]:
         key, _, value = str(override).partition("=")
         key = key.lstrip("+~")
         top = key.split(".", 1)[0]
-        if key in LABEL_KEYS or top in NON_SEMANTIC_KEYS or top in ("hydra", "experiment"):
+        if key in LABEL_KEYS or is_non_semantic(key) or top in ("hydra", "experiment"):
             continue
         kept[key] = value
     return kept
