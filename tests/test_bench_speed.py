@@ -207,3 +207,11 @@ def test_peer_matches_zero_padding_model(capsys):
         assert r["neg_mean"] > r["neg_mean_ours"] + 1.0
     matched = rows["DiffDRR matched k=1"]
     assert matched["samples_per_ray"] > 8 and math.isclose(matched["spacing"], 1.0, rel_tol=1e-6)
+
+
+def test_e2e_times_the_runs_renderer_alone():
+    from torchstereo.bench.e2e import isolated_render_rate
+    from torchstereo.config import compose
+
+    cfg = compose(["experiment=stereo_v_white", "size=8", "batch_size=4", "render.beta=30"])
+    assert isolated_render_rate(cfg, repeats=1) > 0

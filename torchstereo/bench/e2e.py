@@ -7,6 +7,11 @@ resident memory. Beside each run, this process measures the floor of the same jo
 machine: ``torch.randn`` for every volume and the float64 XᵀX of every data vector. The ratio of
 the median wall time to the median floor is what to compare between versions, since a shared
 machine's speed changes from minute to minute.
+
+It also compares the renderer inside the loop with the renderer alone: the views of the last
+run divided by its ``render_s`` (which includes adding the signal to the signal-present
+volumes), against the same renderer timed here on batches of the run's ``batch_size``
+white-noise volumes (median of ``--repeats`` loops of at least 0.5 s), right after the run.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from torchstereo.bench._common import header
+from torchstereo.bench._common import header, timed_call
 
 
 def _run_child(args: list[str]) -> tuple[float, float, int, str]:
@@ -92,6 +97,11 @@ def _one_background(options: argparse.Namespace, background: str, tmp: Path) -> 
         if key in timing
     )
     wall, floor = statistics.median(walls), statistics.median(floors)
+    from omegaconf import OmegaConf
+
+    config = OmegaConf.create(data["attrs"]["config"])
+    in_loop = images * int(config.render.n_cameras) / timing["render_s"]
+    alone = isolated_render_rate(config, options.repeats)
     print(
         f"{background:>6}: {images:,} images in {wall:6.1f} s wall (median of {len(walls)}: "
         f"{', '.join(f'{w:.1f}' for w in walls)}), {images / wall:,.0f} images/s, "
@@ -99,6 +109,24 @@ def _one_background(options: argparse.Namespace, background: str, tmp: Path) -> 
         f"{timing['total_s']:.1f} s in the loop ({stages}), peak RSS {max(peaks):,.0f} MB; "
         f"SNR {snr['snr']:.4f} [{snr['ci_low']:.4f}, {snr['ci_high']:.4f}]"
     )
+    print(
+        f"{'':>6}  render in the loop {in_loop:,.0f} views/s, alone {alone:,.0f} views/s: "
+        f"{in_loop / alone:.0%} (target >= 80%)"
+    )
+
+
+def isolated_render_rate(cfg, repeats: int) -> float:
+    """Views per second of the run's renderer (``cfg``, its resolved configuration) alone, on
+    batches of its ``batch_size`` white-noise volumes."""
+    from hydra.utils import instantiate
+
+    renderer = instantiate(cfg.render)
+    volumes = torch.randn(int(cfg.batch_size), *renderer.rig.volume_shape)
+    renderer(volumes)  # warm-up: first-touch pages, lazily built buffers
+    seconds = statistics.median(
+        timed_call(lambda: renderer(volumes), 0.5) for _ in range(max(1, repeats))
+    )
+    return volumes.shape[0] * renderer.rig.n_cameras / seconds
 
 
 def main(argv: list[str]) -> None:
