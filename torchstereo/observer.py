@@ -256,7 +256,7 @@ class Observer(nn.Module):
         present = cls == "present" and self.signal.added
         if present and self.signal.space == "volume":
             volumes = torch.add(volumes, self.signal_values, out=out)
-        with _render_threads(volumes.device):
+        with render_threads(volumes.device):
             views = self.renderer(volumes)
         if present and self.signal.space == "image":
             views = views + self.signal_values
@@ -438,7 +438,7 @@ def crop(views: Tensor, roi: tuple[int, int, int] | None) -> Tensor:
 
 
 @contextlib.contextmanager
-def _render_threads(device: torch.device):
+def render_threads(device: torch.device):
     """Render with one intra-op CPU thread (no-op on other devices).
 
     The plan renderer's gathers are memory-bound: on 2 cores one thread rendered MIP at 47.6k
