@@ -177,24 +177,22 @@ def chan_update_(
 
     Only the upper triangle (diagonal included) of ``scatter`` is read and written; ``mean`` and
     ``scatter`` are float64 on the same device. The batch is processed in float64 chunks of at most
-    ``chunk_rows`` rows, all centred on the batch mean x̄_b (so the chunks add up to exactly the
-    batch's centred scatter C_b); the Chan cross term √(n·b/(n + b))·(x̄_b − μ) rides along as one
-    extra row of the first chunk. Returns the new ``(n, mean)``.
+    ``chunk_rows`` rows, each one Chan update of its own: the chunk is centred on its own mean
+    x̄_c, and the cross term √(n·c/(n + c))·(x̄_c − μ) rides along as one extra row of the same
+    GEMM. The chunk's mean is summed from its float64 copy (a float32 batch summed with a float64
+    accumulator directly is ten times slower on the CPU). Returns the new ``(n, mean)``.
 
     Raises ``ValueError``, before any GEMM and with the state unchanged, if ``x`` contains NaN or
-    ±inf (detected from the float64 batch sum) or values so large that the float64 scatter
-    would overflow (float64 input only: the diagonal after the update is bounded by
-    ``max diag + 4·(b + min(n, b))·max(|x|, |mean|)²``, which must stay below 1e300). The
-    message names the batch (``name``, its size and its image numbers in this accumulator).
+    ±inf or values so large that the float64 scatter would overflow (float64 input only: the
+    diagonal after the update is bounded by ``max diag + 4·(b + min(n, b))·max(|x|, |mean|)²``,
+    which must stay below 1e300). The message names the batch (``name``, its size and its image
+    numbers in this accumulator).
     """
     b = int(x.shape[0])
     if b == 0:
         return n, mean
     device = scatter.device
-    batch_mean = x.sum(dim=0, dtype=torch.float64).to(device) / b
-    if not bool(torch.isfinite(batch_mean).all()):
-        problem = "it contains NaN or infinite values (or overflows float64 when summed)"
-        _refuse_batch(x, n, name, problem, finite=bool(torch.isfinite(x).all()))
+    _refuse_non_finite(x, n, name)
     largest = _overflow_bound(x)
     if largest is not None:
         scale = max(largest, float(mean.abs().amax()) if n else 0.0)
@@ -202,19 +200,34 @@ def chan_update_(
         if not old + 4.0 * (b + min(n, b)) * scale * scale < 1e300:
             problem = f"values up to |x| = {largest:.3g} would overflow the float64 scatter"
             _refuse_batch(x, n, name, problem, finite=True)
-    total = n + b
-    delta = batch_mean - mean
-    weight = n * b / total
     for first in range(0, b, chunk_rows):
         rows = x[first : first + chunk_rows]
-        extra = 1 if first == 0 and n > 0 else 0
-        z = torch.empty(rows.shape[0] + extra, x.shape[1], dtype=torch.float64, device=device)
-        z[: rows.shape[0]].copy_(rows)
-        z[: rows.shape[0]].sub_(batch_mean)
+        c = int(rows.shape[0])
+        extra = 1 if n > 0 else 0
+        z = torch.empty(c + extra, x.shape[1], dtype=torch.float64, device=device)
+        centred = z[:c]
+        centred.copy_(rows)
+        chunk_mean = centred.sum(dim=0).div_(c)
+        centred.sub_(chunk_mean)
+        total = n + c
+        delta = chunk_mean - mean
         if extra:
-            torch.mul(delta, math.sqrt(weight), out=z[-1])
+            torch.mul(delta, math.sqrt(n * c / total), out=z[-1])
         _upper_rank_update_(scatter, z)
-    return total, mean + delta * (b / total)
+        n, mean = total, mean + delta * (c / total)
+    return n, mean
+
+
+def _refuse_non_finite(x: Tensor, n: int, name: str | None) -> None:
+    """Refuse ``x`` if it holds NaN or ±inf. The batch's sum in its own dtype carries any of
+    them (one fast pass); only a sum that overflowed on finite values is checked element by
+    element."""
+    if not (x.dtype.is_floating_point or x.dtype.is_complex):
+        return
+    if bool(torch.isfinite(x.sum(dim=0)).all()) or bool(torch.isfinite(x).all()):
+        return
+    problem = "it contains NaN or infinite values"
+    _refuse_batch(x, n, name, problem, finite=False)
 
 
 def merge_scatter_(
