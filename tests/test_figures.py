@@ -93,3 +93,24 @@ def test_dodge_spreads_series_symmetrically(count):
     offsets = [_dodge(i, count, 3.0) for i in range(count)]
     assert sum(offsets) == pytest.approx(0.0)
     assert max(offsets) - min(offsets) == pytest.approx(3.0 if count > 1 else 0.0)
+
+
+def test_sweep_ticks_never_overprint_crowded_values():
+    from torchstereo.figures import _linear_ticks
+
+    assert _linear_ticks([0, 0.02, 0.05, 0.1, 0.2, 0.5]) == [0, 0.05, 0.1, 0.2, 0.5]
+    assert _linear_ticks([4, 5, 6, 8, 10]) == [4, 5, 6, 8, 10]
+    assert _linear_ticks([0, 0.49, 0.5]) == [0, 0.5]  # the largest replaces a close neighbour
+    assert _linear_ticks([3.0]) == [3.0]
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    values = [0, 0.02, 0.05, 0.1, 0.2, 0.5]
+    ax.plot(values, values)
+    ticks = _linear_ticks(values)
+    ax.set_xticks(ticks, [f"{v:g}" for v in ticks])
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(renderer) for t in ax.get_xticklabels() if t.get_text()]
+    assert len(boxes) == len(ticks)
+    assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])
+    plt.close(fig)

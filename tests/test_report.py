@@ -81,6 +81,18 @@ def test_report_platisa_designs_training_sizes_and_displays(tmp_path):
     assert len(rows) == 3 + 3 + 2 + 1  # the template-training runs (<run>/train) are left out
     labels = {row["channels"] for row in rows}
     assert {"ssCHO", "vCHO", "msCHO_b (n_train=300)", "msCHO_a (n_train=40)"} <= labels
+    # the design figure keeps every run: the two training sizes of msCHO_a and the n_train of
+    # msCHO_b become series of their own instead of being dropped as duplicates
+    from torchstereo.figures import cho_design_series
+    from torchstereo.report import load_runs
+
+    panels = cho_design_series(load_runs(tmp_path))
+    points = [(name, d) for series in panels.values() for name, items in series.items()
+              for _, d in items]  # fmt: skip
+    assert len(points) == 3 + 3 + 2 and len(set(points)) == len(points)
+    sampled = panels["WhiteNoise"]
+    assert {d for _, d in sampled["unknown_means, 300 images, templates from 40 training images"]} == {"msa"}
+    assert {d for _, d in sampled["unknown_means, 300 images"]} == {"ss", "v"}
 
 
 def test_summary_names_every_setting_that_differs(results_dir):

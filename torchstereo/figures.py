@@ -7,6 +7,7 @@ lists them in the order the report calls them, so a new figure is one function a
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +27,18 @@ def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
     return fig, axes
 
 
-def _caption(runs: list[Run]) -> str:
+def _caption(runs: list[Run], inches: float | None = None) -> str:
     """N per class, the estimator and its pseudo-inverse rule of ``runs``, for a title:
     "N = 30,000 per class, unknown-means estimator (structural rank)" (a range or a list where
-    they differ; "+ exact" where some are analytic values)."""
+    they differ; "+ exact" where some are analytic values), wrapped into lines that fit a
+    title ``inches`` wide at 9 points where given."""
+    text = _caption_text(runs)
+    if inches is None:
+        return text
+    return "\n".join(textwrap.wrap(text, max(20, int(12.5 * inches))))
+
+
+def _caption_text(runs: list[Run]) -> str:
     sampled = [r for r in runs if r.config.estimator.name != "theoretical"]
     if not sampled:
         return "exact (theoretical) values"
@@ -429,12 +438,15 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
             ax.errorbar(x + _dodge(offset, len(series), spread), snr,
                         yerr=_interval_bars([r for r, _ in members]), marker="o", markersize=4,
                         capsize=3, label=label)  # fmt: skip
-        ax.set_xticks(sorted(set(values)))
+        swept = sorted(set(values.tolist()))
+        labelled = _linear_ticks(swept)
+        ax.set_xticks(labelled, [f"{v:g}" for v in labelled])
+        ax.set_xticks(swept, minor=True)  # every swept value keeps a tick mark
         ax.set_xlabel(SWEEP_AXES.get(key, key))
         ax.set_ylabel("SNR (95% exact interval)")
         members = [run for m in series for run, _ in m]
         backgrounds = sorted({run.background for run in members})
-        ax.set_title(f"{observer}, {', '.join(backgrounds)}\n{_caption(members)}", fontsize=9)
+        ax.set_title(f"{observer}, {', '.join(backgrounds)}\n{_caption(members, 5.2)}", fontsize=9)
         if len(series) > 1:
             ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
@@ -445,8 +457,43 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
 def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
     """SNR of each Platiša CHO design, one panel per background (and display): sampled
     estimates with their exact 95% intervals, analytic values (``estimator=theoretical``) as
-    open markers. A design that a series holds several times (a training-size sweep, see
-    :func:`plot_cho_training`) is left out of that series."""
+    open markers, one series per :func:`cho_design_series`."""
+    panels = cho_design_series(runs)
+    if not panels:
+        return None
+    fig, axes = _figure(len(panels), size=4.6)
+    for ax, (panel, series) in zip(axes[0], sorted(panels.items())):
+        for offset, (name, items) in enumerate(sorted(series.items(), key=_series_order)):
+            items.sort(key=lambda item: PLATISA_DESIGNS.index(item[1]))
+            x = np.array([PLATISA_DESIGNS.index(d) for _, d in items])
+            x = x + _dodge(offset, len(series), min(0.6, 0.12 * (len(series) - 1)))
+            snr = np.array([run.snr["snr"] for run, _ in items])
+            if name == "exact":
+                ax.plot(x, snr, "o", mfc="none", ms=9, label=name)
+                continue
+            ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in items]), fmt="s", capsize=3,
+                        label=name)  # fmt: skip
+        ax.set_xticks(range(len(PLATISA_DESIGNS)), [CHO_LABELS[d] for d in PLATISA_DESIGNS])
+        ax.set_ylabel("SNR (95% exact interval)")
+        members = [run for items in series.values() for run, _ in items]
+        ax.set_title(f"Platiša CHO designs, {panel}\n{_caption(members, 4.6)}", fontsize=9)
+        ax.grid(alpha=0.3)
+        if len(series) > 2:  # below the panel: inside, a long legend hides points
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.08))
+        else:
+            ax.legend(fontsize=7)
+    return _save(fig, out / "fig_cho_designs.png")
+
+
+def cho_design_series(runs: list[Run]) -> dict[str, dict[str, list[tuple[Run, str]]]]:
+    """The points of :func:`plot_cho_designs`: ``{panel: {series: [(run, design), …]}}``.
+
+    A panel is a background (and display); a series is ``"exact"`` or an estimator with N
+    per class. Where a series holds a two-stage design several times (a training-size sweep
+    beside the design sweep, see :func:`plot_cho_training`), its two-stage points are split
+    into one series per training size (``"…, templates from 2,000"``): every run is one
+    point, and no two points of a series share a design.
+    """
     panels: dict[str, dict[str, list[tuple[Run, str]]]] = {}
     for run in runs:
         design = _cho_design(run)
@@ -460,30 +507,27 @@ def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
     for panel in panels.values():
         for name, items in list(panel.items()):
             designs = [d for _, d in items]
-            panel[name] = [(r, d) for r, d in items if designs.count(d) == 1]
+            if len(set(designs)) == len(designs):
+                continue
+            panel[name] = [(r, d) for r, d in items if d not in PLATISA_TWO_STAGE_DESIGNS]
+            for run, design in items:
+                if design in PLATISA_TWO_STAGE_DESIGNS:
+                    n_train = int(run.config.channels.n_train)
+                    panel.setdefault(f"{name}, templates from {n_train:,} training images", []).append(
+                        (run, design)
+                    )
             if not panel[name]:
                 del panel[name]
-    panels = {name: series for name, series in panels.items() if series}
-    if not panels:
-        return None
-    fig, axes = _figure(len(panels), size=4.6)
-    for ax, (panel, series) in zip(axes[0], sorted(panels.items())):
-        for offset, (name, items) in enumerate(sorted(series.items())):
-            items.sort(key=lambda item: PLATISA_DESIGNS.index(item[1]))
-            x = np.array([PLATISA_DESIGNS.index(d) for _, d in items]) + 0.12 * offset
-            snr = np.array([run.snr["snr"] for run, _ in items])
-            if name == "exact":
-                ax.plot(x, snr, "o", mfc="none", ms=9, label=name)
-                continue
-            ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in items]), fmt="s", capsize=3,
-                        label=name)  # fmt: skip
-        ax.set_xticks(range(len(PLATISA_DESIGNS)), [CHO_LABELS[d] for d in PLATISA_DESIGNS])
-        ax.set_ylabel("SNR (95% exact interval)")
-        members = [run for items in series.values() for run, _ in items]
-        ax.set_title(f"Platiša CHO designs, {panel}\n{_caption(members)}", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    return _save(fig, out / "fig_cho_designs.png")
+    return panels
+
+
+def _series_order(item: tuple[str, list]) -> tuple:
+    """Series of the designs figure: exact values first, then by name with training sizes in
+    numeric order (200 training images before 1,000)."""
+    name = item[0]
+    head, _, size = name.partition(", templates from ")
+    count = size.split(" ", 1)[0].replace(",", "")
+    return (name != "exact", head, int(count) if count else -1)
 
 
 def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
@@ -515,7 +559,7 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
     ax.set_xlabel("training images per class (slice templates)")
     ax.set_ylabel("SNR (95% exact interval)")
     members = [run for runs_ in lines.values() for run in runs_]
-    ax.set_title(f"Two-stage CHOs against training size\n{_caption(members)}", fontsize=9)
+    ax.set_title(f"Two-stage CHOs against training size\n{_caption(members, 4.2)}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, out / "fig_cho_training.png")
@@ -564,6 +608,23 @@ def _roc_label(run: Run, members: list[Run]) -> str:
     if len(names) == len(members):
         return _channels_label(run) or "pixels"
     return run.path.parent.name[:40]
+
+
+def _linear_ticks(values: list[float], gap: float = 0.08) -> list[float]:
+    """Swept values to label on a linear axis: the smallest, then each one at least ``gap`` of
+    the range beyond the last kept, and the largest (in place of a kept one too close to it),
+    so that crowded values (crosstalk 0, 0.02, 0.05) never overprint."""
+    ordered = sorted(values)
+    step = gap * ((ordered[-1] - ordered[0]) or 1.0)
+    kept = [ordered[0]]
+    for v in ordered[1:]:
+        if v - kept[-1] >= step:
+            kept.append(v)
+    if kept[-1] != ordered[-1]:
+        if len(kept) > 1:
+            kept.pop()
+        kept.append(ordered[-1])
+    return kept
 
 
 def _log_ticks(counts, ratio: float = 1.4) -> list[int]:
