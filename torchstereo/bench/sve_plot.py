@@ -163,6 +163,12 @@ def _convergence_figure(plt, conv: dict, threads: str):
     ax2.legend(fontsize=8)
     for ax in (ax1, ax2):
         ax.grid(True, which="both", alpha=0.3)
+    observers = "; ".join(
+        f"{name}: {str(res.get('estimator', '?')).replace('_', '-')} estimator, p = {res.get('p')}"
+        for name, res in conv.items()
+    )
+    fig.suptitle(f"SNR and exact interval against images per class, white noise\n{observers}",
+                 fontsize=9)  # fmt: skip
     fig.tight_layout()
     return fig
 
