@@ -229,3 +229,40 @@ def test_covariance_accumulator_takes_numpy_batches():
         CovarianceAccumulator(4).update(np.array([["a", "b", "c", "d"]]))
     with pytest.raises(ValueError, match=r"shape \(b, 4\)"):
         CovarianceAccumulator(4).update(np.zeros((3, 5)))
+
+
+def test_reused_chunk_workspace_never_mixes_accumulators_or_threads():
+    """The CPU chunk buffer is shared by every update of a thread and kept per thread:
+    interleaved updates of two accumulators, and updates from two threads at once, give
+    bitwise the moments of the same updates run one accumulator at a time."""
+    import threading
+
+    x, y = _display_data(300, 24, seed=3), _display_data(300, 24, seed=4)
+
+    def alone(data):
+        return _accumulate(data, [70, 130, 100], chunk_rows=64)
+
+    expected = [alone(x), alone(y)]
+    a = CovarianceAccumulator(24, chunk_rows=64)
+    b = CovarianceAccumulator(24, chunk_rows=64)
+    for lo, hi in ((0, 70), (70, 200), (200, 300)):
+        a.update(x[lo:hi])
+        b.update(y[lo:hi])
+    results, buffers = [None, None], [None, None]
+    cpu = torch.device("cpu")
+
+    def work(i, data):
+        results[i] = alone(data)
+        first = moments_module._chunk_workspace(8, 24, cpu).data_ptr()
+        assert moments_module._chunk_workspace(4, 24, cpu).data_ptr() == first  # reused
+        buffers[i] = moments_module._WORKSPACE.buffer  # kept alive: addresses stay distinct
+
+    threads = [threading.Thread(target=work, args=(i, d)) for i, d in enumerate((x, y))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert buffers[0].data_ptr() != buffers[1].data_ptr()  # one buffer per thread
+    for got in ((a, b), results):
+        for acc, want in zip(got, expected, strict=True):
+            assert torch.equal(acc.scatter, want.scatter) and torch.equal(acc.mean, want.mean)

@@ -31,8 +31,8 @@ The constructor refuses, before allocating, when this exceeds ``max_bytes``.
 more state's worth of memory per process, not one per rank.
 
 Fast path. The scatter of a chunk is a symmetric rank-b product; only the upper block
-triangle is computed (row panels ``M[i, i:] += Z[:, i]ᵀ Z[:, i:]``, about 5/8 of a full GEMM for
-four blocks), and the Chan cross term δδᵀ·n_a n_b/n is folded into the same GEMM as one extra
+triangle is computed (row panels ``M[i, i:] += Z[:, i]ᵀ Z[:, i:]``, about 0.55 of a full GEMM
+for the eleven panels of p = 2048), and the Chan cross term δδᵀ·n_a n_b/n is folded into the same GEMM as one extra
 row √(n_a n_b/n)·δ appended to the centred chunk. The stored matrix therefore holds valid values
 in its upper triangle only; :meth:`CovarianceAccumulator.scatter` mirrors it.
 """
@@ -40,6 +40,7 @@ in its upper triangle only; :meth:`CovarianceAccumulator.scatter` mirrors it.
 from __future__ import annotations
 
 import math
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -60,7 +61,8 @@ __all__ = [
 DEFAULT_MAX_BYTES = 2**31
 """Default memory budget of one accumulator (2 GiB: p up to about 16,000)."""
 
-_PANEL = 512  # column-block width of the upper-triangular panel GEMMs (measured: 256–512 best)
+#: Bounds of the column-block width of the upper-triangular panel GEMMs (:func:`_panels`).
+_PANEL_MIN, _PANEL_MAX = 192, 512
 _SYNC_ROWS_FLOATS = 2**22  # float64 elements per rank in one gathered row block of the scatter
 
 
@@ -124,9 +126,19 @@ def merge_moments(a: Moments, b: Moments) -> Moments:
     return Moments(n, mean, scatter)
 
 
+def _panel_width(p: int) -> int:
+    """About p/10 in multiples of 64, within [192, 512]. Each panel's diagonal block is computed
+    whole, ``b·p·w`` wasted FLOPs against ``b·p²`` useful ones, so narrower panels waste less
+    while wider GEMMs run faster. Measured on a 2-core CPU (update of 4,096 rows, medians of
+    five): p = 2048 took 148 ms at width 192 against 158 ms at 512; p = 8192 (500 rows) 249 ms
+    at 512 against 270 ms at 192."""
+    return min(_PANEL_MAX, max(_PANEL_MIN, (p // 10) // 64 * 64))
+
+
 def _panels(p: int) -> list[tuple[int, int]]:
-    edges = list(range(0, p, _PANEL)) + [p]
-    if len(edges) > 2 and edges[-1] - edges[-2] < _PANEL // 4:
+    width = _panel_width(p)
+    edges = list(range(0, p, width)) + [p]
+    if len(edges) > 2 and edges[-1] - edges[-2] < width // 4:
         edges.pop(-2)  # no sliver panel at the end
     return list(zip(edges[:-1], edges[1:], strict=True))
 
@@ -204,7 +216,7 @@ def chan_update_(
         rows = x[first : first + chunk_rows]
         c = int(rows.shape[0])
         extra = 1 if n > 0 else 0
-        z = torch.empty(c + extra, x.shape[1], dtype=torch.float64, device=device)
+        z = _chunk_workspace(c + extra, x.shape[1], device)
         centred = z[:c]
         centred.copy_(rows)
         chunk_mean = centred.sum(dim=0).div_(c)
@@ -216,6 +228,33 @@ def chan_update_(
         _upper_rank_update_(scatter, z)
         n, mean = total, mean + delta * (c / total)
     return n, mean
+
+
+#: Per-thread float64 chunk buffers of :func:`chan_update_` on the CPU (see
+#: :func:`_chunk_workspace`).
+_WORKSPACE = threading.local()
+
+#: Largest chunk buffer kept for reuse, bytes; a larger chunk is allocated afresh.
+_WORKSPACE_MAX_BYTES = 1 << 28
+
+
+def _chunk_workspace(rows: int, p: int, device: torch.device) -> Tensor:
+    """A float64 ``(rows, p)`` buffer for one chunk of an update.
+
+    On the CPU each thread keeps one buffer (up to :data:`_WORKSPACE_MAX_BYTES`) and reuses it
+    for every chunk of every accumulator: a fresh allocation of the paper's 2049 × 2048 chunk
+    (33.6 MB, above glibc's mmap threshold) faults in its pages each time, which cost 5–10% of
+    the update. Per thread, so that accumulators updated from different threads never share
+    one. Other devices allocate (their caching allocators reuse memory).
+    """
+    need = rows * p
+    if device.type != "cpu" or 8 * need > _WORKSPACE_MAX_BYTES:
+        return torch.empty(rows, p, dtype=torch.float64, device=device)
+    buffer = getattr(_WORKSPACE, "buffer", None)
+    if buffer is None or buffer.numel() < need:
+        buffer = torch.empty(need, dtype=torch.float64)
+        _WORKSPACE.buffer = buffer
+    return buffer[:need].view(rows, p)
 
 
 def _refuse_non_finite(x: Tensor, n: int, name: str | None) -> None:
