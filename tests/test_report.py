@@ -91,7 +91,9 @@ def test_report_platisa_designs_training_sizes_and_displays(tmp_path):
               for _, d in items]  # fmt: skip
     assert len(points) == 3 + 3 + 2 and len(set(points)) == len(points)
     sampled = panels["WhiteNoise"]
-    assert {d for _, d in sampled["unknown_means, 300 images, templates from 40 training images"]} == {"msa"}
+    assert {
+        d for _, d in sampled["unknown_means, 300 images, templates from 40 training images"]
+    } == {"msa"}
     assert {d for _, d in sampled["unknown_means, 300 images"]} == {"ss", "v"}
 
 

@@ -513,9 +513,9 @@ def cho_design_series(runs: list[Run]) -> dict[str, dict[str, list[tuple[Run, st
             for run, design in items:
                 if design in PLATISA_TWO_STAGE_DESIGNS:
                     n_train = int(run.config.channels.n_train)
-                    panel.setdefault(f"{name}, templates from {n_train:,} training images", []).append(
-                        (run, design)
-                    )
+                    panel.setdefault(
+                        f"{name}, templates from {n_train:,} training images", []
+                    ).append((run, design))
             if not panel[name]:
                 del panel[name]
     return panels

@@ -192,19 +192,25 @@ def main(argv: list[str]) -> dict:
     return results
 
 
+#: The options a saved run records beside its rows (``"setup"`` of ``speed_vs_error.json``).
+SETUP_OPTIONS = (
+    "parts",
+    "quick",
+    "size",
+    "snr_size",
+    "beta",
+    "alpha",
+    "batch",
+    "ks",
+    "repeats",
+    "seed",
+)
+
+
 def _setup(args: argparse.Namespace) -> dict:
     """What the figures' titles and a later reader need to know about the measurement."""
-    return dict(
-        parts=list(args.parts),
-        quick=args.quick,
-        size=args.size,
-        snr_size=args.snr_size,
-        beta=args.beta,
-        alpha=args.alpha,
-        batch=args.batch,
-        ks=list(args.ks),
-        repeats=args.repeats,
-        seed=args.seed,
+    setup = {key: getattr(args, key) for key in SETUP_OPTIONS}
+    return setup | dict(
         threads=torch.get_num_threads(),
         torch=torch.__version__,
         date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

@@ -32,9 +32,10 @@ more state's worth of memory per process, not one per rank.
 
 Fast path. The scatter of a chunk is a symmetric rank-b product; only the upper block
 triangle is computed (row panels ``M[i, i:] += Z[:, i]ᵀ Z[:, i:]``, about 0.55 of a full GEMM
-for the eleven panels of p = 2048), and the Chan cross term δδᵀ·n_a n_b/n is folded into the same GEMM as one extra
-row √(n_a n_b/n)·δ appended to the centred chunk. The stored matrix therefore holds valid values
-in its upper triangle only; :meth:`CovarianceAccumulator.scatter` mirrors it.
+for the eleven panels of p = 2048), and the Chan cross term δδᵀ·n_a n_b/n is folded into the
+same GEMM as one extra row √(n_a n_b/n)·δ appended to the centred chunk. The stored matrix
+therefore holds valid values in its upper triangle only; :meth:`CovarianceAccumulator.scatter`
+mirrors it.
 """
 
 from __future__ import annotations
