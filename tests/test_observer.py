@@ -203,3 +203,70 @@ def test_white_shortcut_only_where_pixels_are_distinct_voxels():
     result = snr_theoretical(two_cameras.delta(), two_cameras.covariance())
     single = snr_theoretical(one_camera.delta(), one_camera.covariance())
     assert result.snr == pytest.approx(single.snr, rel=1e-9) and result.rank == 64
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(method="mip"),  # the per-volume table
+        dict(method="mip", mip_taps="plan"),
+        dict(method="absorption", alpha=0.3),
+        dict(method="mip", backend="grid_sample", interpolation="nearest"),
+        dict(method="slice", n_cameras=1, beta=0.0),
+    ],
+)
+def test_render_batch_splits_between_threads_bitwise(kwargs):
+    """The run loop renders a CPU batch in one contiguous range per thread: the same images
+    bit for bit as one call, and one call for a batch too small to split."""
+    from torchstereo.observer import RENDER_MIN_PER_THREAD, render_batch
+    from torchstereo.render import Renderer, Rig
+
+    rig_keys = {"n_cameras": 2, "beta": 20.0, "size": 12}
+    rig_keys.update({k: kwargs.pop(k) for k in ("n_cameras", "beta") if k in kwargs})
+    renderer = Renderer(rig=Rig(**rig_keys), **kwargs)
+    volumes = torch.randn(
+        2 * RENDER_MIN_PER_THREAD + 5, 12, 12, 12, generator=torch.Generator().manual_seed(1)
+    )
+    assert torch.equal(render_batch(renderer, volumes), renderer(volumes))
+    small = volumes[: RENDER_MIN_PER_THREAD - 1]
+    assert torch.equal(render_batch(renderer, small), renderer(small))
+
+
+def test_renderer_caches_survive_threads_rendering_at_once():
+    """Threads rendering batches of different sizes at once (new chunk sizes replace cached
+    index tables) all get their exact images; and a cached value is returned as built even
+    when another thread replaces the cache of its kind meanwhile."""
+    import threading
+
+    from torchstereo.render import Renderer, Rig
+
+    for kwargs in (dict(method="mip"), dict(method="absorption", alpha=0.5)):
+        renderer = Renderer(rig=Rig(n_cameras=2, beta=30.0, size=10), chunk_bytes=40_000, **kwargs)
+        volumes = torch.randn(37, 10, 10, 10, generator=torch.Generator().manual_seed(2))
+        sizes = (37, 11, 5, 23, 1, 30)
+        expected = {n: Renderer(rig=renderer.rig, **kwargs)(volumes[:n]) for n in sizes}
+        failures: list = []
+
+        def work(offset: int) -> None:
+            try:
+                for i in range(30):
+                    n = sizes[(i + offset) % len(sizes)]
+                    if not torch.equal(renderer(volumes[:n]), expected[n]):
+                        failures.append(("images differ", n))
+            except Exception as error:  # noqa: BLE001 - reported below
+                failures.append(error)
+
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not failures, failures[:3]
+
+    def build_while_another_thread_inserts():
+        renderer._cached(("_table_rows", -1, "other"), lambda: torch.zeros(1))
+        return torch.ones(1)
+
+    got = renderer._cached(("_table_rows", -2, "mine"), build_while_another_thread_inserts)
+    assert torch.equal(got, torch.ones(1))
+    assert renderer._cached(("_table_rows", -2, "mine"), lambda: torch.zeros(1)).item() == 1.0

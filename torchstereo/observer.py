@@ -19,7 +19,6 @@ Example:
 
 from __future__ import annotations
 
-import contextlib
 import math
 from typing import Any
 
@@ -28,6 +27,7 @@ from omegaconf import DictConfig
 from torch import Tensor, nn
 
 from torchstereo.config import TRAINING_STREAMS, ConfigError, instantiate_node
+from torchstereo.volumes._parallel import parallel_chunks, volume_threads
 
 #: Random class stream of each image class (docs/design.md, Reproducibility).
 CLASS_STREAMS = {"absent": 0, "present": 1}
@@ -256,8 +256,7 @@ class Observer(nn.Module):
         present = cls == "present" and self.signal.added
         if present and self.signal.space == "volume":
             volumes = torch.add(volumes, self.signal_values, out=out)
-        with render_threads(volumes.device):
-            views = self.renderer(volumes)
+        views = render_batch(self.renderer, volumes)
         if present and self.signal.space == "image":
             views = views + self.signal_values
         return views
@@ -437,21 +436,29 @@ def crop(views: Tensor, roi: tuple[int, int, int] | None) -> Tensor:
     return views[(..., *slices)]
 
 
-@contextlib.contextmanager
-def render_threads(device: torch.device):
-    """Render with one intra-op CPU thread (no-op on other devices).
+#: Fewest volumes per CPU thread when :func:`render_batch` splits a batch.
+RENDER_MIN_PER_THREAD = 32
 
-    The plan renderer's gathers are memory-bound: on 2 cores one thread rendered MIP at 47.6k
-    views/s against 43.7k with two, and with another process busy on one core the two-thread
-    gather collapsed to under 1k views/s (OpenMP barriers waiting on a descheduled thread)
-    while one thread kept 43k.
+
+def render_batch(renderer: nn.Module, volumes: Tensor) -> Tensor:
+    """``renderer(volumes)`` as the run loop computes it.
+
+    On the CPU the batch is split between the CPU threads in contiguous ranges, each rendered
+    with one intra-op thread, as the backgrounds sample their volumes
+    (:func:`torchstereo.volumes._parallel.parallel_chunks`); the images are the same bit for
+    bit. The plan renderer's gathers are memory-bound and meet at an OpenMP barrier after every
+    operator: on 2 cores one intra-op thread rendered MIP at 47.6k views/s against 43.7k with
+    two, and with another process busy on one core the two-thread gather collapsed to under 1k
+    views/s, while one thread kept 43k. Two single-threaded halves of the batch rendered
+    36k–47k views/s against 30k–33k for one thread. Other devices, and volumes that need
+    gradients, render in one call.
     """
-    if device.type != "cpu":
-        yield
-        return
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
+    if volumes.device.type != "cpu" or (volumes.requires_grad and torch.is_grad_enabled()):
+        return renderer(volumes)
+    with volume_threads():
+        parts = parallel_chunks(
+            lambda lo, hi: renderer(volumes[lo:hi]),
+            len(volumes),
+            min_per_worker=RENDER_MIN_PER_THREAD,
+        )
+    return parts[0] if len(parts) == 1 else torch.cat(parts)

@@ -12,7 +12,7 @@ It also compares the renderer inside the loop with the renderer alone: the views
 run divided by its ``render_s`` (which includes adding the signal to the signal-present
 volumes), against the same renderer timed here on batches of the run's ``batch_size``
 white-noise volumes (median of ``--repeats`` loops of at least 0.5 s), right after the run,
-with the loop's threading (one intra-op thread on the CPU).
+with the loop's threading (:func:`torchstereo.observer.render_batch`).
 """
 
 from __future__ import annotations
@@ -121,15 +121,14 @@ def isolated_render_rate(cfg, repeats: int) -> float:
     batches of its ``batch_size`` white-noise volumes."""
     from hydra.utils import instantiate
 
-    from torchstereo.observer import render_threads
+    from torchstereo.observer import render_batch
 
     renderer = instantiate(cfg.render)
     volumes = torch.randn(int(cfg.batch_size), *renderer.rig.volume_shape)
-    with render_threads(volumes.device):
-        renderer(volumes)  # warm-up: first-touch pages, lazily built buffers
-        seconds = statistics.median(
-            timed_call(lambda: renderer(volumes), 0.5) for _ in range(max(1, repeats))
-        )
+    render_batch(renderer, volumes)  # warm-up: first-touch pages, lazily built buffers
+    seconds = statistics.median(
+        timed_call(lambda: render_batch(renderer, volumes), 0.5) for _ in range(max(1, repeats))
+    )
     return volumes.shape[0] * renderer.rig.n_cameras / seconds
 
 

@@ -618,33 +618,44 @@ class Renderer(nn.Module):
         )
 
     # ------------------------------------------------------------------ rendering
+    def _cached(self, key: tuple, build, *, keep: int = 1):
+        """``build()`` once per ``key``, kept in ``_cast_cache`` with at most ``keep`` entries
+        of its kind (``key[0]``). The dict is replaced whole and the value returned is the one
+        built here, so threads rendering parts of a batch at once (the run loop) never see a
+        half-updated cache."""
+        value = self._cast_cache.get(key)
+        if value is None:
+            value = build()
+            same_kind = (
+                [k for k in self._cast_cache if k[0] == key[0]][-(keep - 1) :] if keep > 1 else []
+            )
+            kept = {k: v for k, v in self._cast_cache.items() if k[0] != key[0] or k in same_kind}
+            self._cast_cache = {**kept, key: value}
+        return value
+
     def _cast(self, name: str, dtype: torch.dtype) -> Tensor:
         """Buffer ``name`` (kept in float64) in the data dtype, converted once per device."""
         t = getattr(self, name)
         if t.dtype == dtype:
             return t
-        key = (name, dtype, t.device, t.data_ptr())
-        if key not in self._cast_cache:
-            self._cast_cache = {k: v for k, v in self._cast_cache.items() if k[0] != name}
-            self._cast_cache[key] = t.to(dtype)
-        return self._cast_cache[key]
+        return self._cached((name, dtype, t.device, t.data_ptr()), lambda: t.to(dtype))
 
     def _grid_for(self, dtype: torch.dtype) -> Tensor:
         """The sampling grid in ``dtype``. For ``"nearest"`` it is nudged by ε = 16·eps·max(D,
         H, W) voxels towards +x, +y, +z: ``grid_sample`` rounds half to even, and the nudge makes
         points lying exactly on a voxel face (pixel ratios such as 0.5 or 1.5) read the voxel on
         the positive side, as the plan's half-open voxels do."""
-        key = ("_grid", dtype, self._grid.device, self._grid.data_ptr())
-        if key not in self._cast_cache:
+
+        def build() -> Tensor:
             grid = self._grid
             if self.interpolation == "nearest":
                 d, h, w = self.rig.volume_shape
                 eps = 16.0 * torch.finfo(dtype).eps * max(d, h, w)
                 step = torch.tensor([2.0 / w, 2.0 / h, 2.0 / d], dtype=grid.dtype)
                 grid = grid + eps * step.to(grid.device)
-            self._cast_cache = {k: v for k, v in self._cast_cache.items() if k[0] != "_grid"}
-            self._cast_cache[key] = grid.to(dtype)
-        return self._cast_cache[key]
+            return grid.to(dtype)
+
+        return self._cached(("_grid", dtype, self._grid.device, self._grid.data_ptr()), build)
 
     def _check(self, volumes: Tensor) -> Tensor:
         if isinstance(volumes, np.ndarray):  # NumPy is taken as the tensor it holds
@@ -736,18 +747,16 @@ class Renderer(nn.Module):
         """Bag indices and weights of ``n_volumes`` volumes stacked in one table of ``stride``
         rows each (volume b's rows start at b·stride); cached per chunk size."""
         weight = self._cast("_tap_weight", dtype)
-        key = ("_expanded", n_volumes, dtype, weight.device, weight.data_ptr())
-        if key not in self._cast_cache:
+
+        def build() -> tuple[Tensor, Tensor]:
             bags, taps = self._index.shape
             offset = torch.arange(n_volumes, device=self._index.device) * stride
             index = (self._index[None] + offset.view(-1, 1, 1)).reshape(n_volumes * bags, taps)
             weights = weight.expand(n_volumes, bags, taps).reshape(n_volumes * bags, taps)
-            if len([k for k in self._cast_cache if k[0] == "_expanded"]) >= 2:
-                self._cast_cache = {
-                    k: v for k, v in self._cast_cache.items() if k[0] != "_expanded"
-                }
-            self._cast_cache[key] = (index, weights.contiguous())
-        return self._cast_cache[key]
+            return index, weights.contiguous()
+
+        key = ("_expanded", n_volumes, dtype, weight.device, weight.data_ptr())
+        return self._cached(key, build, keep=2)
 
     def _render_plan(self, xb: Tensor) -> Tensor:
         """One chunk ``(c, D, H, W)`` → ``(c, views, H′, W′)`` with the precomputed plan.
@@ -806,15 +815,14 @@ class Renderer(nn.Module):
         """Rows of the chunk table ``(halves, step, D·W)`` (each volume's voxels, then its
         pairs) read by the taps of ``step`` volumes, volume-major; cached per chunk size."""
         index = self._table_index
-        key = ("_table_rows", step, index.device)
-        if key not in self._cast_cache:
+
+        def build() -> Tensor:
             d, _, w = self.rig.volume_shape
             half, row = index // (d * w), index % (d * w)
             volume = torch.arange(step, device=index.device).view(step, 1, 1)
-            rows = (half[None] * step + volume) * (d * w) + row[None]
-            self._cast_cache = {k: v for k, v in self._cast_cache.items() if k[0] != "_table_rows"}
-            self._cast_cache[key] = rows.reshape(-1)
-        return self._cast_cache[key]
+            return ((half[None] * step + volume) * (d * w) + row[None]).reshape(-1)
+
+        return self._cached(("_table_rows", step, index.device), build, keep=2)
 
     def _table_workspace(self, step: int, like: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Buffers of one chunk of ``step`` volumes, reused by every chunk of a batch: the
