@@ -78,7 +78,11 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--size-images", type=int, default=5000, help="images per class")
     parser.add_argument("--roi-above", type=int, default=48, help="edges above it get roi=32")
     parser.add_argument("--repeats", type=int, default=3, help="runs per row (median)")
-    parser.add_argument("--startup", action="store_true", help="time the start-up first")
+    parser.add_argument(
+        "--startup",
+        action="store_true",
+        help="time the start-up first (with an empty --n-images and --sizes, only that)",
+    )
     options = parser.parse_args(argv)
 
     header("scaling: Stereo_V white noise, β = 30°")
