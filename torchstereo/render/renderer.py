@@ -969,9 +969,7 @@ class Renderer(nn.Module):
             got = tuple(images.shape) if isinstance(images, Tensor) else type(images).__name__
             shape = ", ".join(map(str, expected))
             raise ValueError(f"images must have shape (B, {shape}), got {got}")
-        key = ("_matrix", images.device)
-        if key not in self._cast_cache:
-            self._cast_cache[key] = self.matrix().to(images.device)
+        matrix = self._cached(("_matrix", images.device), lambda: self.matrix().to(images.device))
         flat = images.reshape(images.shape[0], -1).to(torch.float64)
-        out = torch.sparse.mm(self._cast_cache[key].t(), flat.t()).t()
+        out = torch.sparse.mm(matrix.t(), flat.t()).t()
         return out.reshape(images.shape[0], *self.rig.volume_shape).to(images.dtype)
