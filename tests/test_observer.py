@@ -232,12 +232,33 @@ def test_render_batch_splits_between_threads_bitwise(kwargs):
     assert torch.equal(render_batch(renderer, small), renderer(small))
 
 
+def _render_from_threads(renderer, volumes, sizes, expected) -> list:
+    """Four threads each render batches of the ``sizes`` in turn; what went wrong."""
+    import threading
+
+    failures: list = []
+
+    def work(offset: int) -> None:
+        try:
+            for i in range(30):
+                n = sizes[(i + offset) % len(sizes)]
+                if not torch.equal(renderer(volumes[:n]), expected[n]):
+                    failures.append(("images differ", n))
+        except Exception as error:  # noqa: BLE001 - reported below
+            failures.append(error)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return failures
+
+
 def test_renderer_caches_survive_threads_rendering_at_once():
     """Threads rendering batches of different sizes at once (new chunk sizes replace cached
     index tables) all get their exact images; and a cached value is returned as built even
     when another thread replaces the cache of its kind meanwhile."""
-    import threading
-
     from torchstereo.render import Renderer, Rig
 
     for kwargs in (dict(method="mip"), dict(method="absorption", alpha=0.5)):
@@ -245,22 +266,7 @@ def test_renderer_caches_survive_threads_rendering_at_once():
         volumes = torch.randn(37, 10, 10, 10, generator=torch.Generator().manual_seed(2))
         sizes = (37, 11, 5, 23, 1, 30)
         expected = {n: Renderer(rig=renderer.rig, **kwargs)(volumes[:n]) for n in sizes}
-        failures: list = []
-
-        def work(offset: int) -> None:
-            try:
-                for i in range(30):
-                    n = sizes[(i + offset) % len(sizes)]
-                    if not torch.equal(renderer(volumes[:n]), expected[n]):
-                        failures.append(("images differ", n))
-            except Exception as error:  # noqa: BLE001 - reported below
-                failures.append(error)
-
-        threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        failures = _render_from_threads(renderer, volumes, sizes, expected)
         assert not failures, failures[:3]
 
     def build_while_another_thread_inserts():
