@@ -12,6 +12,9 @@ reference), the per-volume table with one tap per voxel, with one tap per z-slab
 ``auto`` (the default); ``path`` names the gather each renderer uses. The run loop renders with
 one thread: pass ``--threads 1`` for its rates. ``--device cuda`` runs the same on a GPU
 (timings synchronised).
+
+``--stages`` prints where exact MIP's time goes on the table paths (``voxels``, ``slabs``): each
+step of one chunk of the renderer's own size, per volume, medians of ``--repeats``.
 """
 
 from __future__ import annotations
@@ -20,7 +23,13 @@ import argparse
 
 import torch
 
-from torchstereo.bench._common import header, interleaved_medians, plain, randn_rate
+from torchstereo.bench._common import (
+    header,
+    interleaved_medians,
+    median_seconds,
+    plain,
+    randn_rate,
+)
 from torchstereo.render import METHODS, RENDERING_METHODS, Renderer, Rig
 
 # (backend, interpolation, samples per voxel, mip_taps); slice/volume read one point per pixel,
@@ -70,6 +79,9 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (CPU)")
     p.add_argument("--axis", type=float, nargs=3, default=(0.0, 1.0, 0.0), help="Ω4 (x y z)")
     p.add_argument("--projection", default="orthographic", choices=("orthographic", "perspective"))
+    p.add_argument(
+        "--stages", action="store_true", help="also time each step of exact MIP's table paths"
+    )
     return p.parse_args(argv)
 
 
@@ -150,3 +162,62 @@ def main(argv: list[str]) -> None:
             f"the plan's gather: {plan:,.0f} views/s ({plan / grid:.1f}×), "
             f"{torch.get_num_threads()} thread(s)"
         )
+    if args.stages:
+        _table_stages(args, rig, volumes)
+
+
+def _table_stages(args, rig: Rig, volumes: torch.Tensor) -> dict:
+    """Microseconds per volume of each step of :meth:`Renderer._table_chunks`, per taps."""
+    result = {}
+    for taps in ("voxels", "slabs"):
+        r = Renderer(rig=rig, method="mip", mip_taps=taps).to(volumes.device)
+        if r.path not in ("rows_voxels", "rows_slabs"):
+            print(f"exact MIP, mip_taps={taps}: path {r.path}, no table steps")
+            continue
+        c = r._chunk(volumes.shape[0], volumes.device)
+        micro = {
+            name: 1e6 * median_seconds(step, repeats=max(args.repeats, 20)) / c
+            for name, step in _table_steps(r, volumes[:c])[0].items()
+        }
+        whole = 1e6 * median_seconds(lambda r=r: r(volumes), repeats=args.repeats)
+        micro["whole call"] = whole / volumes.shape[0]
+        parts = ", ".join(f"{name} {us:.1f}" for name, us in micro.items())
+        n_taps = r._table_index.shape[1]
+        print(
+            f"exact MIP, mip_taps={taps} ({n_taps} taps per ray, chunks of {c}), µs per volume: "
+            f"{parts}"
+        )
+        result[taps] = micro
+    return result
+
+
+def _table_steps(r: Renderer, xb: torch.Tensor) -> tuple[dict, torch.Tensor]:
+    """The steps of :meth:`Renderer._table_chunks` on the chunk ``xb``, one callable each, and
+    the buffer the last one writes the images into (``(c·views, H′·W′)``)."""
+    c, d, h, w = xb.shape
+    hp, wp = r.rig.image_shape
+    table, samples, reduced = r._table_workspace(c, xb)
+    extremum = r.rendering_method.extremum
+    voxels = table[0, :c]
+    n_rays, n_taps = r._table_index.shape
+    rows = r._table_rows(table.shape[1])[: c * n_rays * n_taps]
+    picked = samples[: c * n_rays * n_taps]
+    images = xb.new_empty(c * r._n_unique, hp * wp)
+    rays = reduced[:c].view(c * r._n_unique, wp * hp)
+    planes = voxels.view(c * d, w * hp)
+    steps = {
+        "transpose": lambda: torch.index_select(
+            xb.reshape(c * d, h * w), 1, r._table_transpose, out=planes
+        ),
+        "pairwise": lambda: extremum.pairwise(
+            voxels[:, :, :-1], voxels[:, :, 1:], out=table[1, :c, :, :-1]
+        ),
+        "gather": lambda: torch.index_select(table.view(-1, hp), 0, rows, out=picked),
+        "reduce": lambda: extremum.reduce(
+            picked.view(c, n_rays, n_taps, hp), dim=2, out=reduced[:c]
+        ),
+        "untranspose": lambda: torch.index_select(rays, 1, r._table_untranspose, out=images),
+    }
+    if not r._table_pairs:
+        del steps["pairwise"]
+    return steps, images

@@ -94,9 +94,11 @@ BACKGROUND = 0.0
 
 # Working-set budgets per chunk of the batch (bytes), measured on CPU (32³, β = 30°): small to
 # stay in cache, larger where the voxel-major table's rows (one value per volume) must be long.
+# The table paths: 1 MiB (two volumes at 32³) was fastest or within 2% of it at 16³ to 64³
+# among 0.25–4 MiB, one thread.
 _CPU_CHUNK_BYTES = {
     "gather": 3 << 20,
-    "table": 2 << 20,
+    "table": 1 << 20,
     "bag": 2 << 20,
     "rays_bag": 8 << 20,
     "rays_interp": 32 << 20,
@@ -530,7 +532,7 @@ class Renderer(nn.Module):
 
     def _setup_table(self, plan: RayPlan) -> None:
         """The taps and the two transpositions of the table paths (``rows_slabs``,
-        ``rows_voxels``; see :meth:`_render_table`) where they apply, and which of them.
+        ``rows_voxels``; see :meth:`_table_chunks`) where they apply, and which of them.
 
         The table of a volume has the D·W (z, x) rows of H′ image-row values, then for slabs
         the D·W pairwise extrema of x-neighbours (:class:`~torchstereo.render.plan.SlabPlan`).
@@ -681,7 +683,7 @@ class Renderer(nn.Module):
     @property
     def path(self) -> str:
         """How a batch is rendered: ``"grid_sample"``, or the plan backend's gather
-        (``"rows_slabs"``, ``"rows_voxels"``: :meth:`_render_table`; the others:
+        (``"rows_slabs"``, ``"rows_voxels"``: :meth:`_table_chunks`; the others:
         :meth:`_render_plan`)."""
         return self._path() if self.backend == "plan" else "grid_sample"
 
@@ -833,33 +835,49 @@ class Renderer(nn.Module):
         table = like.new_empty(2 if self._table_pairs else 1, step, d, w, hp)
         return table, like.new_empty(step * n_rays * taps, hp), like.new_empty(step, n_rays, hp)
 
-    def _render_table(self, xb: Tensor, out: Tensor, work: tuple[Tensor, Tensor, Tensor]) -> None:
-        """One chunk ``(c, D, H, W)`` into ``out`` ``(c, views, H′, W′)`` from the table.
+    def _table_chunks(
+        self, x: Tensor, out: Tensor, step: int, work: tuple[Tensor, Tensor, Tensor]
+    ) -> Callable[[int], None]:
+        """``render(first)``: volumes ``first : first + step`` of ``x`` ``(B, D, H, W)`` into
+        ``out`` ``(B, views, H′, W′)`` from the table, for chunks of ``step`` volumes (at most
+        the workspace's).
 
         Per volume: the (z, x) rows of H′ image-row values (one gather transposes each
         z-plane and picks the image rows), for slabs the pairwise extrema of x-neighbours
         beside them, then each ray's taps gathered and reduced (Eq. 14), and the rays
-        transposed back into image rows. Every step writes into ``work``: a batch allocates
-        its buffers once.
+        transposed back into image rows. Every view of ``work`` is made here once, so that
+        ``render`` is the four (slabs: five) kernel calls: at 32³ a chunk of two volumes takes
+        about 60 µs, of which views and attribute look-ups made per chunk took a third.
         """
-        c, d, h, w = xb.shape
+        b, d, h, w = x.shape
         hp, wp = self.rig.image_shape
         table, samples, reduced = work
         extremum = self.rendering_method.extremum
-        voxels = table[0, :c]
-        # A gather transposes a 32² plane about twice as fast as a strided copy on CPU.
-        planes = voxels.view(c * d, w * hp)
-        torch.index_select(xb.reshape(c * d, h * w), 1, self._table_transpose, out=planes)
-        if self._table_pairs:
-            extremum.pairwise(voxels[:, :, :-1], voxels[:, :, 1:], out=table[1, :c, :, :-1])
         n_rays, taps = self._table_index.shape
-        rows = self._table_rows(table.shape[1])[: c * n_rays * taps]
-        picked = samples[: c * n_rays * taps]
-        torch.index_select(table.view(-1, hp), 0, rows, out=picked)
-        extremum.reduce(picked.view(c, n_rays, taps, hp), dim=2, out=reduced[:c])
-        rays = reduced[:c].view(c * self._n_unique, wp * hp)
-        images = out.view(c * self._n_unique, hp * wp)
-        torch.index_select(rays, 1, self._table_untranspose, out=images)
+        views = self._n_unique
+        planes = table[0, :step].view(step * d, w * hp)
+        pairs = self._table_pairs
+        voxels, pair_out = table[0, :step], table[1, :step, :, :-1] if pairs else None
+        rows = self._table_rows(table.shape[1])[: step * n_rays * taps]
+        picked = samples[: step * n_rays * taps]
+        rows_of_table = table.view(-1, hp)
+        per_ray = picked.view(step, n_rays, taps, hp)
+        rays_out = reduced[:step]
+        rays = rays_out.view(step * views, wp * hp)
+        transpose, untranspose = self._table_transpose, self._table_untranspose
+        source = x.reshape(b * d, h * w)
+        images = out.view(b * views, hp * wp)
+        select, reduce, pairwise = torch.index_select, extremum.reduce, extremum.pairwise
+
+        def render(first: int) -> None:
+            select(source[first * d : (first + step) * d], 1, transpose, out=planes)
+            if pairs:
+                pairwise(voxels[:, :, :-1], voxels[:, :, 1:], out=pair_out)
+            select(rows_of_table, 0, rows, out=picked)
+            reduce(per_ray, dim=2, out=rays_out)
+            select(rays, 1, untranspose, out=images[first * views : (first + step) * views])
+
+        return render
 
     def _render_grid(self, xb: Tensor) -> Tensor:
         c = xb.shape[0]
@@ -894,8 +912,12 @@ class Renderer(nn.Module):
         table = self.backend == "plan" and self._table_index is not None
         if table and not (x.requires_grad and torch.is_grad_enabled()):
             work = self._table_workspace(step, x)
-            for b0 in range(0, batch, step):
-                self._render_table(x[b0 : b0 + step], out[b0 : b0 + step], work)
+            full = batch - batch % step
+            render_chunk = self._table_chunks(x, out, step, work)
+            for b0 in range(0, full, step):
+                render_chunk(b0)
+            if full < batch:
+                self._table_chunks(x, out, batch - full, work)(full)
         else:
             render = self._render_plan if self.backend == "plan" else self._render_grid
             for b0 in range(0, batch, step):
