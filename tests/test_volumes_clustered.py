@@ -109,3 +109,59 @@ def test_clustered_part_of_speed_vs_error(capsys):
         assert row["mean_error"] <= row["max_error"]
         assert row["volumes_per_s"] > 0 and row["randn_per_s"] > 0
         assert row["ratio"] == pytest.approx(row["volumes_per_s"] / row["randn_per_s"])
+
+
+def test_blob_sum_at_voxel_centres_is_the_reference():
+    from torchstereo.volumes._grid import axis_centres
+    from torchstereo.volumes.clustered import blob_sum_at
+
+    texture = ClusteredLumpy(size=(5, 6, 7), k_bar=2.0, amplitude=1.0)
+    ((positions, rotations),) = drawn(texture, 1, seed=4)
+    axes = [axis_centres(n) for n in texture.shape]
+    points = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    at = blob_sum_at(
+        points[::7], positions, rotations, lengths=texture.lengths, alpha=2.1, beta=0.5
+    )
+    expected = reference(texture, positions, rotations).reshape(-1)[::7]
+    assert torch.allclose(at, expected, rtol=1e-13, atol=0)  # blobs summed in other chunks
+
+
+def test_lagrange_weights_reproduce_polynomials_of_their_degree():
+    from torchstereo.bench.sve_lumpy import _chebyshev, _lagrange
+
+    knots = _chebyshev(5, -0.5, 7.5)
+    x = torch.linspace(-0.5, 7.5, 17, dtype=torch.float64)
+    poly = lambda t: 0.3 - 1.2 * t + 0.05 * t**3 - 0.002 * t**4  # noqa: E731
+    assert torch.allclose(_lagrange(x, knots) @ poly(knots), poly(x), rtol=0, atol=1e-12)
+    assert torch.allclose(_lagrange(knots, knots), torch.eye(5, dtype=torch.float64))
+
+
+def test_far_field_split_is_the_direct_sum_when_every_blob_is_near_and_counts_its_work():
+    from torchstereo.bench.sve_lumpy import far_field_split
+
+    texture = ClusteredLumpy(size=(9, 8, 10), k_bar=2.0, amplitude=-0.5)
+    ((positions, rotations),) = drawn(texture, 1, seed=2)
+    exact = reference(texture, positions, rotations)
+    near, count = far_field_split(
+        texture, positions, rotations, nodes=3, near_radius=math.inf, block=4
+    )
+    assert torch.allclose(near, exact, rtol=1e-12, atol=0)
+    assert count == positions.shape[0] * texture.numel
+    # every blob far: 3 × 2 × 3 blocks of 3³ nodes each, interpolated (not exact, but close)
+    far, count = far_field_split(texture, positions, rotations, nodes=3, near_radius=0.0, block=4)
+    assert count == positions.shape[0] * 18 * 27
+    assert 0 < float((far - exact).abs().max()) < 0.05 * float(exact.abs().max())
+
+
+def test_far_field_table_of_the_clustered_part(capsys):
+    argv = ["--quick", "--size", "8", "--batch", "2", "--repeats", "1", "--parts", "clustered"]
+    rows = speed_vs_error.main([*argv, "--far-field"])["clustered"]
+    far = [r for r in rows if "nodes" in r]
+    assert [(r["nodes"], r["near_radius"]) for r in far] == [
+        (6, 8.0),
+        (6, 12.0),
+        (7, 12.0),
+        (8, 12.0),
+    ]
+    assert all(0 < r["work"] <= 1.0 for r in far)
+    assert "| far-field setting (float64) |" in capsys.readouterr().out

@@ -15,11 +15,17 @@ one thread: pass ``--threads 1`` for its rates. ``--device cuda`` runs the same 
 
 ``--stages`` prints where exact MIP's time goes on the table paths (``voxels``, ``slabs``): each
 step of one chunk of the renderer's own size, per volume, medians of ``--repeats``.
+
+``--compiled`` also times exact MIP with the gather and the maximum fused by ``torch.compile``
+(:mod:`torchstereo.bench._compiled`, both formulations), interleaved with the default taps and
+the baseline, and checks its pixels against the plan; where ``torch.compile`` cannot build a
+kernel it prints ``NOT MEASURED`` and the reason.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import torch
 
@@ -81,6 +87,11 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--projection", default="orthographic", choices=("orthographic", "perspective"))
     p.add_argument(
         "--stages", action="store_true", help="also time each step of exact MIP's table paths"
+    )
+    p.add_argument(
+        "--compiled",
+        action="store_true",
+        help="also time exact MIP fused by torch.compile (CPU; needs a C++ compiler)",
     )
     return p.parse_args(argv)
 
@@ -164,6 +175,8 @@ def main(argv: list[str]) -> None:
         )
     if args.stages:
         _table_stages(args, rig, volumes)
+    if args.compiled:
+        _compiled_mip(args, rig, volumes, check, call)
 
 
 def _table_stages(args, rig: Rig, volumes: torch.Tensor) -> dict:
@@ -221,3 +234,47 @@ def _table_steps(r: Renderer, xb: torch.Tensor) -> tuple[dict, torch.Tensor]:
     if not r._table_pairs:
         del steps["pairwise"]
     return steps, images
+
+
+def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, call) -> dict:
+    """Exact MIP fused by ``torch.compile`` against the default taps and the baseline."""
+    from torchstereo.bench._compiled import MIP_FORMULATIONS, compile_problem, compiled_mip
+
+    label = "exact MIP fused by torch.compile"
+    problem = "CUDA device (the fused kernels are timed on the CPU)" if volumes.is_cuda else None
+    problem = problem or compile_problem()
+    if problem is not None:
+        print(f"{label}: NOT MEASURED ({problem})")
+        return {}
+    default = Renderer(rig=rig, method="mip")
+    voxels = Renderer(rig=rig, method="mip", mip_taps="voxels")
+    baseline = Renderer(
+        rig=rig, method="mip", backend="grid_sample", interpolation="trilinear", samples_per_voxel=2
+    )
+    exact = Renderer(rig=rig, method="mip", mip_taps="plan")(check)
+    fused, first_call = {}, {}
+    for name in MIP_FORMULATIONS:
+        fused[name] = compiled_mip(voxels, name)
+        start = time.perf_counter()
+        fused[name](volumes)
+        first_call[name] = time.perf_counter() - start
+    names = ["default taps (eager)", *(f"compiled, {n}" for n in MIP_FORMULATIONS), "baseline"]
+    fns = [lambda: call(default), *(lambda f=f: f(volumes) for f in fused.values())]
+    seconds = interleaved_medians(
+        [*fns, lambda: call(baseline)], repeats=args.repeats, min_seconds=args.min_seconds
+    )
+    views = args.batch * default.output_shape(rig.volume_shape)[0]
+    rates = dict(zip(names, (views / s for s in seconds), strict=True))
+    equal = {n: bool(torch.equal(fused[n](check), exact)) for n in MIP_FORMULATIONS}
+    print(f"{label} ({torch.get_num_threads()} thread(s)), against the plan's pixels:")
+    for name, rate in rates.items():
+        formulation = name.removeprefix("compiled, ")
+        extra = ""
+        if formulation in fused:
+            extra = (
+                f"  pixel-exact: {'yes' if equal[formulation] else 'NO'}; first call "
+                f"{first_call[formulation]:.1f} s (compiling, or loading from torch's cache)"
+            )
+        ratio = rate / rates["baseline"]
+        print(f"  {name:<26}{rate:>12,.0f} views/s{ratio:>8.1f}× grid_tri{extra}")
+    return rates

@@ -39,7 +39,9 @@ Five parts (``--parts``, all by default), each printed as a Markdown table:
     Clustered lumpy volumes per second (defaults, ``--size``³) against the largest and mean
     error relative to the direct float64 blob sum, divided by the field's standard deviation:
     the float32 evaluation with every blob, and with the |r|^β tail cut at radii R, next to
-    the raw ``torch.randn`` rate of the same process (:mod:`torchstereo.bench.sve_lumpy`).
+    the raw ``torch.randn`` rate of the same process (:mod:`torchstereo.bench.sve_lumpy`);
+    with ``--compiled`` also the blob sum fused by ``torch.compile``, and with ``--far-field``
+    the error of interpolating distant blobs from nodes per block (not timed).
 
 ``--quick`` shrinks every size for a smoke run; ``--figures DIR`` writes the plots
 ``speed_vs_error.png`` and ``speed_vs_error_convergence.png``, every measured row with the
@@ -132,6 +134,16 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     p.add_argument("--figures", type=Path, default=None, help="folder for the PNG plots")
     p.add_argument(
+        "--compiled",
+        action="store_true",
+        help="clustered part: also time the blob sum fused by torch.compile (needs a C++ compiler)",
+    )
+    p.add_argument(
+        "--far-field",
+        action="store_true",
+        help="clustered part: also measure the error of interpolating distant blobs per block",
+    )
+    p.add_argument(
         "--replot",
         type=Path,
         default=None,
@@ -204,6 +216,8 @@ SETUP_OPTIONS = (
     "ks",
     "repeats",
     "seed",
+    "compiled",
+    "far_field",
 )
 
 

@@ -16,7 +16,7 @@ from torchstereo.volumes._grid import axis_centres, cube_bounds, voxel_centres
 from torchstereo.volumes._parallel import parallel_chunks
 from torchstereo.volumes.base import Background
 
-__all__ = ["ClusteredLumpy", "blobs_reference", "random_rotations"]
+__all__ = ["ClusteredLumpy", "blob_sum_at", "blobs_reference", "random_rotations"]
 
 
 def random_rotations(count: int, generator: torch.Generator) -> torch.Tensor:
@@ -66,19 +66,35 @@ def blobs_reference(
         ),
         dim=-1,
     ).reshape(-1, 3)
+    total = blob_sum_at(grid, positions, rotations, lengths=lengths, alpha=alpha, beta=beta)
+    return (amplitude * total).reshape(shape)
+
+
+def blob_sum_at(
+    points: torch.Tensor,
+    positions: torch.Tensor,
+    rotations: torch.Tensor,
+    *,
+    lengths: tuple[float, float, float],
+    alpha: float,
+    beta: float,
+) -> torch.Tensor:
+    """The unit-amplitude sum of :func:`blobs_reference` at any ``points`` ``(M, 3)`` (world
+    ``(z, y, x)``), directly in float64: ``(M,)``."""
+    points = points.to(torch.float64)
     inv_len2 = 1.0 / torch.tensor(lengths, dtype=torch.float64) ** 2
-    total = torch.zeros(grid.shape[0], dtype=torch.float64)
-    chunk = max(1, (1 << 18) // grid.shape[0])  # blobs at a time
+    total = torch.zeros(points.shape[0], dtype=torch.float64)
+    chunk = max(1, (1 << 18) // max(1, points.shape[0]))  # blobs at a time
     for p, rot in zip(
         positions.to(torch.float64).split(chunk), rotations.to(torch.float64).split(chunk)
     ):
-        d = grid[None, :, :] - p[:, None, :]  # (blobs, voxels, 3)
+        d = points[None, :, :] - p[:, None, :]  # (blobs, points, 3)
         dist = d.norm(dim=-1)
         u = (d / dist.clamp_min(1e-300)[..., None]) @ rot  # direction in the blob frame
         radius = 1.0 / torch.sqrt((u**2 * inv_len2).sum(-1))
         value = torch.exp(-alpha * dist**beta / radius)
         total += torch.where(dist > 0, value, torch.ones_like(value)).sum(0)
-    return (amplitude * total).reshape(shape)
+    return total
 
 
 def _sphere_nodes(n_mu: int = 96, n_phi: int = 192) -> tuple[np.ndarray, np.ndarray]:
