@@ -93,3 +93,32 @@ def test_compiled_blob_sum_within_the_round_off_bound_of_the_direct_sum():
         bound = texture.rounding_bound(positions.shape[0], float(reference.abs().max()))
         error = float((volume.double() - reference).abs().max())
         assert 0.0 < error <= bound
+
+
+def test_first_call_reports_a_kernel_that_fails_in_one_line():
+    def broken(x):
+        raise RuntimeError("C++ compile error: something\nlong log")
+
+    seconds, failure = _compiled.first_call(broken, torch.ones(2))
+    assert seconds != seconds  # nan
+    assert failure == "RuntimeError: C++ compile error: something"
+    seconds, failure = _compiled.first_call(lambda x: x + 1, torch.ones(2))
+    assert failure is None and seconds >= 0.0
+
+
+def test_bench_render_drops_a_formulation_whose_kernel_fails(monkeypatch, capsys):
+    monkeypatch.setattr(_compiled, "compile_problem", lambda: None)
+
+    def failing(renderer, formulation):
+        def render(volumes):
+            raise RuntimeError(f"{formulation} did not build")
+
+        return render
+
+    monkeypatch.setattr(_compiled, "compiled_mip", failing)
+    argv = ["--size", "8", "--batch", "4", "--repeats", "1", "--min-seconds", "0"]
+    render.main([*argv, "--methods", "mip", "--compiled"])
+    out = capsys.readouterr().out
+    assert "torch.compile, direct: NOT MEASURED (RuntimeError: direct did not build)" in out
+    assert "torch.compile, table: NOT MEASURED (RuntimeError: table did not build)" in out
+    assert "default taps (eager)" in out and "baseline" in out

@@ -16,6 +16,8 @@ C++ compiler, for instance), so that a benchmark prints that instead of a rate.
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable
 
 import torch
@@ -35,11 +37,27 @@ def compile_problem() -> str | None:
         kernel = torch.compile(lambda a: (a * 2.0).sum(), dynamic=False)
         value = float(kernel(torch.ones(8)))
     except Exception as exc:  # any failure of the compiler stack means "not measured"
-        text = str(exc).strip().splitlines()
-        return f"{type(exc).__name__}: {text[0] if text else 'no message'}"
+        return failure_line(exc)
     if value != 16.0:
         return f"a compiled test kernel returned {value}, not 16"
     return None
+
+
+def failure_line(exc: BaseException) -> str:
+    """An exception as one line: its type and the first line of its message."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else 'no message'}"
+
+
+def first_call(fn: Callable, *args) -> tuple[float, str | None]:
+    """Seconds of the first ``fn(*args)`` (compiling, or loading the kernel from torch's
+    cache) and ``None``; or ``nan`` and the failure in one line."""
+    start = time.perf_counter()
+    try:
+        fn(*args)
+    except Exception as exc:  # a kernel that does not build is reported, not fatal
+        return math.nan, failure_line(exc)
+    return time.perf_counter() - start, None
 
 
 def compiled_mip(renderer: Renderer, formulation: str) -> Callable[[Tensor], Tensor]:

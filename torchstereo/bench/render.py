@@ -25,7 +25,6 @@ kernel it prints ``NOT MEASURED`` and the reason.
 from __future__ import annotations
 
 import argparse
-import time
 
 import torch
 
@@ -238,7 +237,12 @@ def _table_steps(r: Renderer, xb: torch.Tensor) -> tuple[dict, torch.Tensor]:
 
 def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, call) -> dict:
     """Exact MIP fused by ``torch.compile`` against the default taps and the baseline."""
-    from torchstereo.bench._compiled import MIP_FORMULATIONS, compile_problem, compiled_mip
+    from torchstereo.bench._compiled import (
+        MIP_FORMULATIONS,
+        compile_problem,
+        compiled_mip,
+        first_call,
+    )
 
     label = "exact MIP fused by torch.compile"
     problem = "CUDA device (the fused kernels are timed on the CPU)" if volumes.is_cuda else None
@@ -252,20 +256,22 @@ def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, ca
         rig=rig, method="mip", backend="grid_sample", interpolation="trilinear", samples_per_voxel=2
     )
     exact = Renderer(rig=rig, method="mip", mip_taps="plan")(check)
-    fused, first_call = {}, {}
+    fused, first = {}, {}
     for name in MIP_FORMULATIONS:
-        fused[name] = compiled_mip(voxels, name)
-        start = time.perf_counter()
-        fused[name](volumes)
-        first_call[name] = time.perf_counter() - start
-    names = ["default taps (eager)", *(f"compiled, {n}" for n in MIP_FORMULATIONS), "baseline"]
+        kernel = compiled_mip(voxels, name)
+        seconds, failure = first_call(kernel, volumes)
+        if failure is not None:
+            print(f"{label}, {name}: NOT MEASURED ({failure})")
+            continue
+        fused[name], first[name] = kernel, seconds
+    names = ["default taps (eager)", *(f"compiled, {n}" for n in fused), "baseline"]
     fns = [lambda: call(default), *(lambda f=f: f(volumes) for f in fused.values())]
     seconds = interleaved_medians(
         [*fns, lambda: call(baseline)], repeats=args.repeats, min_seconds=args.min_seconds
     )
     views = args.batch * default.output_shape(rig.volume_shape)[0]
     rates = dict(zip(names, (views / s for s in seconds), strict=True))
-    equal = {n: bool(torch.equal(fused[n](check), exact)) for n in MIP_FORMULATIONS}
+    equal = {n: bool(torch.equal(f(check), exact)) for n, f in fused.items()}
     print(f"{label} ({torch.get_num_threads()} thread(s)), against the plan's pixels:")
     for name, rate in rates.items():
         formulation = name.removeprefix("compiled, ")
@@ -273,7 +279,7 @@ def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, ca
         if formulation in fused:
             extra = (
                 f"  pixel-exact: {'yes' if equal[formulation] else 'NO'}; first call "
-                f"{first_call[formulation]:.1f} s (compiling, or loading from torch's cache)"
+                f"{first[formulation]:.1f} s (compiling, or loading from torch's cache)"
             )
         ratio = rate / rates["baseline"]
         print(f"  {name:<26}{rate:>12,.0f} views/s{ratio:>8.1f}× grid_tri{extra}")

@@ -273,17 +273,18 @@ def _draw_and_evaluate(texture: ClusteredLumpy, seed: int, indices, how) -> torc
 def _fused_evaluation(texture: ClusteredLumpy, check) -> tuple[object | None, str]:
     """The compiled blob sum, warmed on the checked volumes, and a line saying what it cost
     to compile; ``(None, why not)`` where ``torch.compile`` cannot build a kernel."""
-    from torchstereo.bench._compiled import compile_problem, compiled_blob_sum
+    from torchstereo.bench._compiled import compile_problem, compiled_blob_sum, first_call
 
     problem = compile_problem()
     if problem is not None:
         return None, f"{COMPILED_SETTING}: NOT MEASURED ({problem})"
     fused = compiled_blob_sum(texture)
-    start = time.perf_counter()
-    fused(check)
+    seconds, failure = first_call(fused, check)
+    if failure is not None:
+        return None, f"{COMPILED_SETTING}: NOT MEASURED ({failure})"
     return fused, (
-        f"{COMPILED_SETTING}: first call {time.perf_counter() - start:.1f} s (compiling, or "
-        f"loading from torch's cache; {torch.get_num_threads()} thread(s) in the kernel)"
+        f"{COMPILED_SETTING}: first call {seconds:.1f} s (compiling, or loading from torch's "
+        f"cache; {torch.get_num_threads()} thread(s) in the kernel)"
     )
 
 
