@@ -587,3 +587,12 @@ def test_the_renderer_takes_numpy_volumes_as_tensors():
     volumes = np.random.default_rng(0).normal(size=(2, 8, 8, 8)).astype(np.float32)
     renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=8), method="mip")
     assert torch.equal(renderer(volumes), renderer(torch.from_numpy(volumes.copy())))
+
+
+@pytest.mark.parametrize("rig_name", list(RIGS))
+@pytest.mark.parametrize("config", CONFIGS, ids=CONFIG_IDS)
+@pytest.mark.parametrize("kwargs", METHOD_KWARGS, ids=METHOD_IDS)
+def test_an_empty_batch_renders_to_no_images(rig_name, config, kwargs):
+    r = renderer(Rig(n_cameras=3, size=(6, 7, 5), **RIGS[rig_name]), config, **kwargs)
+    out = r(torch.zeros(0, 6, 7, 5))
+    assert out.shape == (0, *r.output_shape((6, 7, 5)))

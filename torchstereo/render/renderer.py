@@ -739,7 +739,7 @@ class Renderer(nn.Module):
             budget = _CUDA_CHUNK_BYTES
         else:
             budget = _CPU_CHUNK_BYTES[key]
-        return int(min(batch, max(1, budget // max(per_volume, 1))))
+        return int(max(1, min(batch, budget // max(per_volume, 1))))
 
     def _reduce_along(self, samples: Tensor, dim: int) -> Tensor:
         """The non-linear reduction x of the samples along each ray (the method's extremum)."""
