@@ -95,7 +95,7 @@ def compiled_mip(renderer: Renderer, formulation: str) -> Callable[[Tensor], Ten
             return kernel(xb.reshape(xb.shape[0], -1), index)
 
     else:
-        transpose, untranspose = renderer._table_transpose, renderer._table_untranspose
+        transpose, untranspose = renderer._rows_transpose, renderer._table_untranspose
 
         def table_max(table: Tensor, rows: Tensor) -> Tensor:
             return table[:, rows].amax(2)  # (c, rays, H′)

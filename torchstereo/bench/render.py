@@ -219,7 +219,7 @@ def _table_steps(r: Renderer, xb: torch.Tensor) -> tuple[dict, torch.Tensor]:
     planes = voxels.view(c * d, w * hp)
     steps = {
         "transpose": lambda: torch.index_select(
-            xb.reshape(c * d, h * w), 1, r._table_transpose, out=planes
+            xb.reshape(c * d, h * w), 1, r._rows_transpose, out=planes
         ),
         "pairwise": lambda: extremum.pairwise(
             voxels[:, :, :-1], voxels[:, :, 1:], out=table[1, :c, :, :-1]

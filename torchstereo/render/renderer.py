@@ -512,19 +512,21 @@ class Renderer(nn.Module):
             w = plan.weight.reshape(n_rays * width, taps)
             self.register_buffer("_tap_weight", w, False)
         self._rows = plan.mode == "rows"
-        self._row_select = False
         self._row_resample = False
         if self._rows:
-            hp = self.rig.image_shape[0]
-            identity = (
-                plan.row_index.shape[1] == 1
-                and torch.equal(plan.row_index[:, 0], torch.arange(hp))
-                and hp == self.rig.volume_shape[1]
-            )
-            self._row_select = plan.row_index.shape[1] == 1 and not identity
             self._row_resample = plan.row_index.shape[1] > 1
             self.register_buffer("_row_index", plan.row_index.reshape(-1), False)
             self.register_buffer("_row_weight", plan.row_weight, False)
+        # The (z, x) row tables are made by one gather per z-plane that transposes it and picks
+        # the image rows: element x·H′ + j of a transposed plane is element row_index[j]·W + x
+        # of the plane. A gather transposes a 32² plane about twice as fast as a strided copy
+        # on CPU. Image rows that interpolate between voxel rows are resampled first instead.
+        transpose = None
+        if self._rows and not self._row_resample:
+            w = self.rig.volume_shape[2]
+            rows = plan.row_index[:, 0]
+            transpose = (rows[None, :] * w + torch.arange(w)[:, None]).reshape(-1)
+        self.register_buffer("_rows_transpose", transpose, False)
         self._setup_table(plan)
         valid = plan.pixel_valid()
         self._all_valid = bool(valid.all())
@@ -559,18 +561,14 @@ class Renderer(nn.Module):
                 if self.mip_taps == "slabs" or slab_rows < index.numel():
                     index, self._table_pairs = self.slab_plan.index, True
         if index is None:
-            for name in ("_table_index", "_table_transpose", "_table_untranspose"):
+            for name in ("_table_index", "_table_untranspose"):
                 self.register_buffer(name, None, False)
             return
-        w = self.rig.volume_shape[2]
         hp, wp = self.rig.image_shape
-        # Table row (z, x) holds the image rows j of voxel column (z, row_index[j], x):
-        # element x·H′ + j of a transposed z-plane is element row_index[j]·W + x of the plane.
-        rows = plan.row_index[:, 0]
-        transpose = (rows[None, :] * w + torch.arange(w)[:, None]).reshape(-1)
+        # Table row (z, x) holds the image rows j of voxel column (z, row_index[j], x), made by
+        # the transposing gather ``_rows_transpose``; rays go back into image rows by another.
         untranspose = (torch.arange(wp)[None, :] * hp + torch.arange(hp)[:, None]).reshape(-1)
         self.register_buffer("_table_index", index.contiguous(), False)
-        self.register_buffer("_table_transpose", transpose, False)
         self.register_buffer("_table_untranspose", untranspose, False)
 
     def _setup_grid(self) -> None:
@@ -795,14 +793,14 @@ class Renderer(nn.Module):
             if not self.is_linear:
                 y = self._reduce_along(y.view(n_rays, width, c), dim=1)
             return y.t().reshape(c, views, hp, wp)
-        if self._row_select:
-            xb = xb.index_select(2, self._row_index)
-        elif self._row_resample:
+        # Per volume, a table of (z, x) rows holding the H′ image-row values of that column.
+        if self._row_resample:
             ty = self._row_weight.shape[1]
             xb = xb.index_select(2, self._row_index).view(c, d, hp, ty, w)
             xb = (xb * self._cast("_row_weight", xb.dtype).view(1, 1, hp, ty, 1)).sum(dim=3)
-        # Per volume, a table of (z, x) rows holding the H′ image-row values of that column.
-        x = xb.transpose(2, 3).reshape(c, d * w, hp)
+            x = xb.transpose(2, 3).reshape(c, d * w, hp)
+        else:
+            x = xb.reshape(c * d, h * w).index_select(1, self._rows_transpose).view(c, d * w, hp)
         if path == "rows_pick":
             samples = x.index_select(1, self._index).view(c, n_rays, width, hp)
             y = self._reduce_along(samples, dim=2)
@@ -866,13 +864,12 @@ class Renderer(nn.Module):
         per_ray = picked.view(step, n_rays, taps, hp)
         rays_out = reduced[:step]
         rays = rays_out.view(step * views, wp * hp)
-        transpose, untranspose = self._table_transpose, self._table_untranspose
+        transpose, untranspose = self._rows_transpose, self._table_untranspose
         source = x.reshape(b * d, h * w)
         images = out.view(b * views, hp * wp)
         select, reduce, pairwise = torch.index_select, extremum.reduce, extremum.pairwise
 
         def render(first: int) -> None:
-            # A gather transposes a 32² plane about twice as fast as a strided copy on CPU.
             select(source[first * d : (first + step) * d], 1, transpose, out=planes)
             if pairs:
                 pairwise(voxels[:, :, :-1], voxels[:, :, 1:], out=pair_out)
