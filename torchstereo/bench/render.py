@@ -179,7 +179,7 @@ def main(argv: list[str]) -> None:
 
 
 def _table_stages(args, rig: Rig, volumes: torch.Tensor) -> dict:
-    """Microseconds per volume of each step of :meth:`Renderer._table_chunks`, per taps."""
+    """Microseconds per volume of each step of :meth:`Renderer._table_steps`, per taps."""
     result = {}
     for taps in ("voxels", "slabs"):
         r = Renderer(rig=rig, method="mip", mip_taps=taps).to(volumes.device)
@@ -204,35 +204,15 @@ def _table_stages(args, rig: Rig, volumes: torch.Tensor) -> dict:
 
 
 def _table_steps(r: Renderer, xb: torch.Tensor) -> tuple[dict, torch.Tensor]:
-    """The steps of :meth:`Renderer._table_chunks` on the chunk ``xb``, one callable each, and
+    """The steps of :meth:`Renderer._table_steps` on the chunk ``xb``, one callable each, and
     the buffer the last one writes the images into (``(c·views, H′·W′)``)."""
-    c, d, h, w = xb.shape
+    c = xb.shape[0]
     hp, wp = r.rig.image_shape
-    table, samples, reduced = r._table_workspace(c, xb)
-    extremum = r.rendering_method.extremum
-    voxels = table[0, :c]
-    n_rays, n_taps = r._table_index.shape
-    rows = r._table_rows(table.shape[1])[: c * n_rays * n_taps]
-    picked = samples[: c * n_rays * n_taps]
-    images = xb.new_empty(c * r._n_unique, hp * wp)
-    rays = reduced[:c].view(c * r._n_unique, wp * hp)
-    planes = voxels.view(c * d, w * hp)
-    steps = {
-        "transpose": lambda: torch.index_select(
-            xb.reshape(c * d, h * w), 1, r._rows_transpose, out=planes
-        ),
-        "pairwise": lambda: extremum.pairwise(
-            voxels[:, :, :-1], voxels[:, :, 1:], out=table[1, :c, :, :-1]
-        ),
-        "gather": lambda: torch.index_select(table.view(-1, hp), 0, rows, out=picked),
-        "reduce": lambda: extremum.reduce(
-            picked.view(c, n_rays, n_taps, hp), dim=2, out=reduced[:c]
-        ),
-        "untranspose": lambda: torch.index_select(rays, 1, r._table_untranspose, out=images),
-    }
-    if not r._table_pairs:
-        del steps["pairwise"]
-    return steps, images
+    images = xb.new_empty(c, r._n_unique, hp, wp)
+    steps = r._table_steps(xb, images, c, r._table_workspace(c, xb))
+    return {name: (lambda run=run: run(0)) for name, run in steps.items()}, images.view(
+        c * r._n_unique, hp * wp
+    )
 
 
 def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, call) -> dict:

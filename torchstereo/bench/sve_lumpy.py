@@ -173,9 +173,9 @@ def far_field_split(
                 hi = torch.stack([a[-1] for a in axes]) + 0.5
                 gap = torch.maximum(lo - positions, positions - hi).clamp_min(0).norm(dim=1)
                 near = gap < near_radius
-                voxels = _tensor_points(axes)
-                value = blob_sum_at(voxels, positions[near], rotations[near], **blob)
-                value = value.view(*(a.numel() for a in axes))
+                sizes = [a.numel() for a in axes]
+                value = blob_sum_at(_tensor_points(axes), positions[near], rotations[near], **blob)
+                value = value.view(sizes)
                 if bool((~near).any()):
                     knots = [_chebyshev(nodes, float(a[0]) - 0.5, float(a[-1]) + 0.5) for a in axes]
                     far = blob_sum_at(
@@ -185,7 +185,6 @@ def far_field_split(
                     value += torch.einsum(
                         "ia,jb,kc,abc->ijk", *weights, far.view(nodes, nodes, nodes)
                     )
-                sizes = [a.numel() for a in axes]
                 out[z0 : z0 + sizes[0], y0 : y0 + sizes[1], x0 : x0 + sizes[2]] = value
                 evaluations += int(near.sum()) * math.prod(sizes) + int((~near).sum()) * nodes**3
     return texture.amplitude * out, evaluations

@@ -838,15 +838,27 @@ class Renderer(nn.Module):
     ) -> Callable[[int], None]:
         """``render(first)``: volumes ``first : first + step`` of ``x`` ``(B, D, H, W)`` into
         ``out`` ``(B, views, H′, W′)`` from the table, for chunks of ``step`` volumes (at most
-        the workspace's).
+        the workspace's): the steps of :meth:`_table_steps` in order."""
+        steps = tuple(self._table_steps(x, out, step, work).values())
 
-        Per volume: the (z, x) rows of H′ image-row values (one gather transposes each
-        z-plane and picks the image rows), for slabs the pairwise extrema of x-neighbours
-        beside them, then each ray's taps gathered and reduced (Eq. 14), and the rays
-        transposed back into image rows. Every view of ``work`` is made here once, so that
-        ``render`` is the four (slabs: five) kernel calls: at 32³ their 64 µs for a chunk of
-        two volumes had cost about 22 µs more when the views, buffer look-ups and cache key
-        were made per chunk.
+        def render(first: int) -> None:
+            for run in steps:
+                run(first)
+
+        return render
+
+    def _table_steps(
+        self, x: Tensor, out: Tensor, step: int, work: tuple[Tensor, Tensor, Tensor]
+    ) -> dict[str, Callable[[int], None]]:
+        """The steps of one chunk of the table path by name, in order, each ``run(first)``.
+
+        Per volume: the (z, x) rows of H′ image-row values (``transpose``: one gather
+        transposes each z-plane and picks the image rows), for slabs the pairwise extrema of
+        x-neighbours beside them (``pairwise``), then each ray's taps gathered (``gather``) and
+        reduced (``reduce``, Eq. 14), and the rays transposed back into image rows
+        (``untranspose``). Every view of ``work`` is made here once, so that a step is one
+        kernel call: at 32³ the kernels' 64 µs for a chunk of two volumes had cost about 22 µs
+        more when the views, buffer look-ups and cache key were made per chunk.
         """
         b, d, h, w = x.shape
         hp, wp = self.rig.image_shape
@@ -855,9 +867,7 @@ class Renderer(nn.Module):
         n_rays, taps = self._table_index.shape
         views = self._n_unique
         planes = table[0, :step].view(step * d, w * hp)
-        pairs = self._table_pairs
         voxels = table[0, :step]
-        pair_out = table[1, :step, :, :-1] if pairs else None
         rows = self._table_rows(table.shape[1])[: step * n_rays * taps]
         picked = samples[: step * n_rays * taps]
         rows_of_table = table.view(-1, hp)
@@ -867,17 +877,23 @@ class Renderer(nn.Module):
         transpose, untranspose = self._rows_transpose, self._table_untranspose
         source = x.reshape(b * d, h * w)
         images = out.view(b * views, hp * wp)
-        select, reduce, pairwise = torch.index_select, extremum.reduce, extremum.pairwise
-
-        def render(first: int) -> None:
-            select(source[first * d : (first + step) * d], 1, transpose, out=planes)
-            if pairs:
-                pairwise(voxels[:, :, :-1], voxels[:, :, 1:], out=pair_out)
-            select(rows_of_table, 0, rows, out=picked)
-            reduce(per_ray, dim=2, out=rays_out)
-            select(rays, 1, untranspose, out=images[first * views : (first + step) * views])
-
-        return render
+        select, reduce = torch.index_select, extremum.reduce
+        steps = {
+            "transpose": lambda first: select(
+                source[first * d : (first + step) * d], 1, transpose, out=planes
+            )
+        }
+        if self._table_pairs:
+            pair_out = table[1, :step, :, :-1]
+            steps["pairwise"] = lambda first: extremum.pairwise(
+                voxels[:, :, :-1], voxels[:, :, 1:], out=pair_out
+            )
+        steps["gather"] = lambda first: select(rows_of_table, 0, rows, out=picked)
+        steps["reduce"] = lambda first: reduce(per_ray, dim=2, out=rays_out)
+        steps["untranspose"] = lambda first: select(
+            rays, 1, untranspose, out=images[first * views : (first + step) * views]
+        )
+        return steps
 
     def _render_grid(self, xb: Tensor) -> Tensor:
         c = xb.shape[0]
