@@ -67,3 +67,4 @@ hydra:
           - fabric.num_nodes
           - fabric.precision
           - render.mip_taps
+          - render.plan_cache

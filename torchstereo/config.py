@@ -55,9 +55,10 @@ NON_SEMANTIC_KEYS = (
 )
 
 #: Keys inside a group that change how a run is executed, never its pixels: which of the
-#: equal gathers renders exact MIP (``render.mip_taps``). Left out of the fingerprint and of
-#: folder names like :data:`NON_SEMANTIC_KEYS`.
-NON_SEMANTIC_SUBKEYS = ("render.mip_taps",)
+#: equal gathers renders exact MIP (``render.mip_taps``) and where ray plans are kept across
+#: runs (``render.plan_cache``). Left out of the fingerprint and of folder names like
+#: :data:`NON_SEMANTIC_KEYS`.
+NON_SEMANTIC_SUBKEYS = ("render.mip_taps", "render.plan_cache")
 
 
 def is_non_semantic(key: str) -> bool:
@@ -166,6 +167,7 @@ def make_renderer(
     distance: float | None = None,
     fov: float | None = None,
     mip_taps: str = "auto",
+    plan_cache: str | bool | None = None,
 ):
     """Build the visualization operator S (Eq. 8) from flat keys.
 
@@ -207,6 +209,7 @@ def make_renderer(
         samples_per_voxel=int(samples_per_voxel),
         slice_index=slice_index,
         mip_taps=mip_taps,
+        plan_cache=plan_cache,
     )
 
 

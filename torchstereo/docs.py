@@ -208,6 +208,13 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "",
         "auto | slabs | voxels | plan",
     ),
+    "render.plan_cache": (
+        "where ray plans slow to build (a large or oblique rig) are kept across runs (null: "
+        "$TORCHSTEREO_PLAN_CACHE, else ~/.cache/torchstereo/plans). A cached plan equals the "
+        "built one, so the key is not in the run fingerprint",
+        "folder",
+        "null | a folder | false",
+    ),
     # display
     "display._target_": ("the display operator class Hydra instantiates", "", "a class name"),
     "display.left_to_right": (

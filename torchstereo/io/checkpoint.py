@@ -136,14 +136,17 @@ def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], *, fingerpri
     atomic_write(path, buffer.getbuffer())
 
 
-class _Damaged(Exception):
-    """Why a checkpoint cannot be used (one line)."""
+class DamagedCheckpoint(Exception):
+    """Why a checkpoint file cannot be used (one line)."""
 
 
-def _read(path: Path) -> dict[str, Any]:
-    """The verified payload of ``path``; raises :class:`_Damaged` saying why not."""
+def read_verified(path: str | os.PathLike) -> dict[str, Any]:
+    """The verified payload of the checkpoint file ``path`` (``version``, ``fingerprint``,
+    ``state``); raises :class:`DamagedCheckpoint` saying why not, ``OSError`` when it cannot be
+    read at all."""
+    path = Path(path)
     if path.stat().st_size == 0:
-        raise _Damaged("the file is empty")
+        raise DamagedCheckpoint("the file is empty")
     try:
         with warnings.catch_warnings():  # torch's remarks on a foreign file: the reason says it
             warnings.simplefilter("ignore")
@@ -152,19 +155,19 @@ def _read(path: Path) -> dict[str, Any]:
         first = (str(err).strip().splitlines() or [type(err).__name__])[0]
         if len(first) > 160:
             first = first[:157] + "..."
-        raise _Damaged(f"unreadable: {type(err).__name__}: {first}") from err
+        raise DamagedCheckpoint(f"unreadable: {type(err).__name__}: {first}") from err
     if not isinstance(payload, dict) or not {"version", "fingerprint", "state"} <= set(payload):
-        raise _Damaged("not a torchstereo checkpoint")
+        raise DamagedCheckpoint("not a torchstereo checkpoint")
     if payload["version"] != CHECKPOINT_VERSION:
-        raise _Damaged(
+        raise DamagedCheckpoint(
             f"format version {payload['version']!r}, this torchstereo writes {CHECKPOINT_VERSION}"
         )
     try:
         expected = state_checksum(payload["version"], payload["fingerprint"], payload["state"])
     except TypeError as err:
-        raise _Damaged(f"unexpected content ({err})") from err
+        raise DamagedCheckpoint(f"unexpected content ({err})") from err
     if payload.get("checksum") != expected:
-        raise _Damaged("its checksum does not match its content (the file was altered)")
+        raise DamagedCheckpoint("its checksum does not match its content (the file was altered)")
     return payload
 
 
@@ -175,9 +178,9 @@ def load_checkpoint(path: str | os.PathLike, *, fingerprint: str) -> dict[str, A
     if not path.exists():
         return None
     try:
-        payload = _read(path)
-    except (_Damaged, OSError) as err:
-        reason = err if isinstance(err, _Damaged) else f"cannot read it: {err}"
+        payload = read_verified(path)
+    except (DamagedCheckpoint, OSError) as err:
+        reason = err if isinstance(err, DamagedCheckpoint) else f"cannot read it: {err}"
         log.warning("ignoring checkpoint %s (%s); the run restarts from zero", path, reason)
         return None
     if payload["fingerprint"] != fingerprint:

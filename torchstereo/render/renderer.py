@@ -63,8 +63,10 @@ Example:
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
@@ -83,6 +85,7 @@ from torchstereo.render.plan import (
     unique_rotations,
     voxel_coordinates,
 )
+from torchstereo.render.plan_cache import cached_plan, resolve_cache_dir
 from torchstereo.render.rig import Rig, as_int
 
 BACKENDS = ("plan", "grid_sample")
@@ -319,6 +322,10 @@ class Renderer(nn.Module):
             table of voxels, ``"plan"`` the plan's own gather (the reference); ``"auto"`` (the
             default) whichever of slabs and voxels reads fewer table rows. The same pixels in
             every case; other renderers ignore it.
+        plan_cache: where plans that take long to build are kept across runs
+            (:mod:`torchstereo.render.plan_cache`): None or True the user's cache folder
+            (``$TORCHSTEREO_PLAN_CACHE``, else ``~/.cache/torchstereo/plans``), a folder, or
+            False / ``"off"`` for none. The same plan either way.
     """
 
     def __init__(
@@ -334,6 +341,7 @@ class Renderer(nn.Module):
         normalize: bool = False,
         chunk_bytes: int | None = None,
         mip_taps: str = "auto",
+        plan_cache: str | os.PathLike | bool | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(rig, Rig):
@@ -382,6 +390,7 @@ class Renderer(nn.Module):
             chunk_bytes = as_int(chunk_bytes)
         if mip_taps not in MIP_TAPS:
             raise ValueError(f"mip_taps must be one of {MIP_TAPS}, got {mip_taps!r}")
+        self._plan_cache = resolve_cache_dir(plan_cache)
 
         self.rig = rig
         self.method = method
@@ -465,16 +474,29 @@ class Renderer(nn.Module):
     def ray_plan(self) -> RayPlan:
         """The float64 CPU plan of this renderer (built on first use for ``grid_sample``)."""
         if self._plan is None:
-            if self._depth_indices is not None:
-                self._plan = build_depth_plan(
-                    self.rig, self._depth_indices, interpolation=self.interpolation
-                )
+            depth = self._depth_indices
+            if depth is not None:
+                kind = "depth"
+                samples = 1
+                build = partial(build_depth_plan, self.rig, depth, interpolation=self.interpolation)
             else:
-                self._plan = build_plan(
+                kind = "rays"
+                samples = self.samples_per_voxel
+                build = partial(
+                    build_plan,
                     self.rig,
                     interpolation=self.interpolation,
-                    samples_per_voxel=self.samples_per_voxel,
+                    samples_per_voxel=samples,
                 )
+            self._plan = cached_plan(
+                build,
+                self._plan_cache,
+                self.rig,
+                kind=kind,
+                interpolation=self.interpolation,
+                samples_per_voxel=samples,
+                depth_indices=depth,
+            )
         return self._plan
 
     def _plan_weights(self, plan: RayPlan) -> Tensor:
