@@ -32,3 +32,20 @@ def test_stages_option_prints_every_step_per_volume(capsys):
     assert "pairwise" not in voxels
     slabs = next(line for line in out.splitlines() if "mip_taps=slabs (" in line)
     assert "pairwise" in slabs
+
+
+def test_plans_option_times_building_against_reading_and_restores_the_threshold(capsys):
+    from torchstereo.render import plan_cache
+
+    threshold = plan_cache.MIN_BUILD_SECONDS
+    argv = ["--size", "8", "--repeats", "1", "--projection", "perspective", "--plans"]
+    render.main([*argv, "--methods", "mip", "absorption", "slice", "volume"])
+    assert plan_cache.MIN_BUILD_SECONDS == threshold
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: line.split() for line in out.splitlines() if line[:1].islower()}
+    assert {"mip", "absorption", "volume"} <= set(rows) and "slice" not in rows
+    for method in ("mip", "absorption", "volume"):
+        built, read, ratio, megabytes = rows[method][1:5]
+        assert float(built) > 0 and float(read) > 0 and ratio.endswith("×")
+        assert float(megabytes) >= 0
+    assert "views/s" not in out  # only construction is timed

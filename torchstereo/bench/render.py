@@ -20,6 +20,12 @@ step of one chunk of the renderer's own size, per volume, medians of ``--repeats
 (:mod:`torchstereo.bench._compiled`, both formulations), interleaved with the default taps and
 the baseline, and checks its pixels against the plan; where ``torch.compile`` cannot build a
 kernel it prints ``NOT MEASURED`` and the reason.
+
+``--plans`` times only the construction of exact renderers of the rig, each method of
+``--methods``: building its plan (``plan_cache=False``) against reading it back from the plan
+cache (:mod:`torchstereo.render.plan_cache`, a temporary folder, every plan written), medians of
+``--repeats``, with the file's size. This decides which plans are worth a file
+(``MIN_BUILD_SECONDS``).
 """
 
 from __future__ import annotations
@@ -88,6 +94,11 @@ def _parse(argv: list[str]) -> argparse.Namespace:
         "--stages", action="store_true", help="also time each step of exact MIP's table paths"
     )
     p.add_argument(
+        "--plans",
+        action="store_true",
+        help="only time renderer construction: plan built against plan read from the cache",
+    )
+    p.add_argument(
         "--compiled",
         action="store_true",
         help="also time exact MIP fused by torch.compile (CPU; needs a C++ compiler)",
@@ -103,6 +114,9 @@ def main(argv: list[str]) -> None:
         return
     if args.threads is not None:
         torch.set_num_threads(args.threads)
+    if args.plans:
+        _plan_cache_times(args)
+        return
     header(f"render: {args.size}³ → views, β = {args.beta:g}°, batch {args.batch}, {device}")
     print(f"baseline torch.randn: {randn_rate(args.size**3, args.batch):,.0f} volumes/s (CPU)")
     gen = torch.Generator().manual_seed(0)
@@ -264,3 +278,48 @@ def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, ca
         ratio = rate / rates["baseline"]
         print(f"  {name:<26}{rate:>12,.0f} views/s{ratio:>8.1f}× grid_tri{extra}")
     return rates
+
+
+def _plan_cache_times(args) -> None:
+    """Renderer construction with the plan built and with it read from the cache (``--plans``)."""
+    import statistics
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from torchstereo.render import plan_cache
+
+    rig = Rig(
+        n_cameras=2, beta=args.beta, axis=args.axis, projection=args.projection, size=args.size
+    )
+    header(f"render --plans: renderer construction, {rig}, {torch.get_num_threads()} thread(s)")
+    print(f"{'method':<11}{'built s':>9}{'read s':>9}{'built/read':>12}{'file MB':>9}")
+
+    def seconds(make) -> float:
+        times = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            make()
+            times.append(time.perf_counter() - start)
+        return statistics.median(times)
+
+    saved = plan_cache.MIN_BUILD_SECONDS
+    plan_cache.MIN_BUILD_SECONDS = 0.0  # write every plan, so that its read can be timed
+    try:
+        with tempfile.TemporaryDirectory() as folder:
+            for method in args.methods:
+                if method == "slice":
+                    continue  # one slice: the plan of one point per pixel, never slow
+                built = seconds(lambda m=method: Renderer(rig=rig, method=m, plan_cache=False))
+                for old in Path(folder).iterdir():
+                    old.unlink()
+                Renderer(rig=rig, method=method, plan_cache=folder)  # writes the plan
+                (path,) = Path(folder).iterdir()
+                read = seconds(lambda m=method: Renderer(rig=rig, method=m, plan_cache=folder))
+                print(
+                    f"{method:<11}{built:>9.3f}{read:>9.3f}{built / read:>11.1f}×"
+                    f"{path.stat().st_size / 1e6:>9.1f}"
+                )
+    finally:
+        plan_cache.MIN_BUILD_SECONDS = saved
+    print(f"plans that build in under {saved:g} s are not written (MIN_BUILD_SECONDS)")
