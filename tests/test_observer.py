@@ -153,14 +153,17 @@ class _OneRank(SimpleNamespace):
 
 
 def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch):
+    """The whole step, the Chan update included, runs on the meta device, whose tensors hold
+    no values: any copy to the host inside the loop (``.item()``, ``bool``, ``float``,
+    ``.cpu()``, ``.tolist()``) would raise here, so on a GPU the loop never waits for one."""
     from torchstereo.stats import moments
 
     seen = []
+    real_update_ = moments.chan_update_
 
-    def placed_update_(scatter, n, mean, x, *, chunk_rows, **checks):
-        """The Chan update's placement only (meta tensors hold no values to check)."""
+    def placed_update_(scatter, n, mean, x, **options):
         seen.append({scatter.device.type, mean.device.type, x.device.type})
-        return n + len(x), mean
+        return real_update_(scatter, n, mean, x, **options)
 
     monkeypatch.setattr(moments, "chan_update_", placed_update_)
     cfg = compose([*SMALL, "render.beta=10", "n_images=400", "batch_size=20", "paired_blocks=2"])

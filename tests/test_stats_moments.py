@@ -266,3 +266,82 @@ def test_reused_chunk_workspace_never_mixes_accumulators_or_threads():
     for got in ((a, b), results):
         for acc, want in zip(got, expected, strict=True):
             assert torch.equal(acc.scatter, want.scatter) and torch.equal(acc.mean, want.mean)
+
+
+def _deferred(p: int) -> CovarianceAccumulator:
+    """An accumulator checking its batches as it does off the CPU (when its state is read)."""
+    acc = CovarianceAccumulator(p)
+    acc._first_bad = torch.full((), -1, dtype=torch.int64)
+    return acc
+
+
+def _batches_to_judge() -> list[tuple[str, torch.Tensor]]:
+    """Batches on both sides of every refusal rule of ``chan_update_``."""
+    nan, inf = torch.zeros(6, 4), torch.zeros(6, 4)
+    nan[4, 0], inf[2, 3] = float("nan"), float("-inf")
+    huge = torch.zeros(6, 4, dtype=torch.float64)
+    huge[3, 1] = 1e300
+    return [
+        ("good float32", torch.randn(6, 4, generator=torch.Generator().manual_seed(3))),
+        ("nan", nan),
+        ("-inf", inf),
+        ("float64 overflow", huge),
+        ("float64 large but safe", torch.full((2, 4), 1e140, dtype=torch.float64)),
+        ("float32 whose sum overflows", torch.full((5, 4), 3e38, dtype=torch.float32)),
+        ("float64 nan", nan.double()),
+        ("integers", torch.full((3, 4), 2**62, dtype=torch.int64)),
+    ]
+
+
+@pytest.mark.parametrize("name, batch", _batches_to_judge())
+def test_the_deferred_check_flags_exactly_the_batches_refused_at_once(name, batch):
+    base = torch.randn(10, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    refused = False
+    try:
+        CovarianceAccumulator(4).update(base).update(batch)
+    except ValueError:
+        refused = True
+    deferred = _deferred(4).update(base).update(batch)
+    assert int(deferred._first_bad) == (10 if refused else -1), name
+    assert refused == (name in {"nan", "-inf", "float64 overflow", "float64 nan"})
+
+
+def test_a_deferred_refusal_names_the_first_bad_batch_when_the_state_is_read():
+    g = torch.Generator().manual_seed(2)
+    acc = _deferred(4).update(torch.randn(10, 4, generator=g))
+    copy = acc.clone()
+    good = _deferred(4).update(torch.randn(5, 4, generator=g))
+    bad = torch.zeros(6, 4)
+    bad[1, 2] = float("nan")
+    acc.update(bad).update(torch.randn(3, 4, generator=g)).update(bad)  # folded in all the same
+    assert acc.n == 25 and int(acc._first_bad) == 10  # the first bad batch is kept
+    reads = {
+        "mean": lambda: acc.mean,
+        "scatter": lambda: acc.scatter,
+        "covariance": lambda: acc.covariance,
+        "state_dict": acc.state_dict,
+        "merge into": lambda: good.clone().merge(acc),
+        "merge from": lambda: acc.clone().merge(good),
+        "sync": lambda: acc.sync(type("OneRank", (), {"world_size": 1})()),
+        "clone": lambda: acc.clone().mean,
+    }
+    for what, read in reads.items():
+        with pytest.raises(ValueError, match=r"the batch from image 10 .*NaN"):
+            read()
+        assert acc.n == 25, what  # a read refuses; it changes nothing
+    # the copy taken before the bad batch, and a restored state, are usable
+    assert torch.isfinite(copy.covariance).all()
+    acc.load_state_dict(copy.state_dict())  # back to the CPU's immediate checks
+    assert acc._first_bad is None and torch.equal(acc.scatter, copy.scatter)
+
+
+def test_deferred_and_immediate_checks_give_bitwise_equal_moments():
+    x = _display_data(700, 33, seed=4)
+    at_once = _accumulate(x, [300, 1, 399])
+    deferred = _deferred(33)
+    for chunk in x.split([300, 1, 399]):
+        deferred.update(chunk)
+    assert torch.equal(deferred.mean, at_once.mean)
+    assert torch.equal(deferred.scatter, at_once.scatter)
+    assert CovarianceAccumulator(3, device="meta")._first_bad is not None
+    assert CovarianceAccumulator(3)._first_bad is None

@@ -165,16 +165,55 @@ def _refuse_batch(x: Tensor, n: int, name: str | None, problem: str, *, finite: 
     )
 
 
-def _overflow_bound(x: Tensor) -> float | None:
-    """``max |x|`` where the float64 scatter could overflow for this dtype, else ``None``.
+def _may_overflow(dtype: torch.dtype) -> bool:
+    """Whether values of ``dtype`` can overflow the float64 scatter.
 
     Entries of a float64 scatter are bounded by its diagonal, sums of squares of centred
     values; a dtype whose largest value squared times 2⁶⁰ images stays far below the float64
     range (float32, float16, bfloat16, every integer type) cannot overflow it.
     """
-    if x.dtype.is_floating_point and torch.finfo(x.dtype).max > 1e100:
-        return float(x.abs().amax())
-    return None
+    return dtype.is_floating_point and torch.finfo(dtype).max > 1e100
+
+
+def _overflow_bound(x: Tensor) -> float | None:
+    """``max |x|`` where the float64 scatter could overflow for this dtype, else ``None``."""
+    return float(x.abs().amax()) if _may_overflow(x.dtype) else None
+
+
+#: The diagonal of the scatter after an update must stay below this (see :func:`chan_update_`).
+_SCATTER_LIMIT = 1e300
+
+
+def _flag_bad_batch_(first_bad: Tensor, x: Tensor, n: int, mean: Tensor, scatter: Tensor) -> None:
+    """Deferred refusal: set ``first_bad`` (still −1) to ``n`` if the batch ``x`` is one that
+    :func:`chan_update_` refuses, by tensor operations only (no device→host copy)."""
+    b = int(x.shape[0])
+    if x.dtype.is_floating_point or x.dtype.is_complex:
+        bad = ~torch.isfinite(x).all()
+    else:
+        bad = torch.zeros((), dtype=torch.bool, device=x.device)
+    if _may_overflow(x.dtype):
+        scale = x.abs().amax().to(device=mean.device, dtype=torch.float64)
+        old = torch.zeros((), dtype=torch.float64, device=mean.device)
+        if n:
+            scale = torch.maximum(scale, mean.abs().amax())
+            old = torch.diagonal(scatter).amax()
+        bound = old + 4.0 * (b + min(n, b)) * scale * scale
+        bad = bad.to(bound.device) | ~(bound < _SCATTER_LIMIT)  # NaN compares False
+    first_bad.copy_(torch.where((first_bad < 0) & bad.to(first_bad.device), n, first_bad))
+
+
+def _refuse_unusable(scatter: Tensor, n: int, mean: Tensor, x: Tensor, name: str | None) -> None:
+    """Raise the ``ValueError`` of :func:`chan_update_` for a batch it refuses."""
+    _refuse_non_finite(x, n, name)
+    largest = _overflow_bound(x)
+    if largest is not None:
+        b = int(x.shape[0])
+        scale = max(largest, float(mean.abs().amax()) if n else 0.0)
+        old = float(torch.diagonal(scatter).amax()) if n else 0.0
+        if not old + 4.0 * (b + min(n, b)) * scale * scale < _SCATTER_LIMIT:
+            problem = f"values up to |x| = {largest:.3g} would overflow the float64 scatter"
+            _refuse_batch(x, n, name, problem, finite=True)
 
 
 def chan_update_(
@@ -185,6 +224,7 @@ def chan_update_(
     *,
     chunk_rows: int = 2048,
     name: str | None = None,
+    first_bad: Tensor | None = None,
 ) -> tuple[int, Tensor]:
     """Fold the batch ``x`` ``(b, p)`` into ``(n, mean, scatter)``; ``scatter`` is updated in place.
 
@@ -195,24 +235,27 @@ def chan_update_(
     GEMM. The chunk's mean is summed from its float64 copy (a float32 batch summed with a float64
     accumulator directly is ten times slower on the CPU). Returns the new ``(n, mean)``.
 
-    Raises ``ValueError``, before any GEMM and with the state unchanged, if ``x`` contains NaN or
+    Without ``first_bad``, raises ``ValueError``, before any GEMM and with the state unchanged, if
+    ``x`` contains NaN or
     ±inf or values so large that the float64 scatter would overflow (float64 input only: the
     diagonal after the update is bounded by ``max diag + 4·(b + min(n, b))·max(|x|, |mean|)²``,
     which must stay below 1e300). The message names the batch (``name``, its size and its image
     numbers in this accumulator).
+
+    ``first_bad`` (an int64 scalar tensor, −1 while every batch was good) defers that refusal:
+    deciding it on the host costs a device→host copy per batch, which stalls a GPU's queue. The
+    batch is then folded in whatever it holds, and the first batch that would have been refused
+    sets ``first_bad`` to its first image number; the state must not be used once it is ≥ 0
+    (:class:`CovarianceAccumulator` checks it whenever its state is read).
     """
     b = int(x.shape[0])
     if b == 0:
         return n, mean
     device = scatter.device
-    _refuse_non_finite(x, n, name)
-    largest = _overflow_bound(x)
-    if largest is not None:
-        scale = max(largest, float(mean.abs().amax()) if n else 0.0)
-        old = float(torch.diagonal(scatter).amax()) if n else 0.0
-        if not old + 4.0 * (b + min(n, b)) * scale * scale < 1e300:
-            problem = f"values up to |x| = {largest:.3g} would overflow the float64 scatter"
-            _refuse_batch(x, n, name, problem, finite=True)
+    if first_bad is not None:
+        _flag_bad_batch_(first_bad, x, n, mean, scatter)
+    else:
+        _refuse_unusable(scatter, n, mean, x, name)
     for first in range(0, b, chunk_rows):
         rows = x[first : first + chunk_rows]
         c = int(rows.shape[0])
@@ -356,6 +399,28 @@ class CovarianceAccumulator:
         self._n = 0
         self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)
         self._m = torch.zeros(p, p, dtype=torch.float64, device=self.device)  # upper triangle valid
+        self._first_bad = self._no_bad_batch()
+
+    def _no_bad_batch(self) -> Tensor | None:
+        """The deferred check of bad batches (:func:`chan_update_`): off the CPU, a batch is
+        refused when the state is next read, not when it arrives, so that an update never
+        waits for the device; on the CPU (None) it is refused at once."""
+        if self.device.type == "cpu":
+            return None
+        return torch.full((), -1, dtype=torch.int64, device=self.device)
+
+    def _check_usable(self) -> None:
+        """Raise the deferred refusal of a bad batch (one device→host copy), if any."""
+        if self._first_bad is None:
+            return
+        first = int(self._first_bad)
+        if first >= 0:
+            raise ValueError(
+                f"the batch from image {first} of this accumulator (on {self.device}) contained "
+                "NaN or infinite values, or values that overflow the float64 scatter; its "
+                "moments cannot be used (on this device a batch is checked when the state is "
+                "read, not when it arrives)"
+            )
 
     @staticmethod
     def bytes_needed(p: int, *, chunk_rows: int = 2048) -> int:
@@ -371,11 +436,13 @@ class CovarianceAccumulator:
     @property
     def mean(self) -> Tensor:
         """Sample mean, float64 ``(p,)``."""
+        self._check_usable()
         return self._mean.clone()
 
     @property
     def scatter(self) -> Tensor:
         """Centred scatter ``M = Σ (x − x̄)(x − x̄)ᵀ``, float64 ``(p, p)``, exactly symmetric."""
+        self._check_usable()
         return symmetric_from_upper(self._m)
 
     @property
@@ -395,7 +462,13 @@ class CovarianceAccumulator:
         """
         x = _check_batch(x, self.p)
         self._n, self._mean = chan_update_(
-            self._m, self._n, self._mean, x, chunk_rows=self.chunk_rows, name=name
+            self._m,
+            self._n,
+            self._mean,
+            x,
+            chunk_rows=self.chunk_rows,
+            name=name,
+            first_bad=self._first_bad,
         )
         return self
 
@@ -405,6 +478,8 @@ class CovarianceAccumulator:
             raise ValueError(f"other must be a CovarianceAccumulator; got {type(other).__name__}")
         if other.p != self.p:
             raise ValueError(f"cannot merge accumulators of different p: {self.p} and {other.p}")
+        self._check_usable()
+        other._check_usable()
         other_m = other._m.to(self.device)
         n, mean, delta, weight = _merge_means(
             self._n, self._mean, other._n, other._mean.to(self.device)
@@ -419,11 +494,13 @@ class CovarianceAccumulator:
             self.p, max_bytes=self.max_bytes, chunk_rows=self.chunk_rows, device=self.device
         )
         out._n, out._mean, out._m = self._n, self._mean.clone(), self._m.clone()
+        if self._first_bad is not None:
+            out._first_bad = self._first_bad.clone()
         return out
 
     def state_dict(self) -> dict:
         """``{"p", "n", "mean", "scatter"}`` with the full symmetric scatter (for checkpoints)."""
-        return {"p": self.p, "n": self._n, "mean": self._mean.clone(), "scatter": self.scatter}
+        return {"p": self.p, "n": self._n, "mean": self.mean, "scatter": self.scatter}
 
     def load_state_dict(self, state: dict) -> CovarianceAccumulator:
         """Restore a :meth:`state_dict` (shapes and values checked); returns ``self``."""
@@ -446,6 +523,7 @@ class CovarianceAccumulator:
         self._n = n
         self._mean = mean.to(device=self.device, dtype=torch.float64).clone()
         self._m = scatter.to(device=self.device, dtype=torch.float64).clone()
+        self._first_bad = self._no_bad_batch()
         return self
 
     # --- distributed -------------------------------------------------------------------------
@@ -460,6 +538,7 @@ class CovarianceAccumulator:
         on ``fabric.device`` and comes back to ``self.device``).
         """
         world = int(fabric.world_size)
+        self._check_usable()
         out = self.clone()
         if world == 1:
             return out
