@@ -11,7 +11,6 @@ import torch
 from torchstereo import compose
 from torchstereo.engine.grid import build_points
 from torchstereo.engine.loop import StreamingLoop
-from torchstereo.engine.state import StreamState
 from torchstereo.observer import Observer
 from torchstereo.stages import (
     BackgroundStage,
@@ -152,7 +151,19 @@ class _OneRank(SimpleNamespace):
         super().__init__(global_rank=0, world_size=1, device=torch.device(device))
 
 
-def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["render.beta=10", "paired_blocks=2"],
+        ["background=lumpy", "render.beta=30"],
+        ["background=clustered_lumpy", "render.beta=30"],
+        ["render=absorption", "render.alpha=0.5", "render.beta=20"],
+        ["display=stereo_lcd", "render.beta=10"],
+        ["channels=dense_dog", "channels.internal_noise_std=0.2", "render.beta=10"],
+        ["observer=ideal2d_e"],
+    ],
+)
+def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch, overrides):
     """The whole step, the Chan update included, runs on the meta device, whose tensors hold
     no values: any copy to the host inside the loop (``.item()``, ``bool``, ``float``,
     ``.cpu()``, ``.tolist()``) would raise here, so on a GPU the loop never waits for one."""
@@ -166,19 +177,17 @@ def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch):
         return real_update_(scatter, n, mean, x, **options)
 
     monkeypatch.setattr(moments, "chan_update_", placed_update_)
-    cfg = compose([*SMALL, "render.beta=10", "n_images=400", "batch_size=20", "paired_blocks=2"])
+    cfg = compose([*SMALL, *overrides, "n_images=400", "batch_size=20"])
     point = build_points(cfg, tmp_path)[0]
     point.observer.to("meta")
-    state = StreamState.create({"absent": 10, "present": 10}, device=torch.device("meta"),
-                               max_bytes=1 << 20, paired_blocks=True)  # fmt: skip
-    assert all(t.device.type == "meta" for t in state.tensors())
     loop = StreamingLoop(_OneRank("meta"), [point], cfg, tmp_path)
     assert loop.buffer.device.type == "meta"
     indices = torch.arange(20)
     loop.process(indices)  # sample → render → display → readout → update, all on meta
     tensors = list(loop.state.tensors())
     assert tensors and all(t.device.type == "meta" for t in tensors)
-    assert seen == [{"meta"}, {"meta"}]  # both classes' batches met their moments on meta
+    # every accumulated class's batch met its moments on meta (Ideal2D_E: signal-absent only)
+    assert seen == [{"meta"}] * len(loop.classes) and len(loop.classes) >= 1
 
 
 def test_stream_state_round_trips_through_its_state_dict(tmp_path):

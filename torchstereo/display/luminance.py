@@ -73,6 +73,11 @@ def gsdf_luminance(jnd: Tensor | float) -> Tensor:
             f"jnd must lie in [{lo:g}, {hi:g}]; got values in "
             f"[{float(j.min()):g}, {float(j.max()):g}]"
         )
+    return _gsdf_luminance(j)
+
+
+def _gsdf_luminance(j: Tensor) -> Tensor:
+    """:func:`gsdf_luminance` of float64 ``j`` without the range check (a device→host copy)."""
     x = torch.log(j)
     num = _GSDF_A + x * (_GSDF_C + x * (_GSDF_E + x * (_GSDF_G + x * _GSDF_M)))
     den = 1.0 + x * (_GSDF_B + x * (_GSDF_D + x * (_GSDF_F + x * (_GSDF_H + x * _GSDF_K))))
@@ -198,7 +203,10 @@ class GSDF(DisplayOperator):
     ) -> Tensor:
         check_images(images)
         d = (self.gray_offset + self.gray_scale * images.double()).clamp(0.0, self.max_level)
-        return gsdf_luminance(self.jnd_of_levels(d)).to(images.dtype)
+        # Clamped levels have JND indices in [jnd_min, jnd_max], inside the GSDF's range, so
+        # the per-batch range check (a device→host copy) is skipped; a NaN passes through to
+        # the accumulator, which refuses it.
+        return _gsdf_luminance(self.jnd_of_levels(d)).to(images.dtype)
 
     def extra_repr(self) -> str:
         return f"l_min={self.l_min}, l_max={self.l_max}, ambient={self.ambient}, bits={self.bits}"

@@ -315,11 +315,13 @@ class ClusteredLumpy(Background):
     ) -> None:
         """One volume's blob sum (unit amplitude) into ``volume`` ``(D, H, W)``, block by block."""
         device = volume.device
+        # ρ from the drawn centres where they are (the CPU), not by a copy back from the device
+        reach = float(positions.to(torch.float64).norm(dim=1).max())
         positions = positions.to(device, torch.float64)
         if tail_radius is not None:  # sorted along z: a slab's blobs are then a contiguous run
             order = torch.argsort(positions[:, 0])
             positions, rotations = positions[order], rotations.to(device)[order]
-        tables = _difference_tables(self, positions, rotations)
+        tables = _difference_tables(self, positions, rotations, reach=reach)
         block = scratch.shape[1] // self.numel
         for z0, z1, first, last in self._slabs(positions[:, 0].contiguous(), tail_radius):
             for start in range(first, last, block):
@@ -462,10 +464,15 @@ class _Tables:
 
 
 def _difference_tables(
-    texture: ClusteredLumpy, positions: torch.Tensor, rotations: torch.Tensor
+    texture: ClusteredLumpy,
+    positions: torch.Tensor,
+    rotations: torch.Tensor,
+    *,
+    reach: float | None = None,
 ) -> _Tables:
     """The tables of :class:`_Tables` for blobs ``positions`` ``(n, 3)`` float64 (on the
-    evaluation device) and their rotations ``(n, 3, 3)``.
+    evaluation device) and their rotations ``(n, 3, 3)``; ``reach`` is the largest distance
+    of a blob from the cube centre (computed from ``positions`` when not given).
 
     The differences ``d`` are formed in float64 and rounded once to float32; every entry
     of a table then comes from the same rounded ``d``. Clamps are asked for only where
@@ -488,7 +495,9 @@ def _difference_tables(
     zx = 2 * m[:, 0, 2] * dz[:, :, None] * dx[:, None, :]
     yx = m[:, 2, 2] * (dx * dx)[:, None, :] + 2 * m[:, 1, 2] * dy[:, :, None] * dx[:, None, :]
     half_diagonal = math.hypot(*(n / 2 for n in texture.shape))
-    reach = float(positions.norm(dim=1).max()) + half_diagonal
+    if reach is None:
+        reach = float(positions.norm(dim=1).max())
+    reach += half_diagonal
     lengths = texture.lengths
     return _Tables(
         zy=zy,
