@@ -26,6 +26,7 @@ one. Most build in milliseconds; a large perspective or oblique rig takes second
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -88,6 +89,7 @@ def resolve_cache_dir(plan_cache: str | os.PathLike | bool | None) -> Path | Non
     )
 
 
+@functools.cache
 def _source_digest() -> str:
     h = hashlib.sha256()
     for name in _SOURCES:
