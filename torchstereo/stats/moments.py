@@ -184,6 +184,12 @@ def _overflow_bound(x: Tensor) -> float | None:
 _SCATTER_LIMIT = 1e300
 
 
+def _diagonal_bound(old, scale, b: int, n: int):
+    """Bound on the scatter's diagonal after folding ``b`` images into ``n``: ``old`` its
+    largest entry now, ``scale`` the largest of ``|x|`` and ``|mean|`` (floats or tensors)."""
+    return old + 4.0 * (b + min(n, b)) * scale * scale
+
+
 def _flag_bad_batch_(first_bad: Tensor, x: Tensor, n: int, mean: Tensor, scatter: Tensor) -> None:
     """Deferred refusal: set ``first_bad`` (still −1) to ``n`` if the batch ``x`` is one that
     :func:`chan_update_` refuses, by tensor operations only (no device→host copy)."""
@@ -198,7 +204,7 @@ def _flag_bad_batch_(first_bad: Tensor, x: Tensor, n: int, mean: Tensor, scatter
         if n:
             scale = torch.maximum(scale, mean.abs().amax())
             old = torch.diagonal(scatter).amax()
-        bound = old + 4.0 * (b + min(n, b)) * scale * scale
+        bound = _diagonal_bound(old, scale, b, n)
         bad = bad.to(bound.device) | ~(bound < _SCATTER_LIMIT)  # NaN compares False
     first_bad.copy_(torch.where((first_bad < 0) & bad.to(first_bad.device), n, first_bad))
 
@@ -211,7 +217,7 @@ def _refuse_unusable(scatter: Tensor, n: int, mean: Tensor, x: Tensor, name: str
         b = int(x.shape[0])
         scale = max(largest, float(mean.abs().amax()) if n else 0.0)
         old = float(torch.diagonal(scatter).amax()) if n else 0.0
-        if not old + 4.0 * (b + min(n, b)) * scale * scale < _SCATTER_LIMIT:
+        if not _diagonal_bound(old, scale, b, n) < _SCATTER_LIMIT:
             problem = f"values up to |x| = {largest:.3g} would overflow the float64 scatter"
             _refuse_batch(x, n, name, problem, finite=True)
 
