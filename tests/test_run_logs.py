@@ -143,3 +143,16 @@ def test_default_run_folder_is_derived_from_the_configuration(tmp_path, monkeypa
     assert a.path.parent != b.path.parent
     assert a.path.parent.resolve() == (tmp_path / default_output_dir(first)).resolve()
     assert read_results(b.path)["snr"]["snr"] == b["snr"]
+
+
+def test_an_interval_of_zero_width_at_zero_says_why():
+    from torchstereo.engine.outputs import snr_text
+
+    base = dict(snr=0.0, level=0.95, ci_low=0.0, rank=2048, p=2048)
+    empty = snr_text({**base, "ci_high": 0.0, "estimator": "unknown_means"})
+    assert "interval [0.0000, 0.0000]" in empty and "below its 2.5% point at SNR = 0" in empty
+    assert "\n" not in empty
+    assert "below its" not in snr_text({**base, "ci_high": 0.3, "estimator": "unknown_means"})
+    # an analytic SNR of 0 (no signal) is exact, not an empty interval
+    assert "below its" not in snr_text({**base, "ci_high": 0.0, "estimator": "theoretical"})
+    assert "5% point" in snr_text({**base, "level": 0.9, "ci_high": 0.0, "estimator": "x"})

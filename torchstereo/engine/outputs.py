@@ -222,12 +222,21 @@ def swept_keys() -> dict[str, str]:
 
 
 def snr_text(snr: dict[str, Any]) -> str:
-    """``SNR = …, 95% interval […], rank r of p = …, <name> estimator`` of ``/snr`` attributes."""
-    return (
+    """``SNR = …, 95% interval […], rank r of p = …, <name> estimator`` of ``/snr`` attributes,
+    with why an interval of a sampled estimator is [0, 0] when it is."""
+    text = (
         f"SNR = {snr['snr']:.4f}, {100 * snr['level']:g}% interval [{snr['ci_low']:.4f}, "
         f"{snr['ci_high']:.4f}], rank {snr['rank']} of p = {snr['p']}, "
         f"{snr['estimator']} estimator"
     )
+    if snr["estimator"] != "theoretical" and snr["ci_high"] == 0.0:
+        tail = 100 * (1 - snr["level"]) / 2
+        text += (
+            f" (the interval is [0, 0]: the statistic lies below its {tail:g}% point at SNR = 0, "
+            f"so no SNR ≥ 0 fits these images at this level; when the SNR is 0 that happens in "
+            f"{tail:g}% of runs)"
+        )
+    return text
 
 
 def log_result(
