@@ -201,6 +201,41 @@ def test_damaged_checkpoint_is_reported_and_never_loaded(tmp_path, caplog, inter
     assert load_checkpoint(tmp_path / "missing.pt", fingerprint="f") is None
 
 
+def test_a_bad_batch_checked_late_stops_the_run_before_its_checkpoint(
+    tmp_path, monkeypatch, reference
+):
+    """Off the CPU the moments refuse a bad batch when they are next read (no host copy per
+    batch). Forced here on the CPU: a NaN in step 2 stops the run at step 2's checkpoint with
+    one error naming the batch, the checkpoint of steps 0-1 stays, and once the fault is gone
+    the rerun resumes from it and gives the right number."""
+    from torchstereo.observer import Observer
+    from torchstereo.stats.moments import CovarianceAccumulator
+
+    monkeypatch.setattr(
+        CovarianceAccumulator,
+        "_no_bad_batch",
+        lambda self: torch.full((), -1, dtype=torch.int64, device=self.device),
+    )
+    readout = Observer.readout
+
+    def spoilt(self, shown, indices, seed, cls):
+        data = readout(self, shown, indices, seed, cls)
+        if int(indices[0]) == 100 and cls == "present":
+            data = data.clone()
+            data[7, 3] = float("nan")
+        return data
+
+    monkeypatch.setattr(Observer, "readout", spoilt)
+    with pytest.raises(ValueError, match=r"the batch from image 100 of this accumulator .*NaN"):
+        run(compose(FAST), output_dir=tmp_path)
+    saved = torch.load(checkpoint_path(tmp_path, 0), weights_only=True)
+    assert saved["state"]["next_step"] == 2  # steps 0-1: the bad step never reached a file
+    monkeypatch.setattr(Observer, "readout", readout)
+    seen = _steps(monkeypatch)
+    assert run(compose(FAST), output_dir=tmp_path)["snr"] == reference
+    assert seen == [2, 3]
+
+
 def test_checkpoint_round_trips_the_engine_state_as_plain_data(tmp_path):
     state = StreamState.create({"absent": 3, "present": 3}, device=torch.device("cpu"),
                                max_bytes=10**6, paired_blocks=True, points=("a",))  # fmt: skip
