@@ -25,3 +25,26 @@ def test_per_stage_times_every_stage_of_the_observer():
     stages = gpu.per_stage(options, batches=2, device="cpu")
     assert list(stages) == ["generate", "render", "display", "readout", "accumulate"]
     assert all(seconds > 0 for seconds in stages.values())
+
+
+def test_host_syncs_reports_each_waiting_operation_after_the_warm_up(monkeypatch):
+    import warnings
+
+    from torchstereo.stats import CovarianceAccumulator
+
+    options = argparse.Namespace(
+        background="white", n_images=400, beta=30.0, batch_size=50, overrides=["size=8"]
+    )
+    modes = []
+    assert gpu.host_syncs(options, batches=2, device="cpu", set_mode=modes.append) == []
+    assert modes == ["warn", "default"] * 3  # the mode is restored after every step
+    update = CovarianceAccumulator.update
+
+    def waiting_update(self, x, **kwargs):
+        warnings.warn(gpu.SYNC_WARNING + " (as PyTorch words it)", stacklevel=1)
+        warnings.warn("an unrelated remark", stacklevel=1)
+        return update(self, x, **kwargs)
+
+    monkeypatch.setattr(CovarianceAccumulator, "update", waiting_update)
+    found = gpu.host_syncs(options, batches=2, device="cpu", set_mode=lambda mode: None)
+    assert len(found) == 2 and all(place.startswith(__file__) for place in found)

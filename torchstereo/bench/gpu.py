@@ -7,7 +7,10 @@ resident on the GPU:
 - end to end: ``run(cfg)`` in this process, wall time from the call to the returned SNR
   (median of ``--repeats``), after one short warm-up run;
 - per stage: a few batches through the Observer's stages one by one (generate, render,
-  display, read out, accumulate), each timed between ``torch.cuda.synchronize()`` calls.
+  display, read out, accumulate), each timed between ``torch.cuda.synchronize()`` calls;
+- host syncs: the same stages run under ``torch.cuda.set_sync_debug_mode("warn")``, which
+  warns at every operation that waits for the device (a copy to the host, ``.item()``). The
+  count after a warm-up batch should be 0; the lines that synchronise are printed otherwise.
 
 Without CUDA it prints why and exits with status 2.
 """
@@ -64,10 +67,8 @@ def end_to_end(options: argparse.Namespace) -> list[float]:
     return walls
 
 
-def per_stage(
-    options: argparse.Namespace, batches: int = 10, device: str = "cuda"
-) -> dict[str, float]:
-    """Seconds per batch of each stage of the Observer on ``device`` (medians over batches)."""
+def _stages_on(options: argparse.Namespace, device: str):
+    """The Observer of the configuration, a moment accumulator and a volume buffer on ``device``."""
     from torchstereo import compose
     from torchstereo.engine.grid import build_points
     from torchstereo.stats import CovarianceAccumulator
@@ -76,6 +77,49 @@ def per_stage(
     observer = point.observer.to(device)
     accumulator = CovarianceAccumulator(observer.p_accumulated, device=device)
     buffer = torch.empty((options.batch_size, *observer.background.shape), device=device)
+    return observer, accumulator, buffer
+
+
+#: What PyTorch warns at an operation that waits for the device in sync debug mode "warn".
+SYNC_WARNING = "called a synchronizing CUDA operation"
+
+
+def host_syncs(
+    options: argparse.Namespace,
+    batches: int = 3,
+    device: str = "cuda",
+    set_mode=None,
+) -> list[str]:
+    """``file:line`` of every operation that waited for the device in ``batches`` steps (after
+    a warm-up step) of the Observer's stages; ``set_mode`` sets the sync debug mode
+    (default ``torch.cuda.set_sync_debug_mode``)."""
+    import warnings
+
+    set_mode = torch.cuda.set_sync_debug_mode if set_mode is None else set_mode
+    observer, accumulator, buffer = _stages_on(options, device)
+    found: list[str] = []
+    for batch in range(batches + 1):
+        indices = torch.arange(batch * options.batch_size, (batch + 1) * options.batch_size)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            set_mode("warn")
+            try:
+                volumes = observer.sample(indices, 0, "present", out=buffer)
+                shown = observer.show(observer.render(volumes, "present"), indices, 0, "present")
+                accumulator.update(observer.readout(shown, indices, 0, "present"))
+            finally:
+                set_mode("default")
+        if batch > 0:  # the first step may wait once for lazy initialisation
+            found += [f"{w.filename}:{w.lineno}" for w in caught if SYNC_WARNING in str(w.message)]
+    return found
+
+
+def per_stage(
+    options: argparse.Namespace, batches: int = 10, device: str = "cuda"
+) -> dict[str, float]:
+    """Seconds per batch of each stage of the Observer on ``device`` (medians over batches)."""
+
+    observer, accumulator, buffer = _stages_on(options, device)
     times: dict[str, list[float]] = {}
     synchronize = torch.cuda.synchronize if observer.device.type == "cuda" else lambda: None
 
@@ -119,6 +163,10 @@ def main(argv: list[str]) -> None:
         print(f"  {name:>10}: {1e3 * seconds:8.2f} ms per batch of {options.batch_size}")
     print(f"  {'all':>10}: {1e3 * total:8.2f} ms, {options.batch_size / total:,.0f} images/s "
           "(one class)")  # fmt: skip
+    syncs = host_syncs(options)
+    print(f"  host syncs in 3 steps after a warm-up: {len(syncs)} (target 0)")
+    for place in sorted(set(syncs)):
+        print(f"    {place}: {syncs.count(place)}")
     walls = end_to_end(options)
     median = statistics.median(walls)
     print(f"end to end: {2 * options.n_images:,} images in {median:.2f} s (median of "
