@@ -101,3 +101,65 @@ def test_bad_ray_shapes_raise():
         traverse(torch.zeros(4, 2), torch.zeros(4, 2), SHAPE)
     with pytest.raises(ValueError, match="shape"):
         traverse(torch.zeros(4, 3), torch.ones(4, 3), (0, 2, 2))
+
+
+def _hard_rays() -> tuple[torch.Tensor, torch.Tensor]:
+    """Random rays plus the cases a plane window could get wrong: axis-parallel rays, rays on
+    voxel faces and through edges, rays starting inside the cube, far-away eyes, misses."""
+    o, d = random_rays(300, seed=21)
+    g = torch.Generator().manual_seed(22)
+    on_faces = torch.randint(-3, 4, (60, 3), generator=g).to(torch.float64)
+    parallel = torch.eye(3, dtype=torch.float64).repeat(20, 1) * torch.tensor(
+        [[1.0], [-1.0]]
+    ).repeat(30, 1)
+    diagonal = torch.tensor([[1.0, 1.0, 1.0], [1.0, -1.0, 0.0]], dtype=torch.float64).repeat(30, 1)
+    inside = (torch.rand(60, 3, generator=g, dtype=torch.float64) - 0.5) * 4.0
+    far = torch.randn(60, 3, generator=g, dtype=torch.float64) * 1e3
+    towards = -far + torch.randn(60, 3, generator=g, dtype=torch.float64)
+    origins = torch.cat([o, on_faces, on_faces, inside, far])
+    directions = torch.cat([d, parallel, diagonal, d[:60], towards])
+    return origins, directions
+
+
+@pytest.mark.parametrize("shape", [SHAPE, (1, 6, 7), (5, 1, 1), (9, 9, 9)])
+def test_the_plane_window_gives_the_all_planes_result_bit_for_bit(shape):
+    from torchstereo.render.traversal import CHORD_EPS, _traverse_chunk
+
+    o, d = _hard_rays()
+    windowed = _traverse_chunk(o, d, shape, CHORD_EPS)
+    every_plane = _traverse_chunk(o, d, shape, CHORD_EPS, windowed=False)
+    count = every_plane[2]
+    assert torch.equal(windowed[2], count) and int((count > 0).sum()) > 50
+    width = max(1, int(count.max()))
+    for a, b in zip(windowed[:2], every_plane[:2], strict=True):
+        assert torch.equal(a[:, :width], b[:, :width])
+        assert a.dtype == b.dtype
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(beta=30.0, projection="perspective"),
+        dict(beta=40.0, axis=(1.0, 1.0, 0.0)),
+        dict(beta=20.0, axis=(0.0, 0.0, 1.0), pixel_ratio=1.5),
+    ],
+)
+def test_chunks_of_different_widths_join_into_the_one_table(monkeypatch, kw):
+    from torchstereo.render import Rig
+    from torchstereo.render import traversal as module
+    from torchstereo.render.plan import _rays, unique_rotations
+
+    rig = Rig(n_cameras=2, size=(7, 9, 11), **kw)
+    o, d = _rays(rig, unique_rotations(rig)[0], False)
+    o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+    whole = traverse(o, d, rig.volume_shape)
+    monkeypatch.setattr(module, "_MAX_TABLE", 200)  # many chunks, each its own window width
+    chunked = traverse(o, d, rig.volume_shape)
+    for a, b in zip(whole, chunked, strict=True):
+        assert torch.equal(a, b)
+    original = module._traverse_chunk
+    monkeypatch.setattr(
+        module, "_traverse_chunk", lambda *a, **k: original(*a, **k, windowed=False)
+    )
+    for a, b in zip(whole, traverse(o, d, rig.volume_shape), strict=True):
+        assert torch.equal(a, b)
