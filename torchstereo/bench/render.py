@@ -24,7 +24,7 @@ kernel it prints ``NOT MEASURED`` and the reason.
 ``--plans`` times only the construction of exact renderers of the rig, each method of
 ``--methods``: building its plan (``plan_cache=False``) against reading it back from the plan
 cache (:mod:`torchstereo.render.plan_cache`, a temporary folder, every plan written), medians of
-``--repeats``, with the file's size. This decides which plans are worth a file
+``--repeats`` interleaved, with the file's size. This decides which plans are worth a file
 (``MIN_BUILD_SECONDS``).
 """
 
@@ -295,13 +295,16 @@ def _plan_cache_times(args) -> None:
     header(f"render --plans: renderer construction, {rig}, {torch.get_num_threads()} thread(s)")
     print(f"{'method':<11}{'built s':>9}{'read s':>9}{'built/read':>12}{'file MB':>9}")
 
-    def seconds(make) -> float:
-        times = []
+    def seconds(*makers) -> list[float]:
+        """Median seconds of each of ``makers``, their repeats interleaved (a change of load
+        hits them alike)."""
+        times: list[list[float]] = [[] for _ in makers]
         for _ in range(args.repeats):
-            start = time.perf_counter()
-            make()
-            times.append(time.perf_counter() - start)
-        return statistics.median(times)
+            for make, kept in zip(makers, times, strict=True):
+                start = time.perf_counter()
+                make()
+                kept.append(time.perf_counter() - start)
+        return [statistics.median(kept) for kept in times]
 
     saved = plan_cache.MIN_BUILD_SECONDS
     plan_cache.MIN_BUILD_SECONDS = 0.0  # write every plan, so that its read can be timed
@@ -310,12 +313,14 @@ def _plan_cache_times(args) -> None:
             for method in args.methods:
                 if method == "slice":
                     continue  # one slice: the plan of one point per pixel, never slow
-                built = seconds(lambda m=method: Renderer(rig=rig, method=m, plan_cache=False))
                 for old in Path(folder).iterdir():
                     old.unlink()
                 Renderer(rig=rig, method=method, plan_cache=folder)  # writes the plan
                 (path,) = Path(folder).iterdir()
-                read = seconds(lambda m=method: Renderer(rig=rig, method=m, plan_cache=folder))
+                built, read = seconds(
+                    lambda m=method: Renderer(rig=rig, method=m, plan_cache=False),
+                    lambda m=method: Renderer(rig=rig, method=m, plan_cache=folder),
+                )
                 print(
                     f"{method:<11}{built:>9.3f}{read:>9.3f}{built / read:>11.1f}×"
                     f"{path.stat().st_size / 1e6:>9.1f}"

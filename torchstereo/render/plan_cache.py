@@ -2,17 +2,17 @@
 
 A plan (:mod:`torchstereo.render.plan`) depends only on the rig and the sampling, never on the
 volumes, so every run of a sweep over seeds, image counts, signals or displays rebuilds the same
-one. Most build in milliseconds; a large perspective or oblique rig takes seconds (128³:
-1–2 s). :func:`cached_plan` builds such a plan once and reads it back in later runs:
+one. Most build in milliseconds; a large perspective or oblique rig takes about a second
+(128³). :func:`cached_plan` builds such a plan once and reads it back in later runs:
 
 - **Where.** ``$TORCHSTEREO_PLAN_CACHE`` when set (a folder, or ``off``/``0``/``false`` for no
   cache), else ``$XDG_CACHE_HOME/torchstereo/plans`` (``~/.cache`` when unset).
   ``render.plan_cache`` in the configs (``Renderer(plan_cache=...)``) overrides both.
 - **What.** Only plans whose build took at least :data:`MIN_BUILD_SECONDS`: a faster one would
   save less than that per run, for a file per geometry (the paper's 32³ rig builds in a few
-  milliseconds and is never written). Reading a plan back takes a tenth to a thirtieth of its
-  build (``python -m torchstereo.bench render --plans``). The folder is kept under
-  :data:`MAX_CACHE_BYTES` by removing the files used least recently.
+  milliseconds and is never written). Constructing a renderer from a cached plan is 3–14 times
+  faster than building it (``python -m torchstereo.bench render --plans``). The folder is kept
+  under :data:`MAX_CACHE_BYTES` by removing the files used least recently.
 - **Key.** The SHA-256 of the rig's parameters, the plan kind (rays or depth slices), the
   interpolation, samples per voxel, the depth indices, the torch version, the cache format and
   the source of the modules that compute plans (``rig.py``, ``plan.py``, ``traversal.py``). A
