@@ -282,9 +282,7 @@ def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, ca
 
 def _plan_cache_times(args) -> None:
     """Renderer construction with the plan built and with it read from the cache (``--plans``)."""
-    import statistics
     import tempfile
-    import time
     from pathlib import Path
 
     from torchstereo.render import plan_cache
@@ -294,17 +292,6 @@ def _plan_cache_times(args) -> None:
     )
     header(f"render --plans: renderer construction, {rig}, {torch.get_num_threads()} thread(s)")
     print(f"{'method':<11}{'built s':>9}{'read s':>9}{'built/read':>12}{'file MB':>9}")
-
-    def seconds(*makers) -> list[float]:
-        """Median seconds of each of ``makers``, their repeats interleaved (a change of load
-        hits them alike)."""
-        times: list[list[float]] = [[] for _ in makers]
-        for _ in range(args.repeats):
-            for make, kept in zip(makers, times, strict=True):
-                start = time.perf_counter()
-                make()
-                kept.append(time.perf_counter() - start)
-        return [statistics.median(kept) for kept in times]
 
     saved = plan_cache.MIN_BUILD_SECONDS
     plan_cache.MIN_BUILD_SECONDS = 0.0  # write every plan, so that its read can be timed
@@ -317,9 +304,13 @@ def _plan_cache_times(args) -> None:
                     old.unlink()
                 Renderer(rig=rig, method=method, plan_cache=folder)  # writes the plan
                 (path,) = Path(folder).iterdir()
-                built, read = seconds(
-                    lambda m=method: Renderer(rig=rig, method=m, plan_cache=False),
-                    lambda m=method: Renderer(rig=rig, method=m, plan_cache=folder),
+                built, read = interleaved_medians(
+                    [
+                        lambda m=method: Renderer(rig=rig, method=m, plan_cache=False),
+                        lambda m=method: Renderer(rig=rig, method=m, plan_cache=folder),
+                    ],
+                    repeats=args.repeats,
+                    min_seconds=0.0,  # one construction per repeat
                 )
                 print(
                     f"{method:<11}{built:>9.3f}{read:>9.3f}{built / read:>11.1f}×"
