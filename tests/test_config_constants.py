@@ -77,3 +77,21 @@ def test_mip_taps_reaches_the_renderer_but_not_the_fingerprint():
     assert fingerprint(base) != fingerprint(compose(["render.beta=20"]))
     assert "render.mip_taps" not in hparams(plan)
     assert sweep_name(["render.mip_taps=plan", "render.beta=30"]) == "render.beta=30"
+
+
+def test_plan_cache_reaches_the_renderer_but_not_the_fingerprint(tmp_path):
+    """A cached plan equals the built one (tests/test_render_plan_cache.py), so where plans
+    are kept changes no fingerprint, folder name or hparams row."""
+    from hydra.utils import instantiate
+
+    from torchstereo.config import sweep_name
+    from torchstereo.engine.outputs import fingerprint, hparams
+
+    base = compose(["render.beta=30"])
+    off = compose(["render.beta=30", "render.plan_cache=false"])
+    folder = compose(["render.beta=30", f"render.plan_cache={tmp_path}"])
+    assert instantiate(off.render)._plan_cache is None
+    assert instantiate(folder.render)._plan_cache == tmp_path
+    assert fingerprint(base) == fingerprint(off) == fingerprint(folder)
+    assert "render.plan_cache" not in hparams(folder)
+    assert sweep_name(["render.plan_cache=false", "render.beta=30"]) == "render.beta=30"
