@@ -76,15 +76,15 @@ def ray_box(
 
 
 def _plane_window(
-    p: Tensor, directions: Tensor, t_enter: Tensor, t_exit: Tensor, hit: Tensor, axis: int, n: int
+    p: Tensor, directions: Tensor, t_in: Tensor, t_out: Tensor, hit: Tensor, axis: int, n: int
 ) -> Tensor:
     """float64 ``(R, K)``: for each ray, K consecutive interior planes of ``axis`` (1 … n − 1,
     larger values past it) that include every plane its segment crosses, K the most any ray
     needs. The planes crossed lie between the segment's end coordinates; one plane of margin on
-    each side covers their rounding."""
-    zero = torch.zeros_like(t_enter)
-    a = p[:, axis] + torch.where(hit, t_enter, zero) * directions[:, axis]
-    b = p[:, axis] + torch.where(hit, t_exit, zero) * directions[:, axis]
+    each side covers their rounding. ``t_in``, ``t_out``: entry and exit times, 0 where the ray
+    misses."""
+    a = p[:, axis] + t_in * directions[:, axis]
+    b = p[:, axis] + t_out * directions[:, axis]
     first = (torch.floor(torch.minimum(a, b)) - 1.0).clamp(1.0, n - 1.0)
     last = (torch.ceil(torch.maximum(a, b)) + 1.0).clamp(1.0, n - 1.0)
     span = torch.where(hit, last - first + 1.0, torch.zeros_like(first))
@@ -109,12 +109,13 @@ def _traverse_chunk(
     p = origins + extent / 2.0
     t_enter, t_exit, hit = ray_box(origins, directions, shape)
     zero = torch.zeros_like(t_enter)
-    times = [torch.where(hit, t_enter, zero)[:, None], torch.where(hit, t_exit, zero)[:, None]]
+    t_in, t_out = torch.where(hit, t_enter, zero), torch.where(hit, t_exit, zero)
+    times = [t_in[:, None], t_out[:, None]]
     for axis, n in enumerate((w, h, d)):
         if n < 2:
             continue
         if windowed:
-            planes = _plane_window(p, directions, t_enter, t_exit, hit, axis, n)
+            planes = _plane_window(p, directions, t_in, t_out, hit, axis, n)
         else:
             planes = torch.arange(1, n, dtype=torch.float64, device=origins.device)[None, :]
         da = directions[:, axis : axis + 1]

@@ -506,7 +506,13 @@ class CovarianceAccumulator:
 
     def state_dict(self) -> dict:
         """``{"p", "n", "mean", "scatter"}`` with the full symmetric scatter (for checkpoints)."""
-        return {"p": self.p, "n": self._n, "mean": self.mean, "scatter": self.scatter}
+        self._check_usable()
+        return {
+            "p": self.p,
+            "n": self._n,
+            "mean": self._mean.clone(),
+            "scatter": symmetric_from_upper(self._m),
+        }
 
     def load_state_dict(self, state: dict) -> CovarianceAccumulator:
         """Restore a :meth:`state_dict` (shapes and values checked); returns ``self``."""

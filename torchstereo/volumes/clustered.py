@@ -316,8 +316,9 @@ class ClusteredLumpy(Background):
         """One volume's blob sum (unit amplitude) into ``volume`` ``(D, H, W)``, block by block."""
         device = volume.device
         # ρ from the drawn centres where they are (the CPU), not by a copy back from the device
-        reach = float(positions.to(torch.float64).norm(dim=1).max())
-        positions = positions.to(device, torch.float64)
+        positions = positions.to(torch.float64)
+        reach = float(positions.norm(dim=1).max())
+        positions = positions.to(device)
         if tail_radius is not None:  # sorted along z: a slab's blobs are then a contiguous run
             order = torch.argsort(positions[:, 0])
             positions, rotations = positions[order], rotations.to(device)[order]
