@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 import torch
-from scipy import integrate, linalg, optimize, special, stats
+from scipy import linalg, optimize, special
 
 __all__ = [
     "gamma_unbiased",
@@ -84,6 +84,8 @@ def chi2_interval(t: float, k: int, r: int, level: float = 0.95) -> tuple[float,
     level = _check_level(level)
     if k - r <= 0:
         raise ValueError(f"chi2 interval needs k - r > 0; got k = {k}, r = {r}")
+    from scipy import stats  # imported where used: it takes as long to load as torch's ops
+
     alpha = 1.0 - level
     q = stats.chi2.ppf([alpha / 2, 1 - alpha / 2], k - r + 1)
     low, high = np.sqrt(t / k * q)
@@ -101,6 +103,8 @@ def chi2_interval_rootfind(t: float, k: int, r: int, level: float = 0.95) -> tup
         raise ValueError(f"chi2 interval needs k - r > 0; got k = {k}, r = {r}")
     if t <= 0:
         return 0.0, 0.0
+    from scipy import stats
+
     alpha = 1.0 - level
     nu = k - r + 1
 
@@ -266,6 +270,7 @@ def mafc_percent_correct(snr: float, m: int) -> float:
     snr = float(snr)
     if not math.isfinite(snr):
         raise ValueError(f"snr must be finite; got {snr}")
+    from scipy import integrate, stats
 
     def integrand(u: float) -> float:  # t = SNR + u, u ~ N(0, 1)
         return math.exp(stats.norm.logpdf(u) + (m - 1) * special.log_ndtr(u + snr))

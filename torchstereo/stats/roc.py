@@ -52,7 +52,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import special, stats
+from scipy import special
 
 from .intervals import _check_level, auc_from_snr
 
@@ -140,6 +140,8 @@ def placement_values(t_absent, t_present) -> tuple[np.ndarray, np.ndarray]:
 
 def _placements(x: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """``(Â, V₁₀, V₀₁)`` from the pooled ranks and the ranks within each class."""
+    from scipy import stats  # imported where used: slow to load
+
     m, n = x.size, y.size
     pooled = stats.rankdata(np.concatenate([x, y]))
     auc = float((pooled[m:].sum() - n * (n + 1) / 2) / (m * n))
@@ -200,6 +202,8 @@ def _delong(auc, v10, v01, level, scale="logit") -> tuple[float, float, float]:
 def _auc_along_last_axis(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
     """Mann–Whitney ``U/(mn)`` of each row of ``x`` (..., m) against the same row of ``y``
     (..., n), from the pooled midranks (exact: rank sums are half-integers)."""
+    from scipy import stats  # imported where used: slow to load
+
     x, y = np.moveaxis(x, axis, -1), np.moveaxis(y, axis, -1)
     lead = np.broadcast_shapes(x.shape[:-1], y.shape[:-1])
     m, n = x.shape[-1], y.shape[-1]
@@ -273,6 +277,8 @@ def bootstrap_auc_interval(
     resample gives the same AUC; the interval is then DeLong's fallback bound
     (:func:`delong_interval`). Needs at least 2 values per class.
     """
+    from scipy import stats  # imported where used: slow to load
+
     level = _check_level(level)
     method = _bootstrap_method(n_resamples, method)
     x, y = _pair(t_absent, t_present, minimum=2)

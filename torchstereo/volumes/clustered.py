@@ -7,7 +7,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.integrate
 import scipy.special
 import torch
 
@@ -398,6 +397,8 @@ class ClusteredLumpy(Background):
         integrals use a Gauss–Legendre × trapezoid product rule and the radial one adaptive
         quadrature (``scipy.integrate.quad_vec``).
         """
+        import scipy.integrate  # imported where used: slow to load, and only this needs it
+
         points = voxel_centres(as_voxels(voxels, self.shape), self.shape).numpy()
         u, w = _sphere_nodes()
         radius = 1.0 / np.sqrt((u**2 / np.array(self.lengths) ** 2).sum(1))
