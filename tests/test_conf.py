@@ -109,7 +109,14 @@ def test_beta_zero_stereo_accumulates_one_view():
         (["seed=-3"], "seed"),
     ],
 )
-def test_config_mistakes_fail_before_any_work(overrides, match):
+def test_config_mistakes_fail_before_any_work(overrides, match, monkeypatch):
+    def no_plan(self):
+        raise AssertionError("a plan was built for a configuration that is refused")
+
+    from torchstereo.render import Renderer
+
+    monkeypatch.setattr(Renderer, "_setup_plan", no_plan)  # seconds at 128³: not before
+    monkeypatch.setattr(Renderer, "_setup_grid", no_plan)  # the checks that need no plan
     with pytest.raises(ConfigError, match=match):
         build_points(compose(overrides))
 

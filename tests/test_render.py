@@ -596,3 +596,119 @@ def test_an_empty_batch_renders_to_no_images(rig_name, config, kwargs):
     r = renderer(Rig(n_cameras=3, size=(6, 7, 5), **RIGS[rig_name]), config, **kwargs)
     out = r(torch.zeros(0, 6, 7, 5))
     assert out.shape == (0, *r.output_shape((6, 7, 5)))
+
+
+# ---------------------------------------------------------------------------- building on first use
+
+
+@pytest.fixture
+def setup_calls(monkeypatch):
+    """Counts the builds of every renderer: calls of ``_setup_plan`` and ``_setup_grid``."""
+    calls = []
+    for name in ("_setup_plan", "_setup_grid"):
+        original = getattr(Renderer, name)
+
+        def counted(self, original=original):
+            calls.append(self)
+            return original(self)
+
+        monkeypatch.setattr(Renderer, name, counted)
+    return calls
+
+
+FIRST_USES = {
+    "forward": lambda r: r(torch.zeros(2, *r.rig.volume_shape)),
+    "to": lambda r: r.to("cpu"),
+    "buffers": lambda r: list(r.buffers()),
+    "path": lambda r: r.path,
+    "plan attribute": lambda r: r._index,
+}
+
+
+@pytest.mark.parametrize("use", FIRST_USES, ids=list(FIRST_USES))
+@pytest.mark.parametrize("backend", ["plan", "grid_sample"])
+def test_construction_builds_nothing_and_the_first_use_builds_once(setup_calls, use, backend):
+    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6), backend=backend)
+    assert setup_calls == []
+    if backend == "grid_sample" and use in ("path", "plan attribute"):
+        use = "buffers"  # its path needs no grid, and it has no _index
+    FIRST_USES[use](renderer)
+    assert setup_calls == [renderer]
+    for again in FIRST_USES.values():
+        if backend == "plan" or again is not FIRST_USES["plan attribute"]:
+            again(renderer)
+    assert setup_calls == [renderer]
+
+
+def test_moving_an_unbuilt_renderer_moves_its_plan():
+    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6)).to("meta")
+    assert renderer._index.device.type == "meta"
+    assert {b.device.type for b in renderer.buffers()} == {"meta"}
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(method="mip"),
+        dict(method="mip", mip_taps="slabs"),
+        dict(method="mip", interpolation="trilinear", samples_per_voxel=2),
+        dict(method="absorption", alpha=0.5),
+        dict(method="volume"),
+        dict(method="slice"),
+        dict(method="mip", backend="grid_sample"),
+        dict(method="sum", backend="grid_sample"),
+    ],
+)
+@pytest.mark.parametrize("rig_kwargs", [{}, dict(projection="perspective"), dict(axis=(1, 1, 0))])
+def test_built_attributes_lists_everything_a_build_makes(kwargs, rig_kwargs):
+    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6, **rig_kwargs), **kwargs)
+    before = set(vars(renderer)) | set(renderer._buffers)
+    renderer.build()
+    made = set(vars(renderer)) | set(renderer._buffers)
+    assert made - before <= Renderer.BUILT_ATTRIBUTES
+
+
+def test_probing_a_name_it_does_not_have_builds_nothing(setup_calls):
+    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6))
+    assert not hasattr(renderer, "__name__")  # what Hydra's instantiate asks of its result
+    assert not hasattr(renderer, "no_such_attribute")
+    assert renderer.views_identical is False and renderer.output_shape((6, 6, 6)) == (2, 6, 6)
+    assert setup_calls == []
+
+
+def test_threads_rendering_with_an_unbuilt_renderer_build_it_once(setup_calls):
+    import threading
+
+    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=8, projection="perspective"))
+    volumes = torch.randn(4, 8, 8, 8, generator=torch.Generator().manual_seed(0))
+    start, images = threading.Barrier(4), [None] * 4
+
+    def render(i: int) -> None:
+        start.wait()
+        images[i] = renderer(volumes)
+
+    threads = [threading.Thread(target=render, args=(i,)) for i in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert setup_calls == [renderer]
+    assert all(torch.equal(image, images[0]) for image in images)
+
+
+def test_a_build_that_fails_is_tried_again_on_the_next_use(monkeypatch):
+    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6))
+    original, failures = Renderer._setup_plan, []
+
+    def fails_once(self):
+        if not failures:
+            failures.append(1)
+            raise MemoryError("no room for the plan")
+        return original(self)
+
+    monkeypatch.setattr(Renderer, "_setup_plan", fails_once)
+    volumes = torch.randn(2, 6, 6, 6, generator=torch.Generator().manual_seed(0))
+    with pytest.raises(MemoryError, match="no room"):
+        renderer(volumes)
+    expected = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6))(volumes)
+    assert torch.equal(renderer(volumes), expected)

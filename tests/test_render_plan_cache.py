@@ -260,7 +260,7 @@ def test_a_renderer_from_a_cached_plan_renders_the_same_pixels(
     rig = Rig(size=(6, 5, 7), **({"n_cameras": 2} | kwargs))
     volumes = torch.rand(3, 6, 5, 7, generator=torch.Generator().manual_seed(1))
     built = Renderer(rig=rig, method=method, plan_cache=False)(volumes)
-    Renderer(rig=rig, method=method, plan_cache=tmp_path)  # writes the plan
+    Renderer(rig=rig, method=method, plan_cache=tmp_path).build()  # writes the plan
     assert len(list(tmp_path.iterdir())) == 1
 
     def no_build(*args, **kwargs):

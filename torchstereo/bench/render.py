@@ -302,12 +302,12 @@ def _plan_cache_times(args) -> None:
                     continue  # one slice: the plan of one point per pixel, never slow
                 for old in Path(folder).iterdir():
                     old.unlink()
-                Renderer(rig=rig, method=method, plan_cache=folder)  # writes the plan
+                Renderer(rig=rig, method=method, plan_cache=folder).build()  # writes the plan
                 (path,) = Path(folder).iterdir()
                 built, read = interleaved_medians(
                     [
-                        lambda m=method: Renderer(rig=rig, method=m, plan_cache=False),
-                        lambda m=method: Renderer(rig=rig, method=m, plan_cache=folder),
+                        lambda m=method: Renderer(rig=rig, method=m, plan_cache=False).build(),
+                        lambda m=method: Renderer(rig=rig, method=m, plan_cache=folder).build(),
                     ],
                     repeats=args.repeats,
                     min_seconds=0.0,  # one construction per repeat

@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import partial
@@ -108,6 +109,10 @@ _CPU_CHUNK_BYTES = {
     "grid_sample": 8 << 20,
 }
 _CUDA_CHUNK_BYTES = 1 << 30
+
+#: Held while a renderer builds its plan or grid (:meth:`Renderer.build`), so that threads
+#: rendering with one renderer never build it twice.
+_BUILD_LOCK = threading.RLock()
 
 
 def sample_opacity(alpha: float, samples_per_voxel: int) -> float:
@@ -417,12 +422,66 @@ class Renderer(nn.Module):
             self._depth_indices = torch.tensor([slice_index])
         self._plan: RayPlan | None = None
         self._cast_cache: dict[tuple, Tensor] = {}
-        if backend == "plan":
-            self._setup_plan()
-        else:
-            self._setup_grid()
+        self._built: bool | None = False  # None while building
 
     # ------------------------------------------------------------------ construction
+    def build(self) -> Renderer:
+        """Build the plan (or ``grid_sample``'s grid) now; returns ``self``.
+
+        Construction checks the arguments only. The plan, which takes seconds for large or
+        oblique rigs, is built on first use: rendering, :meth:`matrix`, :attr:`path`, moving
+        the renderer (``.to(device)``), reading its buffers, or any attribute of the plan. A
+        configuration refused for another reason (too few images, say) is then refused
+        before any plan is built.
+        """
+        if self.__dict__["_built"]:
+            return self
+        with _BUILD_LOCK:
+            if self.__dict__["_built"] is False:
+                self.__dict__["_built"] = None
+                try:
+                    if self.backend == "plan":
+                        self._setup_plan()
+                    else:
+                        self._setup_grid()
+                except BaseException:
+                    self.__dict__["_built"] = False
+                    raise
+                self.__dict__["_built"] = True
+        return self
+
+    #: What :meth:`build` makes (buffers and plain attributes): looked up before the build,
+    #: each builds the renderer. Any other name that is missing stays an AttributeError, so
+    #: that probing (``hasattr``, Hydra's ``instantiate``) builds nothing.
+    BUILT_ATTRIBUTES = frozenset(
+        {
+            "_all_valid", "_grid", "_index", "_n_samples", "_pixel_valid", "_row_index",
+            "_row_resample", "_row_weight", "_rows", "_rows_transpose", "_sample_valid",
+            "_sample_weight", "_shape", "_table_index", "_table_pairs", "_table_untranspose",
+            "_tap_weight", "slab_plan",
+        }
+    )  # fmt: skip
+
+    def __getattr__(self, name: str):
+        # nn.Module finds the registered buffers here, so this runs for each of them too.
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            if name not in Renderer.BUILT_ATTRIBUTES or self.__dict__.get("_built", True):
+                raise
+            self.build()  # waits while another thread builds; returns at once in the builder
+            if not self.__dict__["_built"]:
+                raise
+        return getattr(self, name)
+
+    def _apply(self, fn, recurse: bool = True):
+        self.build()  # so that .to(), .cuda(), .double() move the plan's buffers too
+        return super()._apply(fn, recurse)
+
+    def named_buffers(self, *args, **kwargs):
+        self.build()
+        return super().named_buffers(*args, **kwargs)
+
     @property
     def is_linear(self) -> bool:
         """True for the methods with a matrix (all but MIP and MinIP)."""
