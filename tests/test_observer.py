@@ -288,3 +288,41 @@ def test_renderer_caches_survive_threads_rendering_at_once():
     got = renderer._cached(("_table_rows", -2, "mine"), build_while_another_thread_inserts)
     assert torch.equal(got, torch.ones(1))
     assert renderer._cached(("_table_rows", -2, "mine"), lambda: torch.zeros(1)).item() == 1.0
+
+
+class _TwoRanks(SimpleNamespace):
+    """Rank 0 of two: ``all_reduce`` sums this rank's flag with the other rank's, which has
+    seen Ctrl-C from step ``other_stops_at`` on; ``in_place`` as NCCL and gloo do, or not."""
+
+    def __init__(self, other_stops_at: int, in_place: bool) -> None:
+        super().__init__(global_rank=0, world_size=2, device=torch.device("cpu"))
+        self.calls, self.other_stops_at, self.in_place = 0, other_stops_at, in_place
+
+    def all_reduce(self, tensor, reduce_op):
+        assert reduce_op == "sum"
+        other = 1.0 if self.calls >= self.other_stops_at else 0.0
+        self.calls += 1
+        if self.in_place:
+            return tensor.add_(other)
+        return tensor + other
+
+
+@pytest.mark.parametrize("in_place", [True, False])
+def test_ranks_stop_one_step_after_any_rank_sees_ctrl_c(tmp_path, in_place):
+    """Each step reads the sum of the step before (so the device keeps one step queued), and
+    every rank stops after the same step: the first after the one in which any rank saw it."""
+    from torchstereo.engine.loop import StreamingLoop
+
+    cfg = compose([*SMALL, "n_images=400", "batch_size=20"])
+    point = build_points(cfg, tmp_path)[0]
+    for this_rank_at, other_rank_at in ((3, 99), (99, 3), (3, 3), (0, 99)):
+        fabric = _TwoRanks(other_rank_at, in_place)
+        loop = StreamingLoop(fabric, [point], cfg, tmp_path)
+        interrupt = SimpleNamespace(requested=False)
+        stops = []
+        for step in range(8):
+            interrupt.requested = step >= this_rank_at
+            stops.append(loop._stop_requested(interrupt, step))
+        first = min(this_rank_at, other_rank_at)
+        assert stops == [step > first for step in range(8)]
+        assert fabric.calls == 8  # one collective per step on every rank, stop or not

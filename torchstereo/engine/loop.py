@@ -88,6 +88,9 @@ class StreamingLoop:
         shape = (cfg.batch_size, *points[0].observer.background.shape)
         self.buffer = torch.empty(shape, device=self.device)  # reused: fresh pages cost faults
         self._with_signal: torch.Tensor | None = None
+        # the ranks' Ctrl-C flags: two device scalars used in turn, and the sum in flight
+        self._stop_flags = torch.zeros(2, device=self.device) if world > 1 else None
+        self._stop_sum: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ one batch
     def process(self, indices: torch.Tensor) -> None:
@@ -150,7 +153,7 @@ class StreamingLoop:
                 self._step(step)
                 if progress is not None:
                     progress.update(self._images(self.schedule.images_after(step)) - progress.n)
-                if self._stop_requested(interrupt):
+                if self._stop_requested(interrupt, step):
                     self._save(step + 1)
                     if self.rank == 0:
                         log.warning("interrupted: checkpoint saved in %s", self.checkpoint.parent)
@@ -258,13 +261,20 @@ class StreamingLoop:
         return offset + time.perf_counter() - start
 
     # ------------------------------------------------------------------ checkpoints
-    def _stop_requested(self, interrupt: DeferredInterrupt) -> bool:
+    def _stop_requested(self, interrupt: DeferredInterrupt, step: int) -> bool:
         """Ctrl-C seen by any rank stops every rank after the same step, so that their
-        checkpoints resume together (the merges at evaluation points need every rank)."""
+        checkpoints resume together (the merges at evaluation points need every rank).
+
+        With several ranks each step sums the ranks' flags and reads the sum of the step
+        before: reading a device value waits for the work queued before it, and this way the
+        device still holds the step just queued (a stop comes one step later).
+        """
         if self.fabric.world_size == 1:
             return interrupt.requested
-        flag = torch.tensor([1.0 if interrupt.requested else 0.0], device=self.device)
-        return bool(self.fabric.all_reduce(flag, reduce_op="sum").item() > 0)
+        flag = self._stop_flags[step % 2 : step % 2 + 1]  # not the one whose sum is in flight
+        flag.fill_(1.0 if interrupt.requested else 0.0)
+        previous, self._stop_sum = self._stop_sum, self.fabric.all_reduce(flag, reduce_op="sum")
+        return previous is not None and bool(previous.item() > 0)
 
     def _agreed(self, state: dict | None) -> dict | None:
         """The checkpoint to resume from only if every rank has one for the same step; a rank
