@@ -22,9 +22,11 @@ def test_per_stage_times_every_stage_of_the_observer():
     options = argparse.Namespace(
         background="white", n_images=400, beta=30.0, batch_size=50, overrides=["size=8"]
     )
-    stages = gpu.per_stage(options, batches=2, device="cpu")
-    assert list(stages) == ["generate", "render", "display", "readout", "accumulate"]
-    assert all(seconds > 0 for seconds in stages.values())
+    for rng in ("philox", "mt19937"):
+        options.rng = rng
+        stages = gpu.per_stage(options, batches=2, device="cpu")
+        assert list(stages) == ["generate", "render", "display", "readout", "accumulate"]
+        assert all(seconds > 0 for seconds in stages.values())
 
 
 def test_host_syncs_reports_each_waiting_operation_after_the_warm_up(monkeypatch):
@@ -33,7 +35,12 @@ def test_host_syncs_reports_each_waiting_operation_after_the_warm_up(monkeypatch
     from torchstereo.stats import CovarianceAccumulator
 
     options = argparse.Namespace(
-        background="white", n_images=400, beta=30.0, batch_size=50, overrides=["size=8"]
+        background="white",
+        n_images=400,
+        beta=30.0,
+        batch_size=50,
+        overrides=["size=8"],
+        rng="philox",
     )
     modes = []
     assert gpu.host_syncs(options, batches=2, device="cpu", set_mode=modes.append) == []

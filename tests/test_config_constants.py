@@ -95,3 +95,24 @@ def test_plan_cache_reaches_the_renderer_but_not_the_fingerprint(tmp_path):
     assert fingerprint(base) == fingerprint(off) == fingerprint(folder)
     assert "render.plan_cache" not in hparams(folder)
     assert sweep_name(["render.plan_cache=false", "render.beta=30"]) == "render.beta=30"
+
+
+def test_a_semantic_default_keeps_the_fingerprints_of_runs_made_before_its_key():
+    """``background.rng`` came after runs were fingerprinted without it: at its default it is
+    left out (the same hash as a configuration without the key), any other value enters."""
+    from omegaconf import open_dict
+
+    from torchstereo.config import SEMANTIC_DEFAULTS
+    from torchstereo.engine.outputs import fingerprint
+
+    assert SEMANTIC_DEFAULTS == {"background.rng": "mt19937"}
+    base = compose(["experiment=stereo_v_white"])
+    assert base.background.rng == "mt19937"  # conf/background/white.yaml states the default
+    before = base.copy()
+    with open_dict(before):
+        del before.background["rng"]  # the configuration as composed before the key existed
+    assert fingerprint(base) == fingerprint(before)
+    philox = compose(["experiment=stereo_v_white", "background.rng=philox"])
+    assert fingerprint(philox) != fingerprint(base)
+    lumpy = compose(["experiment=stereo_v_lumpy"])
+    assert "rng" not in lumpy.background  # other backgrounds have no such key

@@ -155,6 +155,7 @@ class _OneRank(SimpleNamespace):
     "overrides",
     [
         ["render.beta=10", "paired_blocks=2"],
+        ["background.rng=philox", "render.beta=30"],
         ["background=lumpy", "render.beta=30"],
         ["background=clustered_lumpy", "render.beta=30"],
         ["render=absorption", "render.alpha=0.5", "render.beta=20"],

@@ -403,3 +403,17 @@ def test_results_record_where_and_how_they_were_made(tmp_path):
     assert abs((datetime.datetime.now(datetime.timezone.utc) - made).total_seconds()) < 600
     again = run(tiny(), output_dir=tmp_path)  # provenance never changes which run a folder holds
     assert again["snr"] == result["snr"]
+
+
+@pytest.mark.parametrize("rng", ["mt19937", "philox"])
+def test_white_noise_streams_give_the_theoretical_snr_within_the_exact_interval(tmp_path, rng):
+    """Both white-noise streams estimate the SNR that the linear chain gives in closed form:
+    the exact 99.9% interval of the sampled estimate covers the theoretical value."""
+    linear = ("render.method=sum", "render.beta=10", "tensorboard=false")
+    theory = run(tiny(*linear, "estimator=theoretical"), output_dir=tmp_path / "theory")
+    sampled = run(
+        tiny(*linear, "n_images=2000", "estimator.level=0.999", f"background.rng={rng}"),
+        output_dir=tmp_path / rng,
+    )
+    assert sampled["ci_low"] <= theory["snr"] <= sampled["ci_high"]
+    assert sampled["ci_high"] - sampled["ci_low"] < 0.5 * theory["snr"]  # an informative test

@@ -24,6 +24,7 @@ from torchstereo.volumes import (
 )
 from torchstereo.volumes.clustered import blobs_reference, random_rotations
 from torchstereo.volumes.random import _state_template, volume_keys
+from torchstereo.volumes.white_noise import RNGS
 
 # ---------------------------------------------------------------- random streams
 
@@ -56,8 +57,9 @@ def test_volume_generator_state_words_come_from_the_key():
 # ---------------------------------------------------------------- white noise
 
 
-def test_white_noise_same_volumes_in_any_batching_order_or_split():
-    noise = WhiteNoise(size=(5, 6, 7))
+@pytest.mark.parametrize("rng", RNGS)
+def test_white_noise_same_volumes_in_any_batching_order_or_split(rng):
+    noise = WhiteNoise(size=(5, 6, 7), rng=rng)
     reference = noise.sample(range(12), seed=3)
     halves = torch.cat([noise.sample(range(5), seed=3), noise.sample(range(5, 12), seed=3)])
     assert torch.equal(reference, halves)
@@ -70,8 +72,9 @@ def test_white_noise_same_volumes_in_any_batching_order_or_split():
     assert torch.equal(noise.sample(np.array([4, 4], dtype=np.uint16), seed=3)[1], reference[4])
 
 
-def test_white_noise_seeds_and_streams_differ():
-    noise = WhiteNoise(size=4)
+@pytest.mark.parametrize("rng", RNGS)
+def test_white_noise_seeds_and_streams_differ(rng):
+    noise = WhiteNoise(size=4, rng=rng)
     base = noise.sample(range(3), seed=0)
     assert not torch.equal(base, noise.sample(range(3), seed=1))
     assert not torch.equal(base, noise.sample(range(3), seed=0, stream=1))
@@ -79,8 +82,11 @@ def test_white_noise_seeds_and_streams_differ():
     assert not torch.equal(base[0], base[1])
 
 
-def test_white_noise_output_contract():
-    noise = WhiteNoise(size=(2, 3, 4))
+@pytest.mark.parametrize("rng", RNGS)
+def test_white_noise_output_contract(rng):
+    noise = WhiteNoise(size=(2, 3, 4), rng=rng)
+    with pytest.raises(ValueError, match="rng must be one of"):
+        WhiteNoise(size=4, rng="pcg64")
     out = noise.sample(range(5), seed=0, device="cpu")
     assert out.shape == (5, 2, 3, 4) and out.dtype == torch.float32
     assert noise.shape == (2, 3, 4)
@@ -89,7 +95,12 @@ def test_white_noise_output_contract():
 
 @pytest.mark.parametrize(
     "background",
-    [WhiteNoise(size=(3, 4, 5)), Lumpy(size=(3, 4, 5)), ClusteredLumpy(size=(3, 4, 5), k_bar=1.0)],
+    [
+        WhiteNoise(size=(3, 4, 5)),
+        WhiteNoise(size=(3, 4, 5), rng="philox"),
+        Lumpy(size=(3, 4, 5)),
+        ClusteredLumpy(size=(3, 4, 5), k_bar=1.0),
+    ],
 )
 def test_sample_into_out_buffer(background):
     out = torch.full((6, 3, 4, 5), float("nan"))
@@ -154,9 +165,10 @@ def test_a_background_fills_batches_through_one_hook():
         Undrawn((1, 1, 1)).sample([0], seed=0)
 
 
-def test_white_noise_mean_variance_and_no_correlation():
+@pytest.mark.parametrize("rng", RNGS)
+def test_white_noise_mean_variance_and_no_correlation(rng):
     mean, std = 0.5, 2.0
-    noise = WhiteNoise(size=(6, 7, 8), mean=mean, std=std)
+    noise = WhiteNoise(size=(6, 7, 8), mean=mean, std=std, rng=rng)
     n = 4000
     x = noise.sample(range(n), seed=11).reshape(n, -1).double()
     p = x.shape[1]

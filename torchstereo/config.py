@@ -60,6 +60,11 @@ NON_SEMANTIC_KEYS = (
 #: :data:`NON_SEMANTIC_KEYS`.
 NON_SEMANTIC_SUBKEYS = ("render.mip_taps", "render.plan_cache")
 
+#: Semantic keys added after runs were made without them, with the value that gives those
+#: runs' numbers: at that value a key is left out of the fingerprint, so that the finished
+#: runs and checkpoints of earlier configurations are still found (any other value enters it).
+SEMANTIC_DEFAULTS = {"background.rng": "mt19937"}
+
 
 def is_non_semantic(key: str) -> bool:
     """Whether the dotted config ``key`` (an override's, ``+``/``~`` allowed) only changes how a
@@ -81,6 +86,11 @@ def semantic_container(cfg: Any) -> dict:
         node = container.get(group)
         if isinstance(node, dict):
             node.pop(leaf, None)
+    for key, value in SEMANTIC_DEFAULTS.items():
+        group, leaf = key.rsplit(".", 1)
+        node = container.get(group)
+        if isinstance(node, dict) and leaf in node and node[leaf] == value:
+            del node[leaf]
     return container
 
 

@@ -56,6 +56,12 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
     "background.size": ("volume edge (the run's `size`)", "voxels", "as `size`"),
     "background.mean": ("mean of the noise", "data units", "finite number"),
     "background.std": ("standard deviation σ of the noise", "data units", "number > 0"),
+    "background.rng": (
+        "white noise: mt19937 (per-volume generators on the CPU, the published streams) or "
+        "philox (counter-based Philox4x32-10 normals made on the device)",
+        "—",
+        "mt19937, philox",
+    ),
     "background.n_lumps": (
         "mean number of lumps in the padded volume",
         "lumps",

@@ -39,12 +39,22 @@ deterministic evaluation runs on the device, so an image is the same on every de
 floating-point round-off. Streams are tied to PyTorch's MT19937 and its samplers
 (``normal_``, ``rand``, ``randn``, ``poisson``, ``binomial``): another PyTorch version may draw
 different (equally valid) numbers.
+
+Counter-based normals on any device. :func:`philox_normal_` fills a batch with the standard
+normals of Philox4x32-10 (Salmon, Moraes, Dror & Shaw, SC'11), keyed by the same 64-bit item
+keys: word block j of item b is ``philox4x32((j, 0, 0, 0), key_b)``, and each block's four
+words give four normals by the Box–Muller transform. The words are integer arithmetic, the
+same bits on every device and in every torch version; the normals agree across devices up to
+the round-off of ``log``, ``sqrt``, ``cos`` and ``sin``. These are other numbers than the
+MT19937 streams' (an equally valid realisation), made where the tensor lives: on a GPU
+nothing is drawn on the host or copied from it.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import numbers
 from collections.abc import Sequence
 
@@ -56,6 +66,8 @@ __all__ = [
     "as_uint64",
     "index_generators",
     "index_keys",
+    "philox4x32",
+    "philox_normal_",
     "standard_normal",
     "volume_generator",
     "volume_generators",
@@ -269,4 +281,94 @@ def standard_normal(
     out = torch.empty((len(generators), *shape), dtype=torch.float32)
     for row, generator in enumerate(generators):
         torch.randn(shape, generator=generator, out=out[row])
+    return out
+
+
+# ---------------------------------------------------------------------------- Philox4x32-10
+
+#: Philox4x32's multipliers and the Weyl increments of its key (Salmon et al. 2011, Table 2).
+PHILOX_MULTIPLIERS = (0xD2511F53, 0xCD9E8D57)
+PHILOX_KEY_STEPS = (0x9E3779B9, 0xBB67AE85)
+PHILOX_ROUNDS = 10
+_WORD = 0xFFFFFFFF
+#: Philox words of a chunk of :func:`philox_normal_` off the CPU (int64 temporaries of about
+#: 256 MiB each) and on it, where chunks of 8 MiB temporaries ran 1.85× faster than 256 MiB
+#: (899 against 485 volumes of 32³ per second on 2 cores).
+_PHILOX_CHUNK_WORDS = 1 << 25
+_PHILOX_CPU_CHUNK_WORDS = 1 << 20
+
+
+def _mulhilo(multiplier: int, word: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """High and low 32-bit words of ``multiplier · word`` (both < 2**32), in int64 without
+    overflow: the word is split into 16-bit halves, so no partial product reaches 2**63."""
+    low_half = multiplier * (word & 0xFFFF)  # < 2**48
+    high_half = multiplier * (word >> 16)  # < 2**48
+    t = low_half + ((high_half & 0xFFFF) << 16)  # < 2**49
+    return (t >> 32) + (high_half >> 16), t & _WORD
+
+
+def philox4x32(counter: torch.Tensor, key: torch.Tensor, rounds: int = PHILOX_ROUNDS):
+    """The Philox4x32-R block function (Salmon et al. 2011), on any device.
+
+    Args:
+        counter: int64 ``(..., 4)`` 32-bit words (values in ``[0, 2**32)``).
+        key: int64 ``(..., 2)`` 32-bit words, broadcast against ``counter``.
+        rounds: R (10 is the standard, crush-resistant choice).
+
+    Returns:
+        int64 ``(..., 4)`` 32-bit words. Round r maps ``(c0, c1, c2, c3)`` to
+        ``(hi(M1·c2) ⊕ c1 ⊕ k0, lo(M1·c2), hi(M0·c0) ⊕ c3 ⊕ k1, lo(M0·c0))``, and the key
+        steps by the Weyl increments between rounds.
+    """
+    c0, c1, c2, c3 = counter.unbind(-1)
+    k0, k1 = key.unbind(-1)
+    (m0, m1), (w0, w1) = PHILOX_MULTIPLIERS, PHILOX_KEY_STEPS
+    for r in range(rounds):
+        if r:
+            k0, k1 = (k0 + w0) & _WORD, (k1 + w1) & _WORD
+        hi0, lo0 = _mulhilo(m0, c0)
+        hi1, lo1 = _mulhilo(m1, c2)
+        c0, c1, c2, c3 = hi1 ^ c1 ^ k0, lo1, hi0 ^ c3 ^ k1, lo0
+    return torch.stack(torch.broadcast_tensors(c0, c1, c2, c3), dim=-1)
+
+
+def philox_normal_(out: torch.Tensor, keys: np.ndarray, mean: float = 0.0, std: float = 1.0):
+    """Fill float32 ``out`` ``(B, n)`` with ``mean + std·z``, row b the standard normals of
+    Philox4x32-10 under the 64-bit ``keys[b]`` (uint64 ``(B,)``, e.g. :func:`volume_keys`).
+
+    Word block j = 0 … ⌈n/4⌉ − 1 of a row is ``philox4x32((j, 0, 0, 0), (lo32(key), hi32(key)))``.
+    Each pair of words (a, b) gives ``u = (⌊a/2⁸⌋ + ½)·2⁻²⁴`` and ``v = (⌊b/2⁸⌋ + ½)·2⁻²⁴``, both
+    exact in float32 and inside (0, 1), and the Box–Muller pair ``r·cos 2πv``, ``r·sin 2πv`` with
+    ``r = sqrt(−2 ln u)``: words (0, 1) give normals 4j and 4j + 1, words (2, 3) give 4j + 2 and
+    4j + 3. |z| ≤ sqrt(2 ln 2²⁵) ≈ 5.89. Runs on ``out``'s device, in chunks of rows; the
+    keys are copied to it once (without waiting for the device).
+    """
+    if out.dim() != 2 or out.dtype != torch.float32:
+        raise ValueError(f"out must be a float32 (B, n) tensor, got {out.dtype} {tuple(out.shape)}")
+    keys = np.ascontiguousarray(keys, dtype=np.uint64)
+    if keys.shape != (out.shape[0],):
+        raise ValueError(f"keys must be ({out.shape[0]},) uint64, got shape {keys.shape}")
+    batch, n = out.shape
+    if batch == 0 or n == 0:
+        return out
+    device = out.device
+    key_words = torch.from_numpy(keys.view(np.int64).copy())
+    if device.type == "cuda":
+        key_words = key_words.pin_memory()
+    key_words = key_words.to(device, non_blocking=True)
+    key_words = torch.stack((key_words & _WORD, (key_words >> 32) & _WORD), dim=-1)
+    blocks = -(-n // 4)
+    counter = torch.zeros(blocks, 4, dtype=torch.int64, device=device)
+    counter[:, 0] = torch.arange(blocks, dtype=torch.int64, device=device)
+    chunk = _PHILOX_CPU_CHUNK_WORDS if device.type == "cpu" else _PHILOX_CHUNK_WORDS
+    rows = max(1, chunk // (4 * blocks))
+    scale = 2.0**-24
+    for first in range(0, batch, rows):
+        words = philox4x32(counter, key_words[first : first + rows, None, :])  # (c, blocks, 4)
+        uniform = ((words >> 8).to(torch.float32) + 0.5).mul_(scale)
+        radius = uniform[..., 0::2].log_().mul_(-2.0).sqrt_()  # (c, blocks, 2)
+        angle = uniform[..., 1::2].mul_(2.0 * math.pi)
+        normals = torch.stack((radius * angle.cos(), radius * angle.sin()), dim=-1)
+        normals = normals.view(words.shape[0], 4 * blocks)[:, :n]
+        out[first : first + rows].copy_(normals.mul_(std).add_(mean))
     return out

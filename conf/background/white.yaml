@@ -3,3 +3,4 @@ _target_: torchstereo.volumes.WhiteNoise
 size: ${size}
 mean: 0.0
 std: 1.0
+rng: mt19937  # or philox: counter-based normals made on the device (GPU runs)

@@ -12,6 +12,11 @@ resident on the GPU:
   warns at every operation that waits for the device (a copy to the host, ``.item()``). The
   count after a warm-up batch should be 0; the lines that synchronise are printed otherwise.
 
+White noise is drawn by the counter-based Philox4x32-10 stream on the device (``--rng philox``,
+the default: ``background.rng=philox``), so that no stage runs on the host; ``--rng mt19937``
+measures the per-volume CPU generators of the published results, whose volumes are copied to
+the device.
+
 Without CUDA it prints why and exits with status 2.
 """
 
@@ -40,6 +45,7 @@ def _overrides(options: argparse.Namespace, n_images: int) -> list[str]:
         "tensorboard=false",
         "log_every=0",
         "force=true",
+        *([f"background.rng={options.rng}"] if options.background == "white" else []),
         *options.overrides,
     ]
 
@@ -148,6 +154,9 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--n-images", type=int, default=30000, help="images per class")
     parser.add_argument("--beta", type=float, default=30.0)
     parser.add_argument("--background", default="white", choices=("white", "lumpy"))
+    parser.add_argument(
+        "--rng", default="philox", choices=("philox", "mt19937"), help="white noise's stream"
+    )
     parser.add_argument("--batch-size", type=int, default=2000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("overrides", nargs="*", help="extra Hydra overrides")
@@ -156,7 +165,11 @@ def main(argv: list[str]) -> None:
         print("bench gpu: no CUDA device is available (torch.cuda.is_available() is False); "
               "run it on a machine with an NVIDIA GPU and a CUDA build of PyTorch")  # fmt: skip
         raise SystemExit(2)
-    header(f"GPU: Stereo_V {options.background}, 32³, p = 2048 on {torch.cuda.get_device_name()}")
+    stream = f" (rng={options.rng})" if options.background == "white" else ""
+    header(
+        f"GPU: Stereo_V {options.background}{stream}, 32³, p = 2048 on "
+        f"{torch.cuda.get_device_name()}"
+    )
     stages = per_stage(options)
     total = sum(stages.values())
     for name, seconds in stages.items():

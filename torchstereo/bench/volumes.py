@@ -4,8 +4,10 @@ For each background at the paper's 32³ (white noise N(0, 1); lumpy with 800 lum
 3 and amplitude 0.03 display units, fixed and Poisson count; clustered lumpy with its defaults)
 the benchmark prints volumes per second, the raw ``torch.randn`` rate in volumes of the same
 size measured just before it in the same process (``randn(..., out=buffer)``, so no fresh
-memory), and their ratio. "out= reused" rows pass a reused output buffer to ``sample`` as
-well. Rates are medians over repeats; ratios survive a busy machine better than rates do.
+memory), and their ratio. White noise is also drawn from the counter-based Philox4x32-10
+stream (``rng=philox``), which is made for GPUs and is slower on a CPU. "out= reused" rows
+pass a reused output buffer to ``sample`` as well. Rates are medians over repeats; ratios
+survive a busy machine better than rates do.
 "vol/CPU-s" is volumes per CPU-second used by this process (all threads): the cost of a
 volume even when other processes leave fewer cores than the thread count.
 
@@ -62,6 +64,7 @@ def main(argv: list[str]) -> None:
     cases = [
         ("WhiteNoise N(0, 1)", white, batch, ("randn", 0.8), False),
         ("  same, out= reused", white, batch, ("randn", 0.8), True),
+        ("  rng=philox, reused", WhiteNoise(size=size, rng="philox"), batch, None, True),
         ("Lumpy fixed 800", lumpy, batch, ("abs", 10_000.0), False),
         ("  same, out= reused", lumpy, batch, ("abs", 10_000.0), True),
         ("Lumpy Poisson 800", Lumpy(size=size, poisson=True), batch, None, False),

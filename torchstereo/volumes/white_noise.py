@@ -6,11 +6,16 @@ from collections.abc import Sequence
 
 import torch
 
+from torchstereo.random import philox_normal_
 from torchstereo.volumes._checks import as_real, as_size
 from torchstereo.volumes._parallel import parallel_chunks
 from torchstereo.volumes.base import Background
+from torchstereo.volumes.random import volume_keys
 
-__all__ = ["WhiteNoise"]
+__all__ = ["RNGS", "WhiteNoise"]
+
+#: The random streams a white-noise volume can be drawn from (:mod:`torchstereo.random`).
+RNGS = ("mt19937", "philox")
 
 
 class WhiteNoise(Background):
@@ -24,6 +29,11 @@ class WhiteNoise(Background):
         size: cube side or ``(D, H, W)``, voxels.
         mean: voxel mean, data units.
         std: voxel standard deviation, data units (> 0).
+        rng: ``"mt19937"`` (default): each volume from its own MT19937 generator on the CPU,
+            the streams of every published result; ``"philox"``: counter-based Philox4x32-10
+            normals made on the volumes' device (:func:`torchstereo.random.philox_normal_`),
+            so that on a GPU nothing is drawn on the host or copied from it. Other numbers,
+            equally distributed; on the CPU several times slower than MT19937.
 
     Example:
         >>> noise = WhiteNoise(size=8)
@@ -36,11 +46,26 @@ class WhiteNoise(Background):
     has_analytic_covariance = True
 
     def __init__(
-        self, *, size: int | Sequence[int] = 32, mean: float = 0.0, std: float = 1.0
+        self,
+        *,
+        size: int | Sequence[int] = 32,
+        mean: float = 0.0,
+        std: float = 1.0,
+        rng: str = "mt19937",
     ) -> None:
         super().__init__(as_size(size))
         self.mean = as_real("mean", mean)
         self.std = as_real("std", std, positive=True)
+        if rng not in RNGS:
+            raise ValueError(f"rng must be one of {RNGS}, got {rng!r}")
+        self.rng = rng
+
+    def _fill(self, index: torch.Tensor, seed: int, stream: int, out: torch.Tensor) -> torch.Tensor:
+        if self.rng == "mt19937":
+            return super()._fill(index, seed, stream, out)
+        keys = volume_keys(seed, stream, index)
+        philox_normal_(out.view(out.shape[0], -1), keys, self.mean, self.std)
+        return out
 
     def _sample(self, generators: list[torch.Generator], out: torch.Tensor) -> torch.Tensor:
         on_cpu = out.device.type == "cpu"
@@ -70,4 +95,4 @@ class WhiteNoise(Background):
         return same.to(torch.float64) * self.std**2
 
     def _config(self) -> dict:
-        return {"size": self.shape, "mean": self.mean, "std": self.std}
+        return {"size": self.shape, "mean": self.mean, "std": self.std, "rng": self.rng}
