@@ -151,6 +151,26 @@ class _OneRank(SimpleNamespace):
         super().__init__(global_rank=0, world_size=1, device=torch.device(device))
 
 
+def _watch_blocking_copies(monkeypatch) -> list[str]:
+    """Records every ``Tensor.to`` from the CPU to another device made without
+    ``non_blocking=True`` (on CUDA such a copy waits for the device), by its caller's line."""
+    import traceback
+
+    found: list[str] = []
+    real_to = torch.Tensor.to
+
+    def watched(self, *args, **kwargs):
+        result = real_to(self, *args, **kwargs)
+        if self.device.type == "cpu" and result.device.type != "cpu":
+            if not kwargs.get("non_blocking", False):
+                caller = traceback.extract_stack(limit=2)[0]
+                found.append(f"{caller.filename}:{caller.lineno}")
+        return result
+
+    monkeypatch.setattr(torch.Tensor, "to", watched)
+    return found
+
+
 @pytest.mark.parametrize(
     "overrides",
     [
@@ -160,6 +180,7 @@ class _OneRank(SimpleNamespace):
         ["background=clustered_lumpy", "render.beta=30"],
         ["render=absorption", "render.alpha=0.5", "render.beta=20"],
         ["display=stereo_lcd", "render.beta=10"],
+        ["display=noise", "render.beta=10"],
         ["channels=dense_dog", "channels.internal_noise_std=0.2", "render.beta=10"],
         ["observer=ideal2d_e"],
     ],
@@ -184,7 +205,9 @@ def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch, overri
     loop = StreamingLoop(_OneRank("meta"), [point], cfg, tmp_path)
     assert loop.buffer.device.type == "meta"
     indices = torch.arange(20)
+    blocking = _watch_blocking_copies(monkeypatch)
     loop.process(indices)  # sample → render → display → readout → update, all on meta
+    assert blocking == []  # what comes from the host is copied without waiting (devices.py)
     tensors = list(loop.state.tensors())
     assert tensors and all(t.device.type == "meta" for t in tensors)
     # every accumulated class's batch met its moments on meta (Ideal2D_E: signal-absent only)

@@ -61,6 +61,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from torchstereo.devices import to_device
+
 __all__ = [
     "as_indices",
     "as_uint64",
@@ -352,10 +354,7 @@ def philox_normal_(out: torch.Tensor, keys: np.ndarray, mean: float = 0.0, std: 
     if batch == 0 or n == 0:
         return out
     device = out.device
-    key_words = torch.from_numpy(keys.view(np.int64).copy())
-    if device.type == "cuda":
-        key_words = key_words.pin_memory()
-    key_words = key_words.to(device, non_blocking=True)
+    key_words = to_device(torch.from_numpy(keys.view(np.int64).copy()), device)
     key_words = torch.stack((key_words & _WORD, (key_words >> 32) & _WORD), dim=-1)
     blocks = -(-n // 4)
     counter = torch.zeros(blocks, 4, dtype=torch.int64, device=device)

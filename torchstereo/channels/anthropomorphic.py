@@ -41,6 +41,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchstereo.devices import to_device
 from torchstereo.random import standard_normal
 
 from ..display._checks import batch_indices
@@ -142,4 +143,4 @@ class InternalNoise(nn.Module):
             (self.std.numel(),), seed, stream, idx, tag=INTERNAL_NOISE_TAG, key=self.key
         )
         std = self.std.to(device=outputs.device, dtype=outputs.dtype)
-        return outputs + std * noise.to(device=outputs.device, dtype=outputs.dtype)
+        return outputs + std * to_device(noise, outputs.device, outputs.dtype)

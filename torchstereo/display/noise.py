@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 from torch import Tensor
 
+from torchstereo.devices import to_device
 from torchstereo.random import standard_normal
 
 from ._checks import IndexLike, batch_indices, check_images
@@ -80,7 +81,7 @@ class DisplayNoise(DisplayOperator):
         b, v, h, w = check_images(images)
         idx = batch_indices(indices, b)
         noise = standard_normal((v, h, w), seed, stream, idx, tag=NOISE_TAG, key=self.key)
-        noise = noise.to(device=images.device, dtype=images.dtype)
+        noise = to_device(noise, images.device, images.dtype)
         return images + self.variance(images).sqrt() * noise
 
     def matrix(self, image_shape: Sequence[int]) -> Tensor:

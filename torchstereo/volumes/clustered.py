@@ -10,6 +10,7 @@ import numpy as np
 import scipy.special
 import torch
 
+from torchstereo.devices import to_device
 from torchstereo.volumes._checks import as_real, as_size, as_voxels
 from torchstereo.volumes._grid import axis_centres, cube_bounds, voxel_centres
 from torchstereo.volumes._parallel import parallel_chunks
@@ -317,13 +318,14 @@ class ClusteredLumpy(Background):
         # ρ from the drawn centres where they are (the CPU), not by a copy back from the device
         positions = positions.to(torch.float64)
         reach = float(positions.norm(dim=1).max())
-        positions = positions.to(device)
         if tail_radius is not None:  # sorted along z: a slab's blobs are then a contiguous run
             order = torch.argsort(positions[:, 0])
-            positions, rotations = positions[order], rotations.to(device)[order]
+            positions, rotations = positions[order], rotations[order]
+        slabs = self._slabs(positions[:, 0].contiguous(), tail_radius)  # on the host
+        positions = to_device(positions, device)
         tables = _difference_tables(self, positions, rotations, reach=reach)
         block = scratch.shape[1] // self.numel
-        for z0, z1, first, last in self._slabs(positions[:, 0].contiguous(), tail_radius):
+        for z0, z1, first, last in slabs:
             for start in range(first, last, block):
                 stop = min(last, start + block)
                 values = _blob_values(self, tables, start, stop, z0, z1, scratch)
@@ -484,9 +486,10 @@ def _difference_tables(
     ``α·|d|^β / L(u)`` is at most ``α·ρ^β / min L`` with ρ the largest blob–voxel distance.
     """
     device = positions.device
-    rotations = rotations.to(device, torch.float64)
-    inv_len2 = torch.tensor(texture.lengths, dtype=torch.float64, device=device) ** -2
-    metric = (rotations @ torch.diag(inv_len2) @ rotations.transpose(1, 2)).to(torch.float32)
+    rotations = rotations.to(torch.float64)  # on the host, where they were drawn
+    inv_len2 = torch.tensor(texture.lengths, dtype=torch.float64, device=rotations.device) ** -2
+    metric = rotations @ torch.diag(inv_len2) @ rotations.transpose(1, 2)
+    metric = to_device(metric, device, torch.float32)
     dz, dy, dx = (
         (axis_centres(n, device=device)[None, :] - positions[:, k, None]).to(torch.float32)
         for k, n in enumerate(texture.shape)

@@ -10,6 +10,7 @@ from itertools import accumulate
 
 import torch
 
+from torchstereo.devices import to_device
 from torchstereo.volumes._checks import as_real, as_size, as_voxels
 from torchstereo.volumes._grid import axis_centres, centre_bounds, cube_bounds, voxel_centres
 from torchstereo.volumes._parallel import parallel_chunks
@@ -484,8 +485,8 @@ class Lumpy(Background):
             torch.tensor(self.shape, dtype=torch.float64, device=centres.device) / 2 - 0.5
         )
         whole = index_units.floor()
-        fraction = (index_units - whole).to(device=device, dtype=torch.float32)
-        return whole.to(device=device, dtype=torch.float32), fraction
+        fraction = to_device(index_units - whole, device, torch.float32)
+        return to_device(whole, device, torch.float32), fraction
 
     def _evaluate_dense(self, centres: list[torch.Tensor], out: torch.Tensor) -> torch.Tensor:
         """Every drawn lump at every voxel: one GEMM ``(D × J) @ (J × H·W)`` per volume group.
@@ -502,11 +503,12 @@ class Lumpy(Background):
         j_max = max(counts, default=0)
         if j_max == 0:
             return out.zero_()
+        # the drawn centres are split on the host and copied once (small, and not waited for)
         padded = torch.nn.utils.rnn.pad_sequence(
             [c.to(torch.float64) for c in centres], batch_first=True
-        ).to(device)
+        )
         present = torch.arange(j_max)[None, :] < torch.tensor(counts)[:, None]
-        amplitude = (present * self.lump_amplitude).to(device=device, dtype=torch.float32)
+        amplitude = to_device(present * self.lump_amplitude, device, torch.float32)
         whole, fraction = self._split_centres(padded, device)
         grids = [torch.arange(n, dtype=torch.float32, device=device) for n in self.shape]
         scale = 1.0 / (2.0 * self.lump_variance)
@@ -577,7 +579,7 @@ class Lumpy(Background):
         if sum(counts) == 0:
             return out.zero_()
         slabs = self._slab_layout(device)
-        flat = flat.to(device=device, dtype=torch.float64)
+        flat = to_device(flat, device, torch.float64)
         offsets = [0]
         for c in counts:
             offsets.append(offsets[-1] + c)
