@@ -674,6 +674,44 @@ def test_out_of_range_values_and_oversized_runs_fail_before_any_work(overrides, 
         check_memory_budget(cfg, build_points(cfg))
 
 
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (["batch_size=1000000"], "needs at least .*volume batch"),
+        (["size=64", "render.beta=30", "n_images=8200"], "max_covariance_gb"),
+        (["size=64", "render.beta=30", "n_images=8200", "max_memory_gb=0.5"], "needs at least"),
+    ],
+)
+def test_a_run_its_sizes_refuse_is_refused_before_its_plans_are_built(
+    overrides, match, monkeypatch
+):
+    from torchstereo.render import Renderer
+
+    def no_plan(self):
+        raise AssertionError("a plan was built for a run that its other buffers refuse")
+
+    monkeypatch.setattr(Renderer, "_setup_plan", no_plan)
+    monkeypatch.setattr(Renderer, "_setup_grid", no_plan)
+    with pytest.raises(ConfigError, match=match):
+        build_points(compose(overrides))  # the memory estimate is its last check
+
+
+def test_the_plans_are_weighed_when_the_other_buffers_fit():
+    from torchstereo.engine.memory import PLANS, memory_items, plan_bytes
+
+    cfg = compose(["size=48", "render.beta=30"])
+    points = build_points(cfg)
+    without = memory_items(cfg, points, plans=False)
+    assert set(memory_items(cfg, points)) - set(without) == {PLANS}
+    rest, plans = sum(without.values()), plan_bytes(points)
+    assert plans > 0
+    cfg.max_memory_gb = (rest + plans / 2) / 1e9  # fits without the plans, not with them
+    with pytest.raises(ConfigError, match="needs about"):
+        check_memory_budget(cfg, points)
+    cfg.max_memory_gb = (rest + 2 * plans) / 1e9
+    check_memory_budget(cfg, points)
+
+
 def test_a_finished_run_is_read_back_whatever_the_process_layout(tmp_path):
     cfg = compose(["experiment=stereo_v_white", *TINY])
     first = run(cfg, output_dir=tmp_path)

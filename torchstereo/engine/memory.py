@@ -26,28 +26,39 @@ ESTIMATE_MATRICES = 6
 TILED_MATRICES = 4
 
 
-def memory_items(cfg: DictConfig, points: list) -> dict[str, int]:
-    """Bytes of every large buffer of the run, by what it holds."""
+PLANS = "ray plans of the renderers"
+COVARIANCES = "covariance matrices (moments and estimate)"
+
+
+def memory_items(cfg: DictConfig, points: list, plans: bool = True) -> dict[str, int]:
+    """Bytes of every large buffer of the run, by what it holds. With ``plans=False`` the
+    renderers' plans are left out, and so not built (seconds for large or oblique rigs)."""
     observer = points[0].observer
     batch = int(cfg.batch_size)
     voxels = math.prod(observer.background.shape)
     pixels = math.prod(observer.full_views)
-    renderers = {id(point.observer.renderer): point.observer.renderer for point in points}
     items = {
         "volume batch (buffer and volumes + signal)": 2 * 4 * batch * voxels,
         "rendered and displayed views of a batch": 3 * 4 * batch * pixels
         + (8 * batch * pixels if observer.channels is not None else 0),
-        "ray plans of the renderers": sum(
-            buffer.numel() * buffer.element_size()
-            for renderer in renderers.values()
-            for buffer in renderer.buffers()
-        ),
     }
+    if plans:
+        items[PLANS] = plan_bytes(points)
     if points[0].estimator.classes:
-        items["covariance matrices (moments and estimate)"] = covariance_bytes(cfg, points)
+        items[COVARIANCES] = covariance_bytes(cfg, points)
     else:
         items.update(analytic_items(observer))
     return items
+
+
+def plan_bytes(points: list) -> int:
+    """The buffers of every distinct renderer, which builds their plans."""
+    renderers = {id(point.observer.renderer): point.observer.renderer for point in points}
+    return sum(
+        buffer.numel() * buffer.element_size()
+        for renderer in renderers.values()
+        for buffer in renderer.buffers()
+    )
 
 
 def covariance_bytes(cfg: DictConfig, points: list) -> int:
@@ -86,8 +97,26 @@ def default_budget() -> float:
 
 
 def check_memory_budget(cfg: DictConfig, points: list) -> None:
-    """Refuse a run whose buffers would not fit, before any of them is allocated."""
-    items = memory_items(cfg, points)
+    """Refuse a run whose buffers would not fit, before any of them is allocated.
+
+    The buffers that follow from the configuration alone are weighed first, so that a run
+    they already put over the budget is refused before its plans are built to be weighed.
+    """
+    items = memory_items(cfg, points, plans=False)
+    _check_total(cfg, points, items)
+    matrices = items.get(COVARIANCES, 0)
+    if matrices > float(cfg.max_covariance_gb) * 1e9:
+        raise ConfigError(
+            f"{points[0].observer.name}: the covariance matrices of the moments and the estimate "
+            f"need {matrices / 1e9:.1f} GB > max_covariance_gb={cfg.max_covariance_gb}; set a "
+            "region of interest (e.g. roi=8), sweep fewer points per run, or raise "
+            "max_covariance_gb if the machine has the memory"
+        )
+    items[PLANS] = plan_bytes(points)
+    _check_total(cfg, points, items)
+
+
+def _check_total(cfg: DictConfig, points: list, items: dict[str, int]) -> None:
     total = sum(items.values())
     limit = cfg.get("max_memory_gb")
     budget = default_budget() if limit is None else float(limit) * 1e9
@@ -95,16 +124,9 @@ def check_memory_budget(cfg: DictConfig, points: list) -> None:
         largest = sorted(items.items(), key=lambda item: -item[1])[:3]
         detail = ", ".join(f"{name} {size / 1e9:.1f} GB" for name, size in largest)
         where = "max_memory_gb" if limit is not None else "80% of this machine's memory"
+        needs = "about" if PLANS in items else "at least"
         raise ConfigError(
-            f"{points[0].observer.name}: the run needs about {total / 1e9:.1f} GB ({detail}), "
+            f"{points[0].observer.name}: the run needs {needs} {total / 1e9:.1f} GB ({detail}), "
             f"more than {budget / 1e9:.1f} GB ({where}); lower batch_size, set a region of "
             "interest (roi=...), or raise max_memory_gb if the machine has the memory"
-        )
-    matrices = items.get("covariance matrices (moments and estimate)", 0)
-    if matrices > float(cfg.max_covariance_gb) * 1e9:
-        raise ConfigError(
-            f"{points[0].observer.name}: the covariance matrices of the moments and the estimate "
-            f"need {matrices / 1e9:.1f} GB > max_covariance_gb={cfg.max_covariance_gb}; set a "
-            "region of interest (e.g. roi=8), sweep fewer points per run, or raise "
-            "max_covariance_gb if the machine has the memory"
         )
