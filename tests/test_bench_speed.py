@@ -215,3 +215,37 @@ def test_e2e_times_the_runs_renderer_alone():
 
     cfg = compose(["experiment=stereo_v_white", "size=8", "batch_size=4", "render.beta=30"])
     assert isolated_render_rate(cfg, repeats=1) > 0
+
+
+OVERLAP_TINY = ["--steps", "3", "--batch", "6", "--repeats", "1", "size=8"]
+
+
+@pytest.mark.parametrize("background", ["white", "lumpy"])
+def test_overlap_times_both_orders_and_checks_their_moments(background, capsys):
+    from torchstereo.bench import overlap
+
+    threads = torch.get_num_threads()
+    medians = overlap.main(["--background", background, *OVERLAP_TINY])
+    assert torch.get_num_threads() == threads  # restored
+    assert set(medians) == {"sequential", "sequential, 1 thread", "overlapped", "ratio"}
+    assert all(value > 0 for value in medians.values())
+    assert "moments equal bit for bit" in capsys.readouterr().out
+    assert "overlap" in dispatcher.BENCHMARKS
+
+
+def test_overlap_stops_when_the_generating_thread_makes_other_volumes(monkeypatch):
+    import threading
+
+    from torchstereo.bench import overlap
+
+    generate = overlap._generate
+
+    def other_volumes_off_the_main_thread(observer, indices, buffers):
+        volumes = generate(observer, indices, buffers)
+        if threading.current_thread() is not threading.main_thread():
+            volumes[1][0, 0, 0, 0] += 1.0  # one voxel of one signal-present volume
+        return volumes
+
+    monkeypatch.setattr(overlap, "_generate", other_volumes_off_the_main_thread)
+    with pytest.raises(SystemExit, match="changed the moments"):
+        overlap.main(OVERLAP_TINY)

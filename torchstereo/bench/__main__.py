@@ -13,7 +13,17 @@ import sys
 
 from torchstereo.bench._common import plain
 
-BENCHMARKS = ("volumes", "render", "stats", "e2e", "scaling", "speed_vs_error", "peer", "gpu")
+BENCHMARKS = (
+    "volumes",
+    "render",
+    "stats",
+    "e2e",
+    "overlap",
+    "scaling",
+    "speed_vs_error",
+    "peer",
+    "gpu",
+)
 
 
 def summary(name: str) -> str:
