@@ -128,7 +128,6 @@ class _Job:
                     worker.start()
                 _consume(self.observer, self.indices(step), volumes, accumulators,
                          self.signal_buffer)  # fmt: skip
-            worker.join()
             return time.perf_counter() - start, accumulators
 
 
