@@ -90,13 +90,14 @@ def test_two_process_fabric_merge_equals_single_process(tmp_path):
     local = [CovarianceAccumulator(P).load_state_dict(s["local"]) for s in ranks]
     merged = local[0].clone().merge(local[1])
     assert ranks[0]["synced"]["n"] == merged.n == 17 + 40 + 5 + 17 + 40 + 8
-    assert torch.equal(ranks[0]["synced"]["mean"], merged.mean)
+    synced = CovarianceAccumulator(P).load_state_dict(ranks[0]["synced"])
+    assert torch.equal(synced.mean, merged.mean)
     assert torch.equal(ranks[0]["synced"]["scatter"], merged.scatter)
     # ... and equal to one process accumulating all the batches (round-off only)
     single = _accumulate(_rank_batches(0) + _rank_batches(1))
     scale = float(single.scatter.abs().max())
     assert float((ranks[0]["synced"]["scatter"] - single.scatter).abs().max()) <= 1e-12 * scale
-    assert float((ranks[0]["synced"]["mean"] - single.mean).abs().max()) <= 1e-12 * 128
+    assert float((synced.mean - single.mean).abs().max()) <= 1e-12 * 128
     # and the rank-local states are what the batches give here (nothing lost in transit)
     assert torch.equal(local[1].scatter, _accumulate(_rank_batches(1)).scatter)
 

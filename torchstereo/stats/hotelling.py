@@ -29,6 +29,7 @@ linear observer's SNR infinite: :attr:`HotellingForm.infinite` says so, and the 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ from torch import Tensor
 __all__ = [
     "EPS",
     "OUTSIDE_RTOL",
+    "ZERO_VARIANCE_RTOL",
     "HotellingForm",
     "PinvRule",
     "hotelling_form",
@@ -49,6 +51,10 @@ __all__ = [
 
 EPS = float(torch.finfo(torch.float64).eps)
 """Machine epsilon of float64 (2.2e-16): the structural cut is ``λmax·p·EPS``."""
+
+ZERO_VARIANCE_RTOL = 64 * float(torch.finfo(torch.float64).eps)
+"""A pixel whose standard deviation is below ``ZERO_VARIANCE_RTOL`` times its RMS value varies
+by round-off of its own values only: a zero-variance pixel (:func:`hotelling_form`)."""
 
 OUTSIDE_RTOL = 1e-5
 """A component of Δ outside the structural range below ``OUTSIDE_RTOL·|Δ|`` (plus the
@@ -189,7 +195,13 @@ def as_covariance(covariance, p: int, name: str = "covariance") -> Tensor:
 
 
 def hotelling_form(
-    delta, covariance, *, rtol: float | None = None, atol: float | None = None, pinv=None
+    delta,
+    covariance,
+    *,
+    rtol: float | None = None,
+    atol: float | None = None,
+    pinv=None,
+    second_moment=None,
 ) -> HotellingForm:
     """``Δᵀ K⁺ Δ``, ``K⁺Δ`` and the ranks of ``covariance`` (Eq. 4), by ``eigh``.
 
@@ -199,6 +211,17 @@ def hotelling_form(
     Raises ``ValueError`` for mismatched shapes, non-finite values, an asymmetric matrix, no
     positive eigenvalue, or an eigenvalue below ``−max(1e-8·λmax, cut)`` (not positive
     semi-definite).
+
+    Under the structural rule the rank decision and the solve are made on the
+    correlation-scaled matrix ``D^-1/2 K D^-1/2`` (D = diag K) with ``D^-1/2 Δ``, so that they
+    do not depend on the pixels' units: pixels scaled by 1e-8 keep their directions, where
+    the unscaled cut λmax·p·eps would drop them. T is invariant under the scaling, and the
+    template is mapped back (``K⁺Δ`` up to directions of zero variance). A pixel whose variance
+    is round-off of its own values, ``D_i ≤ (ZERO_VARIANCE_RTOL)²·second_moment_i``
+    (``second_moment``: the pixels' mean squares E[x²], ``(p,)``; without it only D_i = 0),
+    is a zero-variance pixel: it is left out of the scaled matrix, and Δ on it makes the SNR
+    infinite. The truncating rules (``atol``, ``rtol``) cut the eigenvalues of K itself, in
+    data units², as Matlab's ``pinv`` does. ``threshold`` is the cut in the matrix decided on.
 
     Example:
         >>> form = hotelling_form(torch.tensor([1.0, 2.0]), torch.diag(torch.tensor([1.0, 4.0])))
@@ -211,6 +234,33 @@ def hotelling_form(
     delta = as_vector(delta)
     p = delta.numel()
     covariance = as_covariance(covariance, p)
+    if rule.truncates:
+        return _eigen_form(delta, covariance, rule)
+    variance = covariance.diagonal()
+    if bool((variance < -1e-8 * float(variance.abs().max())).any()):
+        raise ValueError(
+            "covariance is not positive semi-definite: a diagonal entry is "
+            f"{float(variance.min()):.3g} against largest {float(variance.max()):.3g}"
+        )
+    variance = variance.clamp_min(0.0)
+    zero = variance <= 0.0
+    if second_moment is not None:
+        reference = torch.as_tensor(second_moment, dtype=torch.float64).to(variance.device)
+        zero |= variance <= ZERO_VARIANCE_RTOL**2 * reference
+    scale = torch.where(zero, torch.ones_like(variance), variance.sqrt())
+    scaled = covariance / scale[:, None] / scale[None, :]
+    scaled[zero, :] = 0.0
+    scaled[:, zero] = 0.0
+    if bool(zero.all()):
+        raise ValueError("covariance has no positive eigenvalue (every variance is zero)")
+    form = _eigen_form(delta / scale, scaled, rule)
+    return dataclasses.replace(form, template=form.template / scale)
+
+
+def _eigen_form(delta: Tensor, covariance: Tensor, rule: PinvRule) -> HotellingForm:
+    """:func:`hotelling_form` on one matrix: Cholesky when every eigenvalue is kept, else the
+    eigendecomposition."""
+    p = delta.numel()
     eigenvalues = torch.linalg.eigvalsh(covariance)
     top, bottom = float(eigenvalues[-1]), float(eigenvalues[0])
     if top <= 0.0:

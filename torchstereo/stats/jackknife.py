@@ -42,13 +42,20 @@ def unmerge_moments(
             f"leaving {part.n} of {total.n} images out leaves {remaining}; need at least 2"
         )
     device = total.device
-    part_mean = part.mean.to(device)
-    mean = (total.n * total.mean - part.n * part_mean) / remaining
+    origin = total._shift  # both sides' means about the total's shift (moments, Offsets)
+    part_mean = part.mean_about(origin).to(device)
+    mean = (total.n * total.mean_about(origin) - part.n * part_mean) / remaining
     delta = part_mean - mean
     scatter = total.scatter - part.scatter.to(device)
     scatter -= torch.outer(delta, delta) * (remaining * part.n / total.n)
     out = CovarianceAccumulator(total.p, max_bytes=total.max_bytes, device=device)
-    state = {"p": total.p, "n": remaining, "mean": mean, "scatter": 0.5 * (scatter + scatter.T)}
+    state = {
+        "p": total.p,
+        "n": remaining,
+        "mean": mean,
+        "scatter": 0.5 * (scatter + scatter.T),
+        "shift": origin.clone(),
+    }
     return out.load_state_dict(state)
 
 

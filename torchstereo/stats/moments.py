@@ -17,6 +17,12 @@ The numerics are pure functions (:func:`batch_moments`, :func:`merge_moments` as
 reference; :func:`chan_update_` and :func:`merge_scatter_` as the fast in-place kernels);
 :class:`CovarianceAccumulator` only holds the state.
 
+Offsets. The moments are kept about a shift, the mean of the accumulator's first batch: the
+rows are folded in as ``x − shift``. Data with a large common offset (a display level, or 1e12
+on a unit signal) then keep their digits in the mean, where the difference of two class means
+is formed (:func:`mean_difference`), instead of losing them to the rounding of a mean near the
+offset; the merge re-expresses the other side's mean about this side's shift.
+
 Memory. The state is p² + p float64 numbers, 8·p·(p + 1) bytes, plus a chunk workspace of
 (chunk_rows + 1)·p float64 during an update:
 
@@ -56,6 +62,7 @@ __all__ = [
     "chan_update_",
     "merge_scatter_",
     "symmetric_from_upper",
+    "mean_difference",
     "CovarianceAccumulator",
 ]
 
@@ -231,8 +238,13 @@ def chan_update_(
     chunk_rows: int = 2048,
     name: str | None = None,
     first_bad: Tensor | None = None,
+    shift: Tensor | None = None,
 ) -> tuple[int, Tensor]:
     """Fold the batch ``x`` ``(b, p)`` into ``(n, mean, scatter)``; ``scatter`` is updated in place.
+
+    ``shift`` (float64 ``(p,)``): the rows are folded in as ``x − shift`` (subtracted in
+    float64), so that ``mean`` is the mean about ``shift``; a shift near the data (the
+    accumulator's first image) keeps a large common offset out of the rounding of the mean.
 
     Only the upper triangle (diagonal included) of ``scatter`` is read and written; ``mean`` and
     ``scatter`` are float64 on the same device. The batch is processed in float64 chunks of at most
@@ -269,6 +281,8 @@ def chan_update_(
         z = _chunk_workspace(c + extra, x.shape[1], device)
         centred = z[:c]
         centred.copy_(rows)
+        if shift is not None:
+            centred.sub_(shift)
         chunk_mean = centred.sum(dim=0).div_(c)
         centred.sub_(chunk_mean)
         total = n + c
@@ -355,6 +369,13 @@ def symmetric_from_upper(m: Tensor) -> Tensor:
     return torch.where(index[:, None] <= index[None, :], m, m.T)
 
 
+def mean_difference(absent: CovarianceAccumulator, present: CovarianceAccumulator) -> Tensor:
+    """``Δ̂ = μ_present − μ_absent`` from the moments about each accumulator's shift:
+    ``(shift_p − shift_a) + (mean_p − mean_a about their shifts)``, so that a common offset of
+    the data (1e12 on a signal of 1) does not round Δ̂ (docs/design.md, Statistics 5)."""
+    return present.mean_about(absent._shift.to(present.device)).to(absent.device) - absent._mean
+
+
 class CovarianceAccumulator:
     """Streaming float64 mean and covariance of flattened images (Eq. 24), exact to merge.
 
@@ -403,8 +424,9 @@ class CovarianceAccumulator:
         self.chunk_rows = chunk_rows
         self.device = torch.device("cpu") if device is None else torch.device(device)
         self._n = 0
-        self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)
+        self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)  # about _shift
         self._m = torch.zeros(p, p, dtype=torch.float64, device=self.device)  # upper triangle valid
+        self._shift = torch.zeros(p, dtype=torch.float64, device=self.device)
         self._first_bad = self._no_bad_batch()
 
     def _no_bad_batch(self) -> Tensor | None:
@@ -443,7 +465,14 @@ class CovarianceAccumulator:
     def mean(self) -> Tensor:
         """Sample mean, float64 ``(p,)``."""
         self._check_usable()
-        return self._mean.clone()
+        return self._shift + self._mean
+
+    def mean_about(self, origin: Tensor) -> Tensor:
+        """``mean − origin`` without forming the mean itself: ``(shift − origin) + (mean about
+        shift)``. With ``origin`` near the data the first difference is exact (Sterbenz), so a
+        large common offset costs no digits (:func:`mean_difference`)."""
+        self._check_usable()
+        return (self._shift - origin.to(self.device)) + self._mean
 
     @property
     def scatter(self) -> Tensor:
@@ -467,6 +496,10 @@ class CovarianceAccumulator:
         changes (:func:`chan_update_`).
         """
         x = _check_batch(x, self.p)
+        shift = self._shift
+        if self._n == 0 and x.shape[0]:
+            # the first batch's mean: the moments are kept about it (module docstring, Offsets)
+            shift = x[: self.chunk_rows].to(self.device, torch.float64).mean(dim=0)
         self._n, self._mean = chan_update_(
             self._m,
             self._n,
@@ -475,7 +508,9 @@ class CovarianceAccumulator:
             chunk_rows=self.chunk_rows,
             name=name,
             first_bad=self._first_bad,
+            shift=shift,
         )
+        self._shift = shift
         return self
 
     def merge(self, other: CovarianceAccumulator) -> CovarianceAccumulator:
@@ -486,9 +521,11 @@ class CovarianceAccumulator:
             raise ValueError(f"cannot merge accumulators of different p: {self.p} and {other.p}")
         self._check_usable()
         other._check_usable()
+        if self._n == 0:
+            self._shift = other._shift.to(self.device).clone()
         other_m = other._m.to(self.device)
         n, mean, delta, weight = _merge_means(
-            self._n, self._mean, other._n, other._mean.to(self.device)
+            self._n, self._mean, other._n, other.mean_about(self._shift)
         )
         merge_scatter_(self._m, other_m, delta, weight)
         self._n, self._mean = n, mean
@@ -500,22 +537,26 @@ class CovarianceAccumulator:
             self.p, max_bytes=self.max_bytes, chunk_rows=self.chunk_rows, device=self.device
         )
         out._n, out._mean, out._m = self._n, self._mean.clone(), self._m.clone()
+        out._shift = self._shift.clone()
         if self._first_bad is not None:
             out._first_bad = self._first_bad.clone()
         return out
 
     def state_dict(self) -> dict:
-        """``{"p", "n", "mean", "scatter"}`` with the full symmetric scatter (for checkpoints)."""
+        """``{"p", "n", "mean", "scatter", "shift"}`` with the full symmetric scatter (for
+        checkpoints); ``mean`` is the mean about ``shift``."""
         self._check_usable()
         return {
             "p": self.p,
             "n": self._n,
             "mean": self._mean.clone(),
             "scatter": symmetric_from_upper(self._m),
+            "shift": self._shift.clone(),
         }
 
     def load_state_dict(self, state: dict) -> CovarianceAccumulator:
-        """Restore a :meth:`state_dict` (shapes and values checked); returns ``self``."""
+        """Restore a :meth:`state_dict` (shapes and values checked; a state without ``shift``
+        holds the mean itself); returns ``self``."""
         missing = {"p", "n", "mean", "scatter"} - set(state)
         if missing:
             raise ValueError(f"state is missing keys {sorted(missing)}")
@@ -535,6 +576,10 @@ class CovarianceAccumulator:
         self._n = n
         self._mean = mean.to(device=self.device, dtype=torch.float64).clone()
         self._m = scatter.to(device=self.device, dtype=torch.float64).clone()
+        shift = torch.as_tensor(state.get("shift", torch.zeros(p, dtype=torch.float64)))
+        if shift.shape != (p,) or not bool(torch.isfinite(shift).all()):
+            raise ValueError(f"state shift must be a finite ({p},) vector")
+        self._shift = shift.to(device=self.device, dtype=torch.float64).clone()
         self._first_bad = self._no_bad_batch()
         return self
 
@@ -557,7 +602,11 @@ class CovarianceAccumulator:
         # On the state's device: NCCL gathers CUDA tensors only.
         counts = torch.tensor([self._n], dtype=torch.int64, device=self.device)
         counts = fabric.all_gather(counts).reshape(world).cpu()
+        shifts = fabric.all_gather(self._shift).reshape(world, self.p).to(self.device)
+        # every rank's mean about the first non-empty rank's shift
+        origin = shifts[int((counts > 0).nonzero()[0])] if bool((counts > 0).any()) else shifts[0]
         means = fabric.all_gather(self._mean).reshape(world, self.p).to(self.device)
+        means = (shifts - origin) + means
         ps = torch.tensor([self.p], dtype=torch.int64, device=self.device)
         ps = fabric.all_gather(ps).reshape(world).cpu()
         if bool((ps != self.p).any()):
@@ -577,7 +626,7 @@ class CovarianceAccumulator:
                     acc, block[rank], deltas[rank - 1], weights[rank - 1], row_offset=first
                 )
             out._m[first : first + rows] = acc
-        out._n, out._mean = n, mean
+        out._n, out._mean, out._shift = n, mean, origin.clone()
         return out
 
     def __repr__(self) -> str:
