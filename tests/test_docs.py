@@ -116,9 +116,10 @@ def test_design_document_has_the_sections_the_code_relies_on():
         "Backgrounds",
         "Lumpy",
         "Paired gain intervals",
+        "Intervals for non-Gaussian images",
         "Results file",
     } <= names
-    assert numbered["Statistics"] == {1, 2, 3, 4, 5, 6, 7, 8}
+    assert numbered["Statistics"] == {1, 2, 3, 4, 5, 6, 7, 8, 9}
 
 
 def test_the_citation_checker_accepts_headings_and_numbers_and_nothing_else():

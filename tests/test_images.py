@@ -272,7 +272,11 @@ def test_known_signal_uses_the_known_difference_estimator():
     for given in (signal, {"kind": "gaussian2d", "amplitude": 0.5, "variance": 4.0}):
         r = observe(absent, present, signal=given, test_fraction=0.2)
         assert r.snr["estimator"] == "known_difference"
-        assert r.snr["ci_low"] < snr_true < r.snr["ci_high"]
+        assert r.snr["ci_exact_low"] < snr_true < r.snr["ci_exact_high"]
+        # given images are not known to be Gaussian: the influence interval, whose SE ratio
+        # sqrt((κ + 2)/2) has SE about 0.25·sqrt(24/1200) = 0.035 on these Gaussian images
+        assert r.snr["ci_method"] == "influence"
+        assert abs(r.snr["se_ratio"] - 1.0) < 4 * 0.035
     with pytest.raises(ValueError, match="signal must be a finite image"):
         observe(absent, present, signal=np.ones((3, 3)))
 

@@ -20,6 +20,7 @@ from torchstereo.stats import (
     gamma_unbiased,
     hotelling_form,
     mafc_percent_correct,
+    mean_difference,
     min_images,
     ncf_interval,
     snr_known_difference,
@@ -79,10 +80,13 @@ def test_hotelling_form_matches_pinv_reference():
     vals, vecs = torch.linalg.eigh(k)
     low = vecs[:, 15:] @ torch.diag(vals[15:]) @ vecs[:, 15:].T
     low = (low + low.T) / 2
-    fast, (t, template, rank) = hotelling_form(delta, low), _pinv_reference(delta, low)
-    assert fast.rank == rank == 25
+    assert hotelling_form(delta, low).infinite  # a random Δ leaves the range of K
+    inside = low @ delta  # in the range: T does not depend on how the pixels are scaled
+    fast, (t, template, rank) = hotelling_form(inside, low), _pinv_reference(inside, low)
+    assert fast.rank == rank == 25 and not fast.infinite
     assert fast.t == pytest.approx(t, rel=1e-9)
-    assert torch.allclose(fast.template, template, rtol=1e-8, atol=1e-10)
+    # the template may differ from K⁺Δ by directions of zero variance only
+    assert torch.allclose(low @ fast.template, low @ template, rtol=1e-8, atol=1e-10)
 
 
 def test_cholesky_shortcut_equals_eigendecomposition_path(monkeypatch):
@@ -244,11 +248,16 @@ def test_result_fields_and_attrs():
     assert set(attrs) == {
         "snr", "snr_biased", "snr2_unbiased", "ci_low", "ci_high", "level", "auc", "auc_ci_low",
         "auc_ci_high", "gamma", "rank", "rank_structural", "pinv", "pinv_threshold",
-        "snr_infinite", "p", "n_absent", "n_present", "estimator",
+        "snr_infinite", "p", "n_absent", "n_present", "estimator", "ci_method",
+        "ci_exact_low", "ci_exact_high", "se_ratio", "skewness_absent", "skewness_present",
+        "kurtosis_absent", "kurtosis_present", "interval_sample",
     }  # fmt: skip
+    assert (attrs["ci_exact_low"], attrs["ci_exact_high"]) == (r.ci_low, r.ci_high)
+    assert attrs["ci_method"] == "exact" and attrs["interval_sample"] == 0
     u = snr_unknown_means(absent, present)
     assert "gamma" not in u.attrs() and u.gamma is None
-    assert torch.allclose(u.delta, present.mean - absent.mean, rtol=0, atol=0)
+    assert torch.equal(u.delta, mean_difference(absent, present))
+    assert torch.allclose(u.delta, present.mean - absent.mean, rtol=0, atol=1e-15)
     assert u.snr == pytest.approx(math.sqrt(max(u.snr2_unbiased, 0.0)), rel=1e-15)
 
 

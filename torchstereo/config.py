@@ -26,6 +26,7 @@ CONF_PACKAGE = "torchstereo.conf"
 #: Hydra's search path of the packaged configs, for ``@hydra.main`` and the compose API.
 CONFIG_PATH = f"pkg://{CONF_PACKAGE}"
 ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
+INTERVALS = ("auto", "exact", "influence")
 SIGNAL_KINDS = ("gaussian3d", "gaussian2d")
 SIGNAL_UNITS = ("display", "data")
 
@@ -306,6 +307,13 @@ class EstimatorSpec:
     λmax·p·eps); ``pinv.atol=1e-4`` is the paper's Matlab ``pinv(K, 1e-4)`` (absolute, data
     units²), ``pinv.rtol`` a cut relative to λmax. ``rtol``, if given, is the same as
     ``pinv.rtol`` (the older spelling), and always reads the relative tolerance in force.
+
+    ``interval`` chooses the interval reported as ``ci_low``/``ci_high``: ``exact`` (the
+    Gaussian theory), ``influence`` (the exact one rescaled for non-Gaussian images from the
+    decision variables of the first ``interval_sample`` images of each class,
+    ``torchstereo.stats.influence``) or ``auto``: exact where the images are Gaussian (white
+    noise through a linear S and T, :attr:`torchstereo.observer.Observer.gaussian_data`),
+    influence everywhere else. The exact interval is always stored beside it.
     """
 
     name: str = "unknown_means"
@@ -313,6 +321,8 @@ class EstimatorSpec:
     level: float = 0.95
     pinv: Any = None
     rtol: float | None = None
+    interval: str = "auto"
+    interval_sample: int = 4000
 
     def __post_init__(self) -> None:
         from torchstereo.stats.hotelling import as_pinv_rule
@@ -321,6 +331,17 @@ class EstimatorSpec:
             raise ConfigError(f"estimator.name must be one of {ESTIMATORS}, got {self.name!r}")
         if not 0.0 < float(self.level) < 1.0:
             raise ConfigError(f"estimator.level must lie in (0, 1), got {self.level!r}")
+        if self.interval not in INTERVALS:
+            raise ConfigError(
+                f"estimator.interval must be one of {INTERVALS}, got {self.interval!r}"
+            )
+        sample = self.interval_sample
+        usable = isinstance(sample, int) and (sample == 0 or sample >= 100)
+        if isinstance(sample, bool) or not usable:
+            raise ConfigError(
+                f"estimator.interval_sample must be 0 (keep none) or an integer >= 100, got "
+                f"{sample!r}"
+            )
         pinv = self.pinv
         if pinv is not None and not hasattr(pinv, "threshold"):
             try:

@@ -300,6 +300,19 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "true | false",
     ),
     "estimator.level": (None, "probability", "(0, 1)"),
+    "estimator.interval": (
+        "auto: exact for Gaussian data (white noise through a linear S and T), else "
+        "influence: the exact interval rescaled by the influence-function SE ratio of the "
+        "decision variable, valid for non-Gaussian images; exact: always the Gaussian theory",
+        "",
+        "auto | exact | influence",
+    ),
+    "estimator.interval_sample": (
+        "images per class (the first ones) whose decision variables wᵀg give the skewness "
+        "and kurtosis of the influence interval",
+        "images",
+        "0 (none: exact intervals only) or an integer >= 100 (at most n_images are used)",
+    ),
     "estimator.pinv.atol": (
         "keep eigenvalues λ > atol (Matlab's pinv(K, atol); the paper: "
         "1e-4); null with rtol null: the structural rank",

@@ -206,6 +206,14 @@ class Observer(nn.Module):
         return bool(self.renderer.is_linear and self.display.is_linear)
 
     @property
+    def gaussian_data(self) -> bool:
+        """The data vectors are Gaussian: white-noise voxels through a linear S and T, with
+        linear channels and Gaussian internal noise (the exact intervals hold); simulated
+        lumps, a non-linear stage or stored images are not."""
+        simulated = self.background.test_streams is None
+        return bool(simulated and self.background.white_variance is not None and self.is_linear)
+
+    @property
     def knows_delta(self) -> bool:
         """Δ = T S s is known without sampling: the signal passes through linear stages only."""
         through_s = self.signal.space == "image" or self.renderer.is_linear

@@ -75,7 +75,22 @@ def check_point(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -
         _check_analytic(cfg, observer)
     else:
         _check_sampled(cfg, observer, estimator)
+        _check_interval(observer, estimator)
     _check_source(cfg, observer)
+
+
+def _check_interval(observer: Observer, estimator: EstimatorSpec) -> None:
+    """The influence interval needs the decision variables of a sample of images."""
+    needs = estimator.interval == "influence" or (
+        estimator.interval == "auto" and not observer.gaussian_data
+    )
+    if needs and estimator.interval_sample == 0:
+        raise ConfigError(
+            "estimator.interval_sample=0 keeps no images, but these images are not known to be "
+            "Gaussian and their interval (estimator.interval=influence) is measured on a sample "
+            "of them: set estimator.interval_sample >= 100, or estimator.interval=exact to "
+            "report the Gaussian interval"
+        )
 
 
 def _check_analytic(cfg: DictConfig, observer: Observer) -> None:

@@ -46,6 +46,8 @@ class StreamingLoop:
         leave_out_of: the merged totals of a finished pass: then this is a jackknife pass over
             ``cfg.paired_blocks`` blocks, whose block ends estimate every point on the totals
             without the block (:func:`~torchstereo.stats.jackknife.unmerge_moments`).
+        sample_rows: keep the readout vectors of the first this many images of each stream
+            (the decision-variable sample of the interval, :attr:`readout_sample`).
     """
 
     def __init__(
@@ -59,6 +61,7 @@ class StreamingLoop:
         logger: RunLogger | None = None,
         evaluate: bool = True,
         leave_out_of: dict[str, Any] | None = None,
+        sample_rows: int = 0,
     ) -> None:
         self.fabric, self.points, self.cfg = fabric, points, cfg
         self.rank, world = fabric.global_rank, fabric.world_size
@@ -79,6 +82,7 @@ class StreamingLoop:
             paired_blocks=bool(n_blocks),
             points=tuple(point.name for point in points),
             totals=leave_out_of is None,
+            sample_rows=sample_rows,
         )
         self.leave_out_of = leave_out_of
         self.tag = tag
@@ -133,7 +137,9 @@ class StreamingLoop:
         t0 = self._tick("display_s", t0)
         if indices[0] == 0 and key not in self.state.samples:
             self.state.samples[key] = shown[: self.cfg.samples_to_save].detach().clone()
-        self.state.current[key].update(observer.readout(shown, indices, seed, cls))
+        vectors = observer.readout(shown, indices, seed, cls)
+        self.state.current[key].update(vectors)
+        self.state.keep_readout(key, indices, vectors)
         self._tick("accumulate_s", t0)
 
     def _tick(self, name: str, since: float) -> float:
@@ -164,6 +170,7 @@ class StreamingLoop:
                 progress.close()
         self._announce_estimates()
         merged = self.merged()
+        self.readout_sample = self._merged_readout_sample()
         self.state.timing["total_s"] = self.elapsed()
         if self.tag == "train-" or self.cfg.get("keep_checkpoints") or self.fabric.world_size > 1:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
@@ -214,6 +221,21 @@ class StreamingLoop:
         which = self.state.accumulators if which is None else which
         return {name: acc.sync(self.fabric) for name, acc in which.items()}
 
+    def _merged_readout_sample(self) -> dict[str, torch.Tensor]:
+        """The readout samples summed over the ranks (collective): each image's row was
+        filled by the one rank that processed it, zeros elsewhere."""
+        if self.fabric.world_size == 1:
+            return dict(self.state.readout_sample)
+        return {
+            name: self.fabric.all_reduce(rows.clone(), reduce_op="sum")
+            for name, rows in sorted(self.state.readout_sample.items())
+        }
+
+    def samples_of(self, point: GridPoint) -> tuple[Any, Any]:
+        """The readout samples of a point's two streams (``None`` where none was kept)."""
+        sample = getattr(self, "readout_sample", None) or {}
+        return sample.get(point.absent_key), sample.get(point.present_key)
+
     def moments_of(self, point: GridPoint, merged: dict) -> tuple[Any, Any]:
         return merged[point.absent_key], merged.get(point.present_key)
 
@@ -239,9 +261,21 @@ class StreamingLoop:
     def _evaluate(self, n_images: int, *, keep: bool) -> None:
         merged = self.merged()
         if self.rank == 0:
-            result = estimate(self.points[0], *self.moments_of(self.points[0], merged), final=False)
+            point = self.points[0]
+            samples = self._running_samples(point, n_images)
+            result = estimate(point, *self.moments_of(point, merged), final=False, samples=samples)
             if result is not None:
                 self.record(result, n_images, keep=keep)
+
+    def _running_samples(self, point: GridPoint, n_images: int) -> tuple | None:
+        """The rows of the readout sample filled after ``n_images`` per class, for a running
+        estimate in one process (ranks merge their rows only at the end); ``None`` below 100."""
+        rows = min(self.state.sample_rows, n_images)
+        if self.fabric.world_size != 1 or rows < 100:
+            return None
+        sample = self.state.readout_sample
+        absent, present = sample.get(point.absent_key), sample.get(point.present_key)
+        return absent[:rows], None if present is None else present[:rows]
 
     def record(self, result, n_images: int, *, keep: bool, wall_s: float | None = None) -> None:
         """A running estimate to TensorBoard, and to ``/convergence`` when ``keep``; the

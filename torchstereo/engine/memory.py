@@ -46,6 +46,7 @@ def memory_items(cfg: DictConfig, points: list, plans: bool = True) -> dict[str,
         items[PLANS] = plan_bytes(points)
     if points[0].estimator.classes:
         items[COVARIANCES] = covariance_bytes(cfg, points)
+        items["readout vectors kept for the interval"] = readout_sample_bytes(cfg, points)
     else:
         items.update(analytic_items(observer))
     return items
@@ -72,6 +73,15 @@ def covariance_bytes(cfg: DictConfig, points: list) -> int:
     full = max(point.observer.p for point in points)
     tiled = TILED_MATRICES * 8 * full**2 if full > max(sizes) else 0
     return moments + ESTIMATE_MATRICES * 8 * max(sizes) ** 2 + tiled
+
+
+def readout_sample_bytes(cfg: DictConfig, points: list) -> int:
+    """The float64 readout vectors of the first ``estimator.interval_sample`` images of every
+    class stream (torchstereo.engine.estimate.sample_rows)."""
+    from torchstereo.engine.estimate import sample_rows
+    from torchstereo.engine.grid import stream_sizes
+
+    return 8 * sample_rows(points, cfg.n_images) * sum(stream_sizes(points).values())
 
 
 def analytic_items(observer) -> dict[str, int]:

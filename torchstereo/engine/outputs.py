@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -174,6 +175,8 @@ def log_tensorboard(logger: RunLogger, point, result, datasets) -> None:
         "hparam/snr": result.snr,
         "hparam/ci_low": result.ci_low,
         "hparam/ci_high": result.ci_high,
+        "hparam/ci_exact_low": result.ci_exact_low,
+        "hparam/ci_exact_high": result.ci_exact_high,
     }
     logger.hparams(hparams(point.cfg), metrics)
 
@@ -221,14 +224,30 @@ def swept_keys() -> dict[str, str]:
     return kept
 
 
+#: Above this ratio of the valid SE to the exact one, the SNR line says that the exact
+#: (Gaussian) interval would mislead.
+MISLEADING_SE_RATIO = 1.2
+
+
 def snr_text(snr: dict[str, Any]) -> str:
-    """``SNR = …, 95% interval […], rank r of p = …, <name> estimator`` of ``/snr`` attributes,
-    with why an interval of a sampled estimator is [0, 0] when it is."""
+    """``SNR = …, 95% interval […] (method), rank r of p = …, <name> estimator`` of ``/snr``
+    attributes, with the exact interval and the decision variable's shape where the interval
+    was rescaled for non-Gaussian images, and why an interval of a sampled estimator is [0, 0]
+    when it is."""
+    method = snr.get("ci_method", "exact")
     text = (
         f"SNR = {snr['snr']:.4f}, {100 * snr['level']:g}% interval [{snr['ci_low']:.4f}, "
-        f"{snr['ci_high']:.4f}], rank {snr['rank']} of p = {snr['p']}, "
+        f"{snr['ci_high']:.4f}] ({method}), rank {snr['rank']} of p = {snr['p']}, "
         f"{snr['estimator']} estimator"
     )
+    ratio = snr.get("se_ratio", math.nan)
+    if math.isfinite(ratio):
+        kurtosis = [snr.get(f"kurtosis_{c}", math.nan) for c in ("absent", "present")]
+        shape = "/".join(f"{k:.2f}" for k in kurtosis if math.isfinite(k))
+        text += (
+            f"; exact interval [{snr['ci_exact_low']:.4f}, {snr['ci_exact_high']:.4f}], "
+            f"valid/exact SE {ratio:.3f}, excess kurtosis of wᵀg {shape} (absent/present)"
+        )
     if snr["estimator"] != "theoretical" and snr["ci_high"] == 0.0:
         tail = 100 * (1 - snr["level"]) / 2
         text += (
@@ -258,6 +277,25 @@ def log_result(
         if loop_s:
             rate += f" (loop only: {images / loop_s:,.0f} images/s)"
     log.info("%s: %s; estimate %.1f s%s", label, snr_text(result.attrs()), estimate_s, rate)
+    warn_misleading(label, result.attrs())
+
+
+def warn_misleading(label: str, snr: dict[str, Any]) -> None:
+    """One line when the exact interval would be too narrow by more than
+    :data:`MISLEADING_SE_RATIO` for these images (and say whether it is the one reported)."""
+    ratio = snr.get("se_ratio", math.nan)
+    if not ratio > MISLEADING_SE_RATIO:
+        return
+    if snr.get("ci_method") == "exact":
+        what = "the interval reported IS the exact one (estimator.interval=exact): too narrow"
+    else:
+        what = f"the interval reported is the {snr.get('ci_method')} one"
+    log.warning(
+        "%s: these images are not Gaussian: the exact interval's SE is %.2f× too small "
+        "(excess kurtosis of the decision variable %.2f absent, %.2f present); %s",
+        label, ratio, snr.get("kurtosis_absent", math.nan),
+        snr.get("kurtosis_present", math.nan), what,
+    )  # fmt: skip
 
 
 def log_estimates_done(points: int, seconds: float) -> None:

@@ -21,7 +21,10 @@ class StreamState:
     ``present/<point>``). ``blocks``: with paired blocks, the moments of the block in progress
     (merged into ``accumulators`` when it ends) and ``block_record``, the estimate of every
     finished block per grid point. ``history``: running estimates kept for ``/convergence``.
-    ``samples``: a few displayed images of each stream. ``next_step``: where a resume starts.
+    ``samples``: a few displayed images of each stream. ``readout_sample``: the readout
+    vectors of the first ``sample_rows`` images of each stream, float64 (in this rank's rows;
+    zeros in the others', so that a sum over ranks merges them), whose decision variables give the
+    non-Gaussian interval (torchstereo.stats.influence). ``next_step``: where a resume starts.
     """
 
     accumulators: dict[str, CovarianceAccumulator]
@@ -33,6 +36,8 @@ class StreamState:
     samples: dict[str, Tensor] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=lambda: dict.fromkeys(TIMERS, 0.0))
     next_step: int = 0
+    readout_sample: dict[str, Tensor] = field(default_factory=dict)
+    sample_rows: int = 0
 
     @classmethod
     def create(
@@ -44,9 +49,11 @@ class StreamState:
         paired_blocks: bool = False,
         points: tuple[str, ...] = (),
         totals: bool = True,
+        sample_rows: int = 0,
     ) -> StreamState:
         """Empty moments of length ``sizes[name]`` for each stream, on ``device``; without
-        ``totals`` (a jackknife pass, whose totals are known) only the blocks' moments."""
+        ``totals`` (a jackknife pass, whose totals are known) only the blocks' moments; the
+        readout vectors of images ``0 … sample_rows − 1`` of each stream are kept."""
 
         def fresh() -> dict[str, CovarianceAccumulator]:
             return {
@@ -55,7 +62,23 @@ class StreamState:
             }
 
         record = {name: {"n_images": [], "snr": [], "snr2_unbiased": []} for name in points}
-        return cls(fresh() if totals else {}, fresh() if paired_blocks else None, record)
+        state = cls(fresh() if totals else {}, fresh() if paired_blocks else None, record)
+        state.sample_rows = int(sample_rows)
+        if sample_rows:  # every rank holds every stream's rows, so that their sum merges them
+            state.readout_sample = {
+                name: torch.zeros(sample_rows, p, dtype=torch.float64, device=device)
+                for name, p in sizes.items()
+            }
+        return state
+
+    def keep_readout(self, name: str, indices: Tensor, vectors: Tensor) -> None:
+        """Copy the rows of the batch ``vectors`` whose image ``indices`` (a contiguous CPU
+        range) fall below ``sample_rows`` into the stream's readout sample."""
+        start = int(indices[0])
+        stop = min(int(indices[-1]) + 1, self.sample_rows)
+        if start >= stop:
+            return
+        self.readout_sample[name][start:stop].copy_(vectors[: stop - start])
 
     @property
     def current(self) -> dict[str, CovarianceAccumulator]:
@@ -78,6 +101,7 @@ class StreamState:
             for acc in group.values():
                 yield from (acc._mean, acc._m)
         yield from self.samples.values()
+        yield from self.readout_sample.values()
 
     def state_dict(self) -> dict:
         return {
@@ -89,6 +113,7 @@ class StreamState:
             "block_record": self.block_record,
             "history": self.history,
             "samples": dict(self.samples),
+            "readout_sample": dict(self.readout_sample),
             "timing": dict(self.timing),
         }
 
@@ -101,6 +126,10 @@ class StreamState:
             self.block_record = state["block_record"]
         device = next(iter({**self.accumulators, **(self.blocks or {})}.values())).device
         self.samples = {name: views.to(device) for name, views in state["samples"].items()}
+        if self.sample_rows:
+            self.readout_sample = {
+                name: rows.to(device) for name, rows in state["readout_sample"].items()
+            }
         self.history = state["history"]
         self.timing.update(state["timing"])
         self.next_step = int(state["next_step"])

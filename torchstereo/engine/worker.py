@@ -9,7 +9,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from torchstereo.engine import outputs
-from torchstereo.engine.estimate import estimate
+from torchstereo.engine.estimate import estimate, sample_rows
 from torchstereo.engine.grid import GridPoint
 from torchstereo.engine.loop import DeferredInterrupt, StepsInterrupted, StreamingLoop
 from torchstereo.io.tensorboard import RunLogger
@@ -55,7 +55,8 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     enabled = fabric.global_rank == 0 and single and bool(cfg.tensorboard)
     logger = RunLogger(out / "tensorboard", enabled=enabled)
     try:
-        loop = StreamingLoop(fabric, points, cfg, out, logger=logger)
+        rows = sample_rows(points, cfg.n_images)
+        loop = StreamingLoop(fabric, points, cfg, out, logger=logger, sample_rows=rows)
         merged = loop.run()
         try:
             jackknife = jackknife_pass(fabric, points, cfg, out, merged)
@@ -110,7 +111,7 @@ def finish_point(
     cfg, state, single = loop.cfg, loop.state, len(loop.points) == 1
     start = time.perf_counter()
     absent, present = loop.moments_of(point, merged)
-    result = estimate(point, absent, present, final=True)
+    result = estimate(point, absent, present, final=True, samples=loop.samples_of(point))
     loop_seconds = state.timing["total_s"]
     images = cfg.n_images * len(loop.classes)  # both classes, each image once in a sweep
     timing = dict(state.timing, estimate_s=time.perf_counter() - start)

@@ -7,7 +7,10 @@ Layout::
                              device, host, date_utc, command_line
     /snr              attrs: snr, snr_biased, snr2_unbiased, ci_low, ci_high, level, auc,
                              auc_ci_low, auc_ci_high, gamma, rank, rank_structural, pinv,
-                             pinv_threshold, snr_infinite, p, n_absent, n_present, estimator
+                             pinv_threshold, snr_infinite, p, n_absent, n_present, estimator,
+                             ci_method, ci_exact_low, ci_exact_high, se_ratio, skewness_absent,
+                             skewness_present, kurtosis_absent, kurtosis_present,
+                             interval_sample (docs/design.md, Statistics 9)
     /mean_absent, /mean_present, /signal (Δ), /template (K⁺Δ), /covariance (p ≤ 4096), /kprime
     /samples/absent, /samples/present     a few rendered images, (n, views, H, W)
     /timing           attrs: seconds per stage, images per second

@@ -5,6 +5,8 @@
 - :mod:`.hotelling`: ``Δᵀ K⁺ Δ`` with an eigendecomposition pseudo-inverse (Eq. 4), the
   structural rank and the optional truncation (:class:`PinvRule`).
 - :mod:`.estimators`: theoretical, known-difference and unknown-means SNR estimators (Eq. 22–23).
+- :mod:`.influence`: the interval for non-Gaussian images, the exact one rescaled by the
+  influence-function SE ratio of the decision variable (:func:`with_interval`).
 - :mod:`.intervals`: γ, exact χ² and noncentral-F intervals (a noncentral-F CDF valid for
   λ up to 1e14), AUC and M-AFC percent correct.
 - :mod:`.kprime`: the stationary covariance view K′ (Eq. 25–27).
@@ -32,6 +34,7 @@ from .estimators import (
     snr_known_difference,
     snr_theoretical,
     snr_unknown_means,
+    with_interval,
 )
 from .hotelling import HotellingForm, PinvRule, hotelling_form
 from .intervals import (
@@ -50,6 +53,7 @@ from .moments import (
     CovarianceAccumulator,
     Moments,
     batch_moments,
+    mean_difference,
     merge_moments,
 )
 from .roc import (
@@ -90,6 +94,7 @@ __all__ = [
     "kprime_reference",
     "kprime_stereo",
     "mafc_percent_correct",
+    "mean_difference",
     "merge_moments",
     "min_images",
     "ncf_cdf",
@@ -101,4 +106,5 @@ __all__ = [
     "snr_theoretical",
     "snr_unknown_means",
     "summarize_decisions",
+    "with_interval",
 ]

@@ -38,8 +38,15 @@ import torch
 from torch import Tensor
 
 from .hotelling import HotellingForm, as_pinv_rule, as_vector, hotelling_form
+from .influence import (
+    INTERVAL_METHODS,
+    decision_moments,
+    gaussian_influence_variance,
+    influence_variance,
+    scaled_interval,
+)
 from .intervals import auc_from_snr, chi2_interval, gamma_unbiased, ncf_interval
-from .moments import CovarianceAccumulator
+from .moments import CovarianceAccumulator, mean_difference
 
 __all__ = [
     "ESTIMATORS",
@@ -50,6 +57,7 @@ __all__ = [
     "snr_known_difference",
     "snr_unknown_means",
     "min_images",
+    "with_interval",
 ]
 
 ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
@@ -83,6 +91,14 @@ class SNRResult:
     ``n_absent``/``n_present`` the image counts used and ``estimator`` one of :data:`ESTIMATORS`.
     ``delta`` is the Δ used and ``template`` the Hotelling template K⁺Δ over the kept
     eigenvalues, both float64 ``(p,)``.
+
+    ``ci_method`` names what produced ``ci_low``/``ci_high``: ``"exact"`` (the Gaussian theory
+    above) or ``"influence"`` (the exact interval rescaled for non-Gaussian images,
+    :func:`with_interval`); ``ci_exact_low``/``ci_exact_high`` always hold the exact interval.
+    The diagnostics of :func:`with_interval`: ``se_ratio`` (the influence-function SE over the
+    Gaussian one, NaN when not measured), ``skewness_*`` and ``kurtosis_*`` (excess) of the
+    decision variable wᵀg in each class, and ``interval_sample``, the images per class they
+    were measured on (0: none).
     """
 
     snr: float
@@ -106,6 +122,15 @@ class SNRResult:
     estimator: str
     delta: Tensor = field(repr=False)
     template: Tensor = field(repr=False)
+    ci_method: str = "exact"
+    ci_exact_low: float = math.nan
+    ci_exact_high: float = math.nan
+    se_ratio: float = math.nan
+    skewness_absent: float = math.nan
+    skewness_present: float = math.nan
+    kurtosis_absent: float = math.nan
+    kurtosis_present: float = math.nan
+    interval_sample: int = 0
 
     def attrs(self) -> dict:
         """The scalar fields as a dict for HDF5 attributes (``gamma`` left out when ``None``)."""
@@ -131,6 +156,8 @@ def _result(
         snr2_unbiased=float(snr2_unbiased),
         ci_low=float(ci[0]),
         ci_high=float(ci[1]),
+        ci_exact_low=float(ci[0]),
+        ci_exact_high=float(ci[1]),
         level=float(level),
         auc=auc_from_snr(float(snr)),
         auc_ci_low=auc_from_snr(float(ci[0])),
@@ -181,6 +208,15 @@ def _check_accumulator(acc, name: str, p: int | None = None) -> CovarianceAccumu
             f"{name} has p = {acc.p}, expected p = {p} (the length of delta / the other class)"
         )
     return acc
+
+
+def _second_moment(covariance: Tensor, absent, present) -> Tensor:
+    """Each pixel's mean square about zero, ``var + max(μ_a², μ_b²)``: the scale its round-off
+    is measured against when deciding that a pixel never varies (``hotelling_form``)."""
+    square = absent.mean.to(covariance.device) ** 2
+    if present is not None:
+        square = torch.maximum(square, present.mean.to(covariance.device) ** 2)
+    return covariance.diagonal() + square
 
 
 def _check_level(level: float) -> float:
@@ -248,11 +284,12 @@ def snr_known_difference(
                 f"got m = {m}, n = {n}"
             )
         count = m + n
-        error = (present.mean - absent.mean) - delta
+        error = mean_difference(absent, present) - delta
         covariance = absent.scatter.add_(present.scatter)
         covariance.add_(torch.outer(error, error), alpha=m * n / count).div_(count - 1)
     k = count - 1
-    form = hotelling_form(delta, covariance, pinv=rule)
+    scale = _second_moment(covariance, absent, present)
+    form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale)
     r, structural = form.rank, form.rank_structural
     if k - structural <= 0:
         raise ValueError(
@@ -293,9 +330,10 @@ def snr_unknown_means(
             "unknown_means needs m, n >= 1 and N = m + n >= rank + 4 >= 5 images; "
             f"got m = {m}, n = {n}"
         )
-    delta = present.mean - absent.mean
+    delta = mean_difference(absent, present)
     covariance = absent.scatter.add_(present.scatter).div_(total - 2)
-    form = hotelling_form(delta, covariance, pinv=rule)
+    scale = _second_moment(covariance, absent, present)
+    form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale)
     r, structural = form.rank, form.rank_structural
     if total - structural - 3 <= 0:
         raise ValueError(
@@ -311,6 +349,80 @@ def snr_unknown_means(
         form=form, rule=rule, snr=math.sqrt(max(snr2, 0.0)), snr2_unbiased=snr2, ci=ci,
         level=level, gamma=None, delta=delta, m=m, n=n, estimator="unknown_means",
     )  # fmt: skip
+
+
+def with_interval(
+    result: SNRResult,
+    absent: CovarianceAccumulator,
+    present: CovarianceAccumulator | None,
+    absent_sample,
+    present_sample=None,
+    *,
+    method: str = "influence",
+) -> SNRResult:
+    """``result`` with the interval of ``method`` and the non-Gaussian diagnostics
+    (torchstereo.stats.influence).
+
+    ``absent``/``present`` are the accumulators ``result`` was estimated from (the class
+    variances s_c² of the decision variable come from their full scatters);
+    ``absent_sample``/``present_sample`` are ``(k, p)`` readout vectors of a sample of each
+    class (k ≥ 4; ``present_sample`` is not used when the covariance came from the
+    signal-absent images alone). ``method``: ``"influence"`` sets ``ci_low``/``ci_high`` to the
+    exact interval rescaled by the SE ratio; ``"exact"`` keeps the exact interval and records
+    the diagnostics only. An infinite SNR and the theoretical estimator are returned with the
+    diagnostics unset.
+
+    Example:
+        >>> g = torch.Generator().manual_seed(0)
+        >>> a, b = torch.randn(2000, 4, generator=g), torch.randn(2000, 4, generator=g) + 0.3
+        >>> acc_a, acc_b = CovarianceAccumulator(4).update(a), CovarianceAccumulator(4).update(b)
+        >>> r = with_interval(snr_unknown_means(acc_a, acc_b), acc_a, acc_b, a, b)
+        >>> r.ci_method, abs(r.se_ratio - 1) < 0.1
+        ('influence', True)
+    """
+    if method not in INTERVAL_METHODS:
+        raise ValueError(f"method must be one of {INTERVAL_METHODS}; got {method!r}")
+    if result.estimator == "theoretical" or result.snr_infinite:
+        return result
+    pooled = result.estimator == "unknown_means" or result.n_present > 0
+    w = result.template
+    m, n = result.n_absent, result.n_present
+
+    def moments(acc: CovarianceAccumulator, sample, name: str):
+        sample = torch.as_tensor(sample)
+        if sample.dim() != 2 or sample.shape[1] != w.numel():
+            raise ValueError(
+                f"{name}_sample must have shape (k, {w.numel()}); got {tuple(sample.shape)}"
+            )
+        w_here = w.to(acc.device)
+        variance = float(w_here @ (acc.scatter @ w_here)) / (acc.n - 1)
+        return decision_moments(sample.to(w.device, torch.float64) @ w, variance)
+
+    first = moments(absent, absent_sample, "absent")
+    second = moments(present, present_sample, "present") if pooled else None
+    t = result.snr_biased**2
+    observed = influence_variance(first, second, m, n, estimator=result.estimator)
+    gaussian = gaussian_influence_variance(t, m, n, estimator=result.estimator, pooled=pooled)
+    ratio = math.sqrt(max(observed, 0.0) / gaussian) if gaussian > 0.0 else math.nan
+    low, high = result.ci_exact_low, result.ci_exact_high
+    if method == "influence" and math.isfinite(ratio):
+        low, high = scaled_interval(result.snr, low, high, ratio)
+    else:
+        method = "exact"
+    return dataclasses.replace(
+        result,
+        ci_low=low,
+        ci_high=high,
+        auc_ci_low=auc_from_snr(low),
+        auc_ci_high=auc_from_snr(high),
+        ci_method=method,
+        se_ratio=ratio,
+        skewness_absent=first.skewness,
+        kurtosis_absent=first.excess_kurtosis,
+        skewness_present=math.nan if second is None else second.skewness,
+        kurtosis_present=math.nan if second is None else second.excess_kurtosis,
+        interval_sample=min(first.n_sample, first.n_sample if second is None else second.n_sample),
+    )
 
 
 def min_images(estimator: str, rank: int) -> int:
