@@ -249,3 +249,17 @@ def test_overlap_stops_when_the_generating_thread_makes_other_volumes(monkeypatc
     monkeypatch.setattr(overlap, "_generate", other_volumes_off_the_main_thread)
     with pytest.raises(SystemExit, match="changed the moments"):
         overlap.main(OVERLAP_TINY)
+
+
+def test_e2e_interval_cost_runs_both_variants(tmp_path, capsys):
+    import argparse
+
+    from torchstereo.bench.e2e import interval_cost
+
+    options = argparse.Namespace(
+        n_images=300, beta=30.0, device="cpu", repeats=1, overrides=["size=8", "batch_size=150"]
+    )
+    ratio = interval_cost(options, "lumpy", tmp_path)
+    line = capsys.readouterr().out
+    assert "with the valid interval" in line and "without" in line and ratio > 0
+    assert {p.name for p in tmp_path.iterdir()} == {"lumpy-with0", "lumpy-without0"}

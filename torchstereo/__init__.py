@@ -4,7 +4,8 @@ Implements the framework of Zafar, Yesha & Badano, "Computational observers and
 visualization methods for stereoscopic medical imaging", Opt. Express 22:22246 (2014):
 voxel backgrounds and signals (``torchstereo.volumes``), the visualization operator S
 (``torchstereo.render``), the display operator T (``torchstereo.display``), streaming
-moments and Hotelling SNR estimators with exact intervals (``torchstereo.stats``).
+moments and Hotelling SNR estimators with exact intervals, and intervals valid for non-Gaussian
+images (``torchstereo.stats``).
 """
 
 __version__ = "0.1.0"

@@ -78,7 +78,8 @@ class Run:
 
     @property
     def se(self) -> float:
-        """Standard error read off the exact interval's width (normal approximation)."""
+        """Standard error read off the interval's width (normal approximation): the exact
+        interval's, or the influence one's for non-Gaussian images (``ci_method``)."""
         return (self.snr["ci_high"] - self.snr["ci_low"]) / (2 * Z95)
 
 
@@ -353,10 +354,51 @@ def gains(runs: list[Run]) -> list[dict[str, Any]]:
             "gain_low": ratio * (1 - Z95 * rel) - 1,
             "gain_high": ratio * (1 + Z95 * rel) - 1,
         }
+        row.update(influence_gain(run, zero))
         row.update(paired_gain(run, zero))
         row.update(jackknife_gain(run, zero))
         rows.append(row)
     return rows
+
+
+def influence_gain(run: Run, zero: Run) -> dict[str, float]:
+    """The paired interval of θ = SNR(β)/SNR(0) − 1 from the two runs' per-image influence
+    values (``/influence``; docs/design.md, Paired gain intervals).
+
+    Both points saw the same images (same seed and indices), so their estimates covary. On the
+    log scale ``ln(θ + 1) = ln SNR_β − ln SNR_0`` has variance ``σ_β² + σ_0² − 2ρσ_βσ_0``, where
+    σ = SE/SNR from each run's own (valid) interval and ρ is the correlation of the two
+    estimates, ``Σ_c n_c·mean(φ_β φ_0) / sqrt(Σ_c n_c mean(φ_β²) · Σ_c n_c mean(φ_0²))`` over
+    the sampled images φ of each class. The interval is ``(θ + 1)·exp(±z·sd) − 1``.
+    """
+    classes = [c for c in ("absent", "present") if f"influence/{c}" in run.data]
+    if not classes or any(f"influence/{c}" not in zero.data for c in classes):
+        return {}
+    counts = {"absent": run.snr["n_absent"], "present": run.snr["n_present"]}
+    if any(run.snr[f"n_{c}"] != zero.snr[f"n_{c}"] for c in ("absent", "present")):
+        return {}
+    beta_values = [np.asarray(run.data[f"influence/{c}"], dtype=float) for c in classes]
+    zero_values = [np.asarray(zero.data[f"influence/{c}"], dtype=float) for c in classes]
+    if any(a.shape != b.shape for a, b in zip(beta_values, zero_values)):
+        return {}
+    if not (run.snr["snr"] > 0 and zero.snr["snr"] > 0):
+        return {}
+
+    def moment(left, right):
+        return sum(counts[c] * float(np.mean(a * b)) for c, a, b in zip(classes, left, right))
+
+    rho = moment(beta_values, zero_values) / math.sqrt(
+        moment(beta_values, beta_values) * moment(zero_values, zero_values)
+    )
+    sigma_beta, sigma_zero = run.se / run.snr["snr"], zero.se / zero.snr["snr"]
+    sd = math.sqrt(max(sigma_beta**2 + sigma_zero**2 - 2 * rho * sigma_beta * sigma_zero, 0.0))
+    ratio = run.snr["snr"] / zero.snr["snr"]
+    method = run.snr.get("ci_method", "exact")
+    return {
+        f"gain_low_{method}_paired": ratio * math.exp(-Z95 * sd) - 1,
+        f"gain_high_{method}_paired": ratio * math.exp(Z95 * sd) - 1,
+        "paired_correlation": rho,
+    }
 
 
 def jackknife_gain(run: Run, zero: Run) -> dict[str, float]:

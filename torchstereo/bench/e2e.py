@@ -8,6 +8,11 @@ machine: ``torch.randn`` for every volume and the float64 XᵀX of every data ve
 the median wall time to the median floor is what to compare between versions, since a shared
 machine's speed changes from minute to minute.
 
+With ``--interval-cost`` it measures instead what the valid interval costs: the same job with
+its default interval (the readout sample kept, the decision variables' moments measured) and
+without it (``estimator.interval=exact estimator.interval_sample=0``), the two alternating,
+``--repeats`` runs each, and prints the ratio of the median wall times (target ≤ 1.15).
+
 It also compares the renderer inside the loop with the renderer alone: the views of the last
 run divided by its ``render_s`` (which includes adding the signal to the signal-present
 volumes), against the same renderer timed here on batches of the run's ``batch_size``
@@ -116,6 +121,33 @@ def _one_background(options: argparse.Namespace, background: str, tmp: Path) -> 
     )
 
 
+#: The overrides that run a job without the valid interval's sample (the exact interval only).
+WITHOUT_INTERVAL = ["estimator.interval=exact", "estimator.interval_sample=0"]
+
+
+def interval_cost(options: argparse.Namespace, background: str, tmp: Path) -> float:
+    """Median wall time with the default interval over the median without it (alternating
+    runs in this process's children); prints both and the ratio."""
+    walls: dict[str, list[float]] = {"with": [], "without": []}
+    for repeat in range(options.repeats):
+        for name, extra in (("with", []), ("without", WITHOUT_INTERVAL)):
+            run_dir = tmp / f"{background}-{name}{repeat}"
+            args = [*_arguments(options, background, run_dir), *extra]
+            wall, _, code, output = _run_child(args)
+            if code != 0:
+                print(output)
+                raise SystemExit(f"{background} ({name} the interval): exit code {code}")
+            walls[name].append(wall)
+    ratio = statistics.median(walls["with"]) / statistics.median(walls["without"])
+    listed = {k: ", ".join(f"{w:.1f}" for w in v) for k, v in walls.items()}
+    print(
+        f"{background:>6}: with the valid interval {statistics.median(walls['with']):.1f} s "
+        f"({listed['with']}), without {statistics.median(walls['without']):.1f} s "
+        f"({listed['without']}): {ratio:.3f}× (target <= 1.15)"
+    )
+    return ratio
+
+
 def isolated_render_rate(cfg, repeats: int) -> float:
     """Views per second of the run's renderer (``cfg``, its resolved configuration) alone, on
     batches of its ``batch_size`` white-noise volumes."""
@@ -139,10 +171,18 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--backgrounds", nargs="+", default=["white", "lumpy"])
     parser.add_argument("--device", default="auto", help="fabric accelerator (auto, cpu, gpu)")
     parser.add_argument("--repeats", type=int, default=3, help="runs per background (median)")
+    parser.add_argument(
+        "--interval-cost",
+        action="store_true",
+        help="time the job with and without its valid interval instead",
+    )
     parser.add_argument("overrides", nargs="*", help="extra Hydra overrides")
     options = parser.parse_args(argv)
 
     header("end to end: Stereo_V, 32³, p = 2048")
     with tempfile.TemporaryDirectory() as tmp:
         for background in options.backgrounds:
-            _one_background(options, background, Path(tmp))
+            if options.interval_cost:
+                interval_cost(options, background, Path(tmp))
+            else:
+                _one_background(options, background, Path(tmp))

@@ -111,7 +111,9 @@ def finish_point(
     cfg, state, single = loop.cfg, loop.state, len(loop.points) == 1
     start = time.perf_counter()
     absent, present = loop.moments_of(point, merged)
-    result = estimate(point, absent, present, final=True, samples=loop.samples_of(point))
+    readout = loop.samples_of(point)
+    result = estimate(point, absent, present, final=True, samples=readout)
+    influence = influence_group(result, absent, present, readout)  # in the accumulated space
     loop_seconds = state.timing["total_s"]
     images = cfg.n_images * len(loop.classes)  # both classes, each image once in a sweep
     timing = dict(state.timing, estimate_s=time.perf_counter() - start)
@@ -120,7 +122,7 @@ def finish_point(
     timing["loop_images_per_s"] = images / max(loop_seconds, 1e-12)
     if single:
         loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")), wall_s=timing["wall_s"])
-    groups = {}
+    groups = {} if influence is None else {"influence": influence}
     if point.observer.background.test_streams is not None:
         groups["decision"] = decision_pass(point, result, timing)
     result = outputs.expand_identical_views(point.observer, result)
@@ -155,6 +157,23 @@ def finish_point(
     if "decision" in groups:
         log_decision(label, groups["decision"], result)
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)
+
+
+def influence_group(result, absent, present, samples) -> dict | None:
+    """The ``/influence`` group: the relative influence on T̂ of each sampled image of each
+    class (torchstereo.stats.influence_per_image), from which the report pairs the gains of
+    points that saw the same images; ``None`` without a sample."""
+    from torchstereo.stats import influence_per_image
+
+    if samples is None or samples[0] is None:
+        return None
+    values = influence_per_image(result, absent, present, *samples)
+    if values is None:
+        return None
+    group = {"absent": values[0].cpu().numpy(), "@n_absent": result.n_absent}
+    if values[1] is not None:
+        group.update({"present": values[1].cpu().numpy(), "@n_present": result.n_present})
+    return group
 
 
 def decision_pass(point: GridPoint, result, timing: dict) -> dict:

@@ -1,7 +1,8 @@
 """Observers on the user's own images: 2D images, stereo pairs or view sets, and volumes.
 
 - :func:`observe`: two stacks in (arrays, tensors or files), the Hotelling or channelized
-  Hotelling SNR with its exact interval, decision variables, empirical AUC and ROC out.
+  Hotelling SNR with its interval (valid for non-Gaussian images), decision variables,
+  empirical AUC and ROC out.
 - :class:`ImageStack`: one class of images, read lazily (``.npy``, ``.npz``, HDF5, NIfTI,
   TIFF, folders of PNG/TIFF) and checked once.
 - :class:`UserImages`, :class:`GivenViews`, :class:`InDataSignal`: the stages that put given

@@ -17,6 +17,8 @@ Layout::
     /convergence      optional: SNR and interval at increasing image counts
     /blocks           optional (paired_blocks): the estimate of each block of images alone
     /jackknife        optional (jackknife_blocks): the estimate without each block
+    /influence        sampled runs: ψ/T of each image of the readout sample, per class (the
+                      paired gain intervals; docs/design.md, Paired gain intervals)
     /slice_templates  optional (msCHO_a/b): the fitted slice templates
     /decision         optional (given images): attrs auc, ci_low, ci_high, se, interval, level,
                       n_absent, n_present, snr, auc_from_snr, split, test_fraction; datasets

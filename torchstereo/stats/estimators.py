@@ -42,6 +42,7 @@ from .influence import (
     INTERVAL_METHODS,
     decision_moments,
     gaussian_influence_variance,
+    influence_values,
     influence_variance,
     scaled_interval,
 )
@@ -58,6 +59,7 @@ __all__ = [
     "snr_unknown_means",
     "min_images",
     "with_interval",
+    "influence_per_image",
 ]
 
 ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
@@ -384,22 +386,12 @@ def with_interval(
         raise ValueError(f"method must be one of {INTERVAL_METHODS}; got {method!r}")
     if result.estimator == "theoretical" or result.snr_infinite:
         return result
-    pooled = result.estimator == "unknown_means" or result.n_present > 0
-    w = result.template
+    pooled = _pooled(result)
     m, n = result.n_absent, result.n_present
-
-    def moments(acc: CovarianceAccumulator, sample, name: str):
-        sample = torch.as_tensor(sample)
-        if sample.dim() != 2 or sample.shape[1] != w.numel():
-            raise ValueError(
-                f"{name}_sample must have shape (k, {w.numel()}); got {tuple(sample.shape)}"
-            )
-        w_here = w.to(acc.device)
-        variance = float(w_here @ (acc.scatter @ w_here)) / (acc.n - 1)
-        return decision_moments(sample.to(w.device, torch.float64) @ w, variance)
-
-    first = moments(absent, absent_sample, "absent")
-    second = moments(present, present_sample, "present") if pooled else None
+    first = decision_moments(*_decisions(result, absent, absent_sample, "absent"))
+    second = None
+    if pooled:
+        second = decision_moments(*_decisions(result, present, present_sample, "present"))
     t = result.snr_biased**2
     observed = influence_variance(first, second, m, n, estimator=result.estimator)
     gaussian = gaussian_influence_variance(t, m, n, estimator=result.estimator, pooled=pooled)
@@ -423,6 +415,51 @@ def with_interval(
         kurtosis_present=math.nan if second is None else second.excess_kurtosis,
         interval_sample=min(first.n_sample, first.n_sample if second is None else second.n_sample),
     )
+
+
+def _pooled(result: SNRResult) -> bool:
+    """Whether the covariance of ``result`` came from both classes."""
+    return result.estimator == "unknown_means" or result.n_present > 0
+
+
+def _decisions(result: SNRResult, acc: CovarianceAccumulator, sample, name: str):
+    """The centred decision variables u = wᵀ(g − ḡ) of a ``(k, p)`` sample of one class
+    (about the class mean) and the class variance s² = wᵀ M w/(n − 1) from its scatter."""
+    w = result.template
+    sample = torch.as_tensor(sample)
+    if sample.dim() != 2 or sample.shape[1] != w.numel():
+        raise ValueError(
+            f"{name}_sample must have shape (k, {w.numel()}); got {tuple(sample.shape)}"
+        )
+    w_here = w.to(acc.device)
+    variance = float(w_here @ (acc.scatter @ w_here)) / (acc.n - 1)
+    shifted = sample.to(w.device, torch.float64) - acc._shift.to(w.device)
+    return (shifted - acc._mean.to(w.device)) @ w, variance
+
+
+def influence_per_image(
+    result: SNRResult,
+    absent: CovarianceAccumulator,
+    present: CovarianceAccumulator | None,
+    absent_sample,
+    present_sample=None,
+) -> tuple[Tensor, Tensor | None] | None:
+    """The relative influence ψ/T of each sampled image of each class on T̂
+    (torchstereo.stats.influence.influence_values), for paired intervals between estimates
+    from the same images: ``Var(ln T̂) ≈ Σ_c n_c·mean(φ_c²)``. ``None`` where there is none
+    (the theoretical estimator, an infinite or zero statistic)."""
+    t = result.snr_biased**2
+    if result.estimator == "theoretical" or result.snr_infinite or not t > 0.0:
+        return None
+    pooled = _pooled(result)
+    m, n = result.n_absent, result.n_present
+    common = {"estimator": result.estimator, "pooled": pooled}
+    u, variance = _decisions(result, absent, absent_sample, "absent")
+    first = influence_values(u, variance, m, n, cls="absent", **common) / t
+    if not pooled:
+        return first, None
+    u, variance = _decisions(result, present, present_sample, "present")
+    return first, influence_values(u, variance, m, n, cls="present", **common) / t
 
 
 def min_images(estimator: str, rank: int) -> int:

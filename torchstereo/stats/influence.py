@@ -55,6 +55,7 @@ __all__ = [
     "influence_variance",
     "gaussian_influence_variance",
     "scaled_interval",
+    "influence_values",
 ]
 
 #: The interval methods a result can name: the exact (Gaussian) one, or the exact one rescaled
@@ -130,6 +131,23 @@ def influence_variance(
         return absent.square_variance / m
     total = m + n
     return (m * absent.square_variance + n * present.square_variance) / total**2
+
+
+def influence_values(
+    u: Tensor, variance: float, m: int, n: int, *, cls: str, estimator: str, pooled: bool
+) -> Tensor:
+    """The per-image influence ψ of images whose centred decision variables are ``u`` (about
+    their class mean), of class ``cls`` (``"absent"`` or ``"present"``; variance s_c²): the
+    terms whose sum over the images is the first-order change of T̂ (module docstring).
+    ``Var T̂ ≈ Σ_c n_c·E[ψ_c²]``, and two estimates from the same images covary by
+    ``Σ_c n_c·E[ψ_c ψ′_c]`` (the paired gain intervals of the report)."""
+    u = torch.as_tensor(u, dtype=torch.float64)
+    total = m + n
+    count = total if pooled else m
+    psi = -(u * u - variance) / count
+    if estimator == "unknown_means":
+        psi = psi + (-2.0 * u / m if cls == "absent" else 2.0 * u / n)
+    return psi
 
 
 def gaussian_influence_variance(t: float, m: int, n: int, *, estimator: str, pooled: bool) -> float:
