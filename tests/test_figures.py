@@ -78,7 +78,7 @@ def test_caption_and_display_label():
     assert both == "N = 1,000–3,000 per class, unknown-means estimator + exact"
     ruled = run(3000, "unknown_means")
     ruled.snr["pinv"] = "structural"
-    assert _caption([ruled]).endswith("unknown-means estimator (structural rank)")
+    assert _caption([ruled]).endswith("unknown-means estimator, structural rank")
     assert display_label(compose(["display=quantize", "display.bits=3"]).display) == (
         "Quantize(bits=3, rounding=nearest)"
     )

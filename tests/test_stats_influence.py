@@ -255,3 +255,40 @@ def test_lumpy_mip_replicates_fit_the_default_interval_not_the_exact_one():
     se = 1 / math.sqrt(2 * (len(seeds) - 1))
     fits = {name: abs(np.mean(w) / spread - 1) < 4 * se for name, w in widths.items()}
     assert fits == {"influence": True, "exact": False}
+
+
+@pytest.mark.slow
+def test_lumpy_mip_default_interval_covers_a_known_truth():
+    """The larger study at 16³: the truth from 500,000 + 500,000 images of another seed, then 80
+    seeds of 4,000 + 4,000: the default interval covers at least 85% (four binomial SEs below
+    95%) with a mean width 0.8–1.35 times 3.92 replicate SDs; the exact interval covers less."""
+    from torchstereo import compose
+    from torchstereo.observer import Observer
+
+    observer = Observer.from_config(compose(["experiment=stereo_v_lumpy", "size=16"]))
+
+    def moments(seed, n, keep=0):
+        accs, samples = [], []
+        for cls in ("absent", "present"):
+            acc = CovarianceAccumulator(observer.p_accumulated)
+            for start in range(0, n, 5000):
+                x = observer(range(start, min(start + 5000, n)), seed=seed, cls=cls)
+                acc.update(x)
+                if start == 0:
+                    samples.append(x[:keep])
+            accs.append(acc)
+        return accs, samples
+
+    truth = snr_unknown_means(*moments(998, 500_000)[0]).snr
+    rows = []
+    for seed in range(7000, 7080):
+        (acc_a, acc_b), (sample_a, sample_b) = moments(seed, 4000, keep=4000)
+        r = with_interval(snr_unknown_means(acc_a, acc_b), acc_a, acc_b, sample_a, sample_b)
+        rows.append((r.snr, r.ci_low, r.ci_high, r.ci_exact_low, r.ci_exact_high))
+    snr, low, high, exact_low, exact_high = np.array(rows).T
+    covered = np.mean((low <= truth) & (truth <= high))
+    exact_covered = np.mean((exact_low <= truth) & (truth <= exact_high))
+    width = np.mean(high - low) / (3.92 * np.std(snr, ddof=1))
+    assert covered >= 0.95 - 4 * math.sqrt(0.95 * 0.05 / len(rows))
+    assert 0.8 <= width <= 1.35
+    assert exact_covered < covered - 0.1

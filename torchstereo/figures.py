@@ -29,13 +29,22 @@ def _figure(ncols: int, nrows: int = 1, size: float = 4.2):
 
 def _caption(runs: list[Run], inches: float | None = None) -> str:
     """N per class, the estimator and its pseudo-inverse rule of ``runs``, for a title:
-    "N = 30,000 per class, unknown-means estimator (structural rank)" (a range or a list where
+    "N = 30,000 per class, unknown-means estimator, structural rank" (a range or a list where
     they differ; "+ exact" where some are analytic values), wrapped into lines that fit a
     title ``inches`` wide at 9 points where given."""
     text = _caption_text(runs)
     if inches is None:
         return text
-    return "\n".join(textwrap.wrap(text, max(20, int(12.5 * inches))))
+    width = max(20, int(12.5 * inches))
+    lines: list[str] = []
+    for part in text.split(", "):  # break between the caption's items where one is possible
+        if lines and len(lines[-1]) + 2 + len(part) <= width:
+            lines[-1] += f", {part}"
+            continue
+        if lines:
+            lines[-1] += ","
+        lines += textwrap.wrap(part, width) or [part]
+    return "\n".join(lines)
 
 
 def _caption_text(runs: list[Run]) -> str:
@@ -48,8 +57,21 @@ def _caption_text(runs: list[Run]) -> str:
     text += f" per class, {', '.join(estimators)} estimator{'s' if len(estimators) > 1 else ''}"
     rules = sorted({str(r.snr["pinv"]) for r in sampled if r.snr.get("pinv")})
     if rules:  # the pseudo-inverse rule (docs/design.md, Notation and rank)
-        text += f" ({', '.join(rules)} rank)"
+        text += f", {', '.join(rules)} rank"
     return text + (" + exact" if len(sampled) < len(runs) else "")
+
+
+def _size_label(run: Run) -> str:
+    """The volume size of a run: "32³", or "D×H×W" for a box."""
+    size = run.config.get("size")
+    if isinstance(size, int):
+        return f"{size}³"
+    return "×".join(str(int(v)) for v in size)
+
+
+def _interval_label(runs: list[Run]) -> str:
+    """The methods of the runs' intervals (``ci_method``): "exact", "influence", or both."""
+    return " / ".join(sorted({str(r.snr.get("ci_method", "exact")) for r in runs}))
 
 
 def _amplitude_label(amplitude: float) -> str:
@@ -78,17 +100,20 @@ def plot_snr_vs_beta(runs: list[Run], out: Path) -> Path | None:
     fig, axes = _figure(len(backgrounds), size=4.6)
     for ax, background in zip(axes[0], backgrounds):
         subset = [r for r in stereo if r.background == background]
-        series = sorted({(r.amplitude, r.n_images) for r in subset})  # runs of other N apart
+        # runs of another N or volume size are series of their own
+        series = sorted({(r.amplitude, r.n_images, _size_label(r)) for r in subset})
         betas = sorted({r.beta for r in subset})
         step = float(np.min(np.diff(betas))) if len(betas) > 1 else 1.0
-        for i, (amplitude, count) in enumerate(series):
+        for i, (amplitude, count, size) in enumerate(series):
             points = sorted(
-                (r for r in subset if (r.amplitude, r.n_images) == (amplitude, count)),
+                (r for r in subset if (r.amplitude, r.n_images, _size_label(r)) == series[i]),
                 key=lambda r: r.beta,
             )
             label = _amplitude_label(amplitude)
-            if len({n for _, n in series}) > 1:
+            if len({n for _, n, _ in series}) > 1:
                 label += f", N = {count:,}"
+            if len({z for _, _, z in series}) > 1:
+                label += f", {size}"
             ax.errorbar(
                 np.array([r.beta for r in points]) + _dodge(i, len(series), 0.3 * step),
                 [r.snr["snr"] for r in points],
@@ -100,13 +125,14 @@ def plot_snr_vs_beta(runs: list[Run], out: Path) -> Path | None:
                 label=label,
             )
         ax.set_xticks(betas)
-        ax.set_title(f"Stereo_V (MIP), {background}\n{_caption(subset)}", fontsize=9)
+        ax.set_title(f"Stereo_V (MIP), {background}\n{_caption(subset, 4.6)}", fontsize=9)
         ax.set_xlabel("stereo angle β (degrees)")
-        ax.set_ylabel("SNR (unbiased, 95% exact interval)")
+        ax.set_ylabel(f"SNR (unbiased, 95% {_interval_label(subset)} interval)")
         ax.grid(alpha=0.3)
         # below the panel: inside, it would hide points
+        longest = max(len(text) for text in ax.get_legend_handles_labels()[1])
         ax.legend(fontsize=7, title=AMPLITUDE_LEGEND, title_fontsize=7, loc="upper center",
-                  bbox_to_anchor=(0.5, -0.14), ncol=2)  # fmt: skip
+                  bbox_to_anchor=(0.5, -0.14), ncol=2 if longest <= 32 else 1)  # fmt: skip
     fig.set_size_inches(fig.get_size_inches()[0], 6.0)
     return _save(fig, out / "fig10_snr_vs_beta.png")
 

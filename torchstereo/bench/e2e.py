@@ -11,7 +11,8 @@ machine's speed changes from minute to minute.
 With ``--interval-cost`` it measures instead what the valid interval costs: the same job with
 its default interval (the readout sample kept, the decision variables' moments measured) and
 without it (``estimator.interval=exact estimator.interval_sample=0``), the two alternating,
-``--repeats`` runs each, and prints the ratio of the median wall times (target ≤ 1.15).
+``--repeats`` runs each, and prints the ratio of the median wall times (target ≤ 1.15 for the
+main job; with ``--experiment fig10``, the whole grid with its paired gain intervals, ≤ 1.5).
 
 It also compares the renderer inside the loop with the renderer alone: the views of the last
 run divided by its ``render_s`` (which includes adding the signal to the signal-present
@@ -69,8 +70,10 @@ def floor_seconds(n_volumes: int, p: int = 2048, numel: int = 32**3, chunk: int 
 
 
 def _arguments(options: argparse.Namespace, background: str, run_dir: Path) -> list[str]:
+    experiment = getattr(options, "experiment", None)
+    job = [f"experiment={experiment}", f"background={background}"] if experiment else []
     return [
-        f"experiment=stereo_v_{background}",
+        *(job or [f"experiment=stereo_v_{background}"]),
         f"n_images={options.n_images}",
         f"render.beta={options.beta}",
         f"fabric.accelerator={options.device}",
@@ -171,6 +174,11 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--backgrounds", nargs="+", default=["white", "lumpy"])
     parser.add_argument("--device", default="auto", help="fabric accelerator (auto, cpu, gpu)")
     parser.add_argument("--repeats", type=int, default=3, help="runs per background (median)")
+    parser.add_argument(
+        "--experiment",
+        default=None,
+        help="another experiment on each background (e.g. fig10: the whole grid)",
+    )
     parser.add_argument(
         "--interval-cost",
         action="store_true",
