@@ -143,10 +143,11 @@ def interval_cost(options: argparse.Namespace, background: str, tmp: Path) -> fl
             walls[name].append(wall)
     ratio = statistics.median(walls["with"]) / statistics.median(walls["without"])
     listed = {k: ", ".join(f"{w:.1f}" for w in v) for k, v in walls.items()}
+    target = 1.5 if getattr(options, "experiment", None) else 1.15  # a grid: its paired gains
     print(
         f"{background:>6}: with the valid interval {statistics.median(walls['with']):.1f} s "
         f"({listed['with']}), without {statistics.median(walls['without']):.1f} s "
-        f"({listed['without']}): {ratio:.3f}× (target <= 1.15)"
+        f"({listed['without']}): {ratio:.3f}× (target <= {target:g})"
     )
     return ratio
 

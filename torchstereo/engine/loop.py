@@ -224,12 +224,18 @@ class StreamingLoop:
     def _merged_readout_sample(self) -> dict[str, torch.Tensor]:
         """The readout samples summed over the ranks (collective): each image's row was
         filled by the one rank that processed it, zeros elsewhere."""
-        if self.fabric.world_size == 1:
+        if self.fabric.world_size == 1 or not self.state.sample_rows:
             return dict(self.state.readout_sample)
+        sizes, rows = self.state._sample_sizes, self.state.sample_rows
+        mine = self.state.readout_sample  # empty on a rank that had no batch: all zeros
         return {
-            name: self.fabric.all_reduce(rows.clone(), reduce_op="sum")
-            for name, rows in sorted(self.state.readout_sample.items())
-        }
+            name: self.fabric.all_reduce(
+                mine[name].double() if name in mine else
+                torch.zeros(rows, sizes[name], dtype=torch.float64, device=self.device),
+                reduce_op="sum",
+            )
+            for name in sorted(sizes)
+        }  # fmt: skip
 
     def samples_of(self, point: GridPoint) -> tuple[Any, Any]:
         """The readout samples of a point's two streams (``None`` where none was kept)."""
@@ -275,6 +281,8 @@ class StreamingLoop:
             return None
         sample = self.state.readout_sample
         absent, present = sample.get(point.absent_key), sample.get(point.present_key)
+        if absent is None:
+            return None
         return absent[:rows], None if present is None else present[:rows]
 
     def record(self, result, n_images: int, *, keep: bool, wall_s: float | None = None) -> None:

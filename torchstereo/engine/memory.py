@@ -76,8 +76,8 @@ def covariance_bytes(cfg: DictConfig, points: list) -> int:
 
 
 def readout_sample_bytes(cfg: DictConfig, points: list) -> int:
-    """The float64 readout vectors of the first ``estimator.interval_sample`` images of every
-    class stream (torchstereo.engine.estimate.sample_rows)."""
+    """The readout vectors of the first ``estimator.interval_sample`` images of every class
+    stream (torchstereo.engine.estimate.sample_rows), counted as float64 (the widest readout)."""
     from torchstereo.engine.estimate import sample_rows
     from torchstereo.engine.grid import stream_sizes
 

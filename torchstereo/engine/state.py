@@ -38,6 +38,7 @@ class StreamState:
     next_step: int = 0
     readout_sample: dict[str, Tensor] = field(default_factory=dict)
     sample_rows: int = 0
+    _sample_sizes: dict[str, int] = field(default_factory=dict, repr=False)
 
     @classmethod
     def create(
@@ -64,21 +65,23 @@ class StreamState:
         record = {name: {"n_images": [], "snr": [], "snr2_unbiased": []} for name in points}
         state = cls(fresh() if totals else {}, fresh() if paired_blocks else None, record)
         state.sample_rows = int(sample_rows)
-        if sample_rows:  # every rank holds every stream's rows, so that their sum merges them
-            state.readout_sample = {
-                name: torch.zeros(sample_rows, p, dtype=torch.float64, device=device)
-                for name, p in sizes.items()
-            }
+        state._sample_sizes = dict(sizes)
         return state
 
     def keep_readout(self, name: str, indices: Tensor, vectors: Tensor) -> None:
         """Copy the rows of the batch ``vectors`` whose image ``indices`` (a contiguous CPU
         range) fall below ``sample_rows`` into the stream's readout sample."""
+        if not self.sample_rows:
+            return
+        if not self.readout_sample:  # in the readout's dtype, for every stream at once
+            self.readout_sample = {
+                stream: vectors.new_zeros((self.sample_rows, p))
+                for stream, p in self._sample_sizes.items()
+            }
         start = int(indices[0])
         stop = min(int(indices[-1]) + 1, self.sample_rows)
-        if start >= stop:
-            return
-        self.readout_sample[name][start:stop].copy_(vectors[: stop - start])
+        if start < stop:
+            self.readout_sample[name][start:stop].copy_(vectors[: stop - start])
 
     @property
     def current(self) -> dict[str, CovarianceAccumulator]:
