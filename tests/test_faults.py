@@ -747,3 +747,32 @@ def test_two_processes_log_the_snr_line_and_stop_cleanly_on_ctrl_c(tmp_path):
     assert finished.returncode == 0, err
     logs = [p.read_text() for p in folder.glob("*.log")]
     assert any("SNR = " in text for text in logs) and "SNR = " in err
+
+
+def test_sigterm_from_a_scheduler_checkpoints_and_exits_143(tmp_path):
+    """A batch scheduler stops a job with SIGTERM: the run saves whole steps, says so in one
+    line with exit code 128 + 15, and the same command resumes from the checkpoint."""
+    folder = tmp_path / "run"
+    args = ("experiment=stereo_v_white", "size=16", "n_images=200000", "batch_size=100",
+            "checkpoint_every=1", "progress=false", "tensorboard=false", "log_every=0",
+            f"hydra.run.dir={folder}")  # fmt: skip
+    job = _command(*args)
+    deadline = time.monotonic() + 120
+    while not (folder / "checkpoints" / "rank0.pt").is_file() and job.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.1)
+    job.send_signal(signal.SIGTERM)
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 143, err
+    assert "stopped by SIGTERM" in err and "Traceback" not in err
+    assert (folder / "checkpoints" / "rank0.pt").is_file()
+    again = _command(*args[:2], "n_images=200000", *args[3:])
+    time.sleep(0.5)
+    deadline = time.monotonic() + 60
+    log = folder / "torchstereo.log"
+    while "resuming" not in (log.read_text() if log.exists() else "") and again.poll() is None:
+        assert time.monotonic() < deadline, "the rerun did not resume"
+        time.sleep(0.1)
+    again.send_signal(signal.SIGINT)
+    _, err = again.communicate(timeout=120)
+    assert again.returncode == 130 and "resuming" in log.read_text(), err

@@ -417,3 +417,32 @@ def test_white_noise_streams_give_the_theoretical_snr_within_the_exact_interval(
     )
     assert sampled["ci_low"] <= theory["snr"] <= sampled["ci_high"]
     assert sampled["ci_high"] - sampled["ci_low"] < 0.5 * theory["snr"]  # an informative test
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_sigterm_and_sighup_save_and_resume_like_ctrl_c(tmp_path, monkeypatch, name):
+    """A batch scheduler's SIGTERM (or a closed terminal's SIGHUP) in the middle of a step:
+    the run checkpoints whole steps, says which signal stopped it, and a rerun resumes to the
+    uninterrupted numbers."""
+    from torchstereo.runner import RunInterrupted
+
+    number = getattr(signal, name)
+    overrides = [*OBSERVER_RUNS["stereo_v"], "tensorboard=false", "batch_size=40"]
+    overrides.append("checkpoint_every=3")
+    reference = run(tiny(*overrides), output_dir=tmp_path / "reference")
+    original = Schedule.indices
+
+    def stopping(self, step, rank):
+        if step == 4:
+            os.kill(os.getpid(), number)
+        return original(self, step, rank)
+
+    monkeypatch.setattr(Schedule, "indices", stopping)
+    with pytest.raises(RunInterrupted, match=f"stopped by {name}") as stop:
+        run(tiny(*overrides), output_dir=tmp_path / "resumed")
+    assert stop.value.signal_number == number
+    assert (tmp_path / "resumed" / "checkpoints" / "rank0.pt").exists()
+    assert signal.getsignal(number) in (signal.SIG_DFL, signal.default_int_handler)  # restored
+    monkeypatch.setattr(Schedule, "indices", original)
+    resumed = run(tiny(*overrides), output_dir=tmp_path / "resumed")
+    assert (resumed["snr"], resumed["ci_low"]) == (reference["snr"], reference["ci_low"])

@@ -43,7 +43,7 @@ def main(cfg: DictConfig) -> float | None:
         raise SystemExit(1) from None
     except RunInterrupted as stop:
         print(f"torchstereo: {stop}", file=sys.stderr)
-        raise SystemExit(130) from None
+        raise SystemExit(128 + stop.signal_number) from None  # 130 for Ctrl-C, 143 SIGTERM
     if result is None or "snr" not in result.snr:  # other ranks, or a β × a′ sweep
         return None
     return float(result.snr["snr"])

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -99,7 +100,12 @@ def default_output_dir(cfg: DictConfig) -> Path:
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """Ctrl-C stopped a run after its ranks saved their checkpoints; a rerun resumes."""
+    """Ctrl-C (or SIGTERM, SIGHUP) stopped a run after its ranks saved their checkpoints; a
+    rerun resumes. ``signal_number`` is the signal's number (2 for Ctrl-C)."""
+
+    def __init__(self, message: str, signal_number: int = 2) -> None:
+        super().__init__(message)
+        self.signal_number = int(signal_number)
 
 
 @contextlib.contextmanager
@@ -109,14 +115,17 @@ def interruptible(out: Path):
     from torchstereo.engine.loop import DeferredInterrupt, StepsInterrupted
 
     interrupt = DeferredInterrupt()  # this process waits for its ranks to save
+    DeferredInterrupt.last_signal = signal.SIGINT
     try:
         yield
     except BaseException as error:
         stopped = isinstance(error, KeyboardInterrupt | StepsInterrupted)
         if interrupt.requested or stopped or "StepsInterrupted" in str(error):
+            number = DeferredInterrupt.last_signal
             raise RunInterrupted(
                 f"interrupted: checkpoints saved in {out / 'checkpoints'}; run the same "
-                "command again to resume"
+                f"command again to resume (stopped by {signal.Signals(number).name})",
+                number,
             ) from None
         raise
     finally:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -377,26 +378,39 @@ class StepsInterrupted(Exception):
 
 
 class DeferredInterrupt:
-    """Turn Ctrl-C into a flag checked between steps, so the checkpoint written on interrupt
-    holds whole steps only (a step updates both classes' moments)."""
+    """Turn Ctrl-C, SIGTERM and SIGHUP into a flag checked between steps, so the checkpoint
+    written on interrupt holds whole steps only (a step updates both classes' moments). Batch
+    schedulers stop a job with SIGTERM, and a closed terminal sends SIGHUP: both save the run
+    as Ctrl-C does. A second signal stops at once. The signal that asked last is
+    :attr:`last_signal` (the command line exits with 128 + its number)."""
+
+    #: The number of the last signal that asked a run to stop (SIGINT when none did).
+    last_signal: int = 2
 
     def __init__(self) -> None:
-        import signal
         import threading
 
         self.requested = False
-        self._previous = None
+        self._previous: dict[int, Any] = {}
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for number in _stop_signals():
+                self._previous[number] = signal.signal(number, self._handle)
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.requested:  # a second Ctrl-C stops at once
+        if self.requested:  # a second signal stops at once
             raise KeyboardInterrupt
         self.requested = True
+        DeferredInterrupt.last_signal = int(signum)
 
     def restore(self) -> None:
-        import signal
+        for number, previous in self._previous.items():
+            signal.signal(number, previous)
+        self._previous = {}
 
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+
+def _stop_signals() -> list[int]:
+    """SIGINT, SIGTERM and, where the platform has it, SIGHUP."""
+    numbers = [signal.SIGINT, signal.SIGTERM]
+    if hasattr(signal, "SIGHUP"):
+        numbers.append(signal.SIGHUP)
+    return numbers
