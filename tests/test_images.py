@@ -398,3 +398,21 @@ def test_a_known_signal_given_as_values_is_part_of_the_run_identity(tmp_path):
     assert again.snr["estimator"] == "known_difference"
     with pytest.raises(ConfigError, match="another configuration"):
         observe(absent, present, signal=2 * signal, output_dir=tmp_path / "run")
+
+
+def test_a_folder_whose_name_holds_glob_characters_is_that_folder(tmp_path, caplog):
+    """``scan[1]/absent`` is the folder of that name, not the pattern that matches
+    ``scan1/absent``; a path that does not exist is a pattern, and its matches are logged."""
+    imageio = pytest.importorskip("imageio")
+    from torchstereo.images import ImageStack
+
+    for folder, value in (("scan[1]", 10), ("scan1", 200)):
+        (tmp_path / folder).mkdir()
+        for i in range(3):
+            imageio.v3.imwrite(tmp_path / folder / f"img_{i}.png", np.full((4, 4), value, np.uint8))
+    literal = ImageStack(str(tmp_path / "scan[1]"))
+    assert literal.n == 3 and float(literal.read([0]).max()) == 10
+    with caplog.at_level("INFO", logger="torchstereo"):
+        pattern = ImageStack(str(tmp_path / "scan1" / "img_[01].png"))
+    assert pattern.n == 2 and float(pattern.read([0]).max()) == 200
+    assert any("matches 2 PNG/TIFF files" in r.getMessage() for r in caplog.records)

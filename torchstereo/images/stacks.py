@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import glob
 import hashlib
+import logging
 import math
 import os
 from collections.abc import Sequence
@@ -224,13 +225,24 @@ def _open(source, dataset: str | None, layout: str | None, where: str):
             f"{where} must be a NumPy array, a torch tensor or a path, got {type(source).__name__}"
         )
     path = Path(source)
-    if path.is_dir() or any(ch in str(source) for ch in "*?["):
-        pattern = str(path / "*") if path.is_dir() else str(source)
+    # a path that exists is that path, whatever characters it holds ("scan[1]/absent" is not
+    # the pattern that matches "scan1/absent"); only a path that does not exist is a pattern
+    pattern = None
+    if path.is_dir():
+        pattern = os.path.join(glob.escape(str(path)), "*")
+    elif not path.exists() and glob.has_magic(str(source)):
+        pattern = str(source)
+    if pattern is not None:
         files = sorted(
             Path(f) for f in glob.glob(pattern) if Path(f).suffix.lower() in _IMAGE_SUFFIXES
         )
         if not files:
             raise ValueError(f"{where}: no PNG or TIFF files in {source}")
+        if not path.is_dir():
+            logging.getLogger("torchstereo").info(
+                "%s: the pattern %r matches %d PNG/TIFF files (%s … %s)",
+                where, str(source), len(files), files[0], files[-1],
+            )  # fmt: skip
         return _FolderSource(files, str(source))
     if not path.is_file():
         raise ValueError(f"{where}: {str(path)!r} is not a file, a folder or a glob pattern")
