@@ -416,3 +416,24 @@ def test_a_folder_whose_name_holds_glob_characters_is_that_folder(tmp_path, capl
         pattern = ImageStack(str(tmp_path / "scan1" / "img_[01].png"))
     assert pattern.n == 2 and float(pattern.read([0]).max()) == 200
     assert any("matches 2 PNG/TIFF files" in r.getMessage() for r in caplog.records)
+
+
+def test_observe_refuses_settings_it_would_ignore_or_truncate():
+    """Overrides of keys observe() sets itself, fractional seeds and batch sizes, and the same
+    images for both classes are refused in one line instead of silently changed."""
+    from torchstereo.config import ConfigError
+
+    rng = np.random.default_rng(3)
+    absent, present = gaussian_pair(rng, 200, (4, 4), 0.3)
+    for overrides, argument in ((["seed=5"], "seed="), (["n_images=50"], "n_images="),
+                                (["images.split=resubstitution"], "absent/present")):  # fmt: skip
+        with pytest.raises(ConfigError, match=f"set by observe\\(\\)'s own argument \\({argument}"):
+            observe(absent, present, overrides=overrides)
+    for name, value in (("seed", 1.7), ("batch_size", 1.9), ("n_images", 0), ("seed", True)):
+        with pytest.raises(ConfigError, match=f"{name} must be an integer"):
+            observe(absent, present, **{name: value})
+    with pytest.raises(ConfigError, match="the same images"):
+        observe(absent, absent)
+    with pytest.raises(ConfigError, match="the same images"):
+        observe(absent, absent[:])  # a view of the same memory
+    assert observe(absent, present, seed=np.int64(2), batch_size=100.0).snr["snr"] > 0

@@ -128,6 +128,11 @@ def observe(
             f"observer must be 'hotelling' (channels=… makes it a channelized Hotelling "
             f"observer), got {observer!r}"
         )
+    seed = _whole("seed", seed, minimum=0)
+    batch_size = _whole("batch_size", batch_size, minimum=1)
+    if n_images is not None:
+        n_images = _whole("n_images", n_images, minimum=1)
+    _refuse_owned_overrides(overrides)
     split = "holdout" if split is None else split
     if split not in SPLITS:
         raise ConfigError(f"split must be one of {SPLITS} or None, got {split!r}")
@@ -174,6 +179,11 @@ def observe(
         )
     except ValueError as error:
         raise ConfigError(str(error)) from None
+    if _same_source(absent, present):
+        raise ConfigError(
+            "absent and present are the same images: the two classes must be different "
+            "images (one without the signal, one with it)"
+        )
     stages = {"background": background}
     if signal is not None:
         from torchstereo.images.stages import InDataSignal
@@ -195,6 +205,53 @@ def observe(
         template=np.asarray(stored["template"]),
         path=result.path if keep else None,
     )
+
+
+#: Config keys that observe() sets from its own arguments: an override of one would be
+#: overwritten, so it is refused with the argument to use instead.
+OWNED_KEYS = {
+    "seed": "seed", "batch_size": "batch_size", "n_images": "n_images",
+    "estimator.level": "level", "images": "absent/present/layout/dataset/split/…",
+}  # fmt: skip
+
+
+def _whole(name: str, value, *, minimum: int) -> int:
+    """``value`` as an int ≥ ``minimum``; a fraction or a bool is refused, not truncated."""
+    from torchstereo.config import ConfigError
+
+    number = value.item() if isinstance(value, np.generic) else value
+    if isinstance(number, bool) or not isinstance(number, int | float):
+        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if isinstance(number, float) and not number.is_integer():
+        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if int(number) < minimum:
+        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(number)
+
+
+def _refuse_owned_overrides(overrides) -> None:
+    from torchstereo.config import ConfigError
+
+    for override in overrides:
+        key = str(override).split("=", 1)[0].lstrip("+~")
+        for owned, argument in OWNED_KEYS.items():
+            if key == owned or key.startswith(f"{owned}."):
+                raise ConfigError(
+                    f"overrides={[str(override)]!r}: {key} is set by observe()'s own "
+                    f"argument ({argument}=…), which would overwrite it; pass it there"
+                )
+
+
+def _same_source(absent, present) -> bool:
+    """The two classes name the same data: the same object, the same file, or arrays of one
+    shape over the same memory (a view such as ``a[:]``)."""
+    if absent is present:
+        return True
+    if isinstance(absent, str | os.PathLike) and isinstance(present, str | os.PathLike):
+        return Path(absent).resolve() == Path(present).resolve()
+    if isinstance(absent, np.ndarray) and isinstance(present, np.ndarray):
+        return absent.shape == present.shape and bool(np.shares_memory(absent, present))
+    return False
 
 
 def _describe(source) -> Any:
