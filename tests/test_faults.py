@@ -776,3 +776,26 @@ def test_sigterm_from_a_scheduler_checkpoints_and_exits_143(tmp_path):
     again.send_signal(signal.SIGINT)
     _, err = again.communicate(timeout=120)
     assert again.returncode == 130 and "resuming" in log.read_text(), err
+
+
+@pytest.mark.parametrize("link", ["checkpoints", LOCK_NAME, "results.h5", "checkpoints/rank0.pt"])
+def test_a_link_where_the_run_writes_is_refused_and_its_target_untouched(tmp_path, link):
+    """A symbolic link in the run folder where the run writes or deletes (a linked
+    checkpoints/ whose *.pt files would be removed, a lock file that would be truncated, …):
+    one line, and the files outside are left as they were."""
+    from torchstereo.engine.lock import RunFolderLinkError
+    from torchstereo.io.checkpoint import remove_checkpoints
+
+    outside = tmp_path / "precious"
+    outside.mkdir()
+    (outside / "keep.pt").write_bytes(b"precious")
+    (outside / "precious.txt").write_text("precious")
+    folder = tmp_path / "run"
+    target = {"checkpoints": outside}.get(link, outside / "precious.txt")
+    (folder / link).parent.mkdir(parents=True, exist_ok=True)
+    (folder / link).symlink_to(target)
+    with pytest.raises(RunFolderLinkError, match="is a symbolic link"):
+        run(compose(["experiment=stereo_v_white", *TINY]), output_dir=folder)
+    assert remove_checkpoints(folder) == [] or link != "checkpoints"
+    assert (outside / "keep.pt").read_bytes() == b"precious"
+    assert (outside / "precious.txt").read_text() == "precious"

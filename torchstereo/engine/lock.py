@@ -15,6 +15,45 @@ class RunFolderBusyError(RuntimeError):
     """Another process holds the run folder's lock."""
 
 
+class RunFolderLinkError(RunFolderBusyError):
+    """The run folder holds a symbolic link where the run writes or deletes files."""
+
+
+#: What a run writes, overwrites or deletes in its folder (and in each grid point's folder).
+RUN_FILES = (LOCK_NAME, "checkpoints", "results.h5", "tensorboard", "torchstereo.log", ".hydra")
+
+
+def refuse_links(folder: str | os.PathLike) -> None:
+    """Refuse a run folder where a file or folder the run writes or deletes is a symbolic link
+    (:data:`RUN_FILES`, the checkpoints inside ``checkpoints/``, and the same in each subfolder
+    of a grid): following it would overwrite or delete files outside the run folder."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return
+    places = [folder, *(entry for entry in folder.iterdir() if _real_dir(entry))]
+    for place in places:
+        for name in RUN_FILES:
+            path = place / name
+            if path.is_symlink():
+                raise RunFolderLinkError(
+                    f"{path} is a symbolic link; a run never writes or deletes through links "
+                    "(it would touch files outside the run folder): remove the link or choose "
+                    "another run folder"
+                )
+        checkpoints = place / "checkpoints"
+        if _real_dir(checkpoints):
+            for entry in checkpoints.iterdir():
+                if entry.is_symlink():
+                    raise RunFolderLinkError(
+                        f"{entry} is a symbolic link; a run never writes or deletes through "
+                        "links: remove it or choose another run folder"
+                    )
+
+
+def _real_dir(path: Path) -> bool:
+    return path.is_dir() and not path.is_symlink()
+
+
 class RunFolderLock:
     """Exclusive ``flock`` on ``<folder>/.torchstereo.lock``, which names the holder's PID.
 
@@ -41,7 +80,9 @@ class RunFolderLock:
                         self.path.parent)  # fmt: skip
             return self
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        refuse_links(self.path.parent)
+        flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
+        fd = os.open(self.path, flags, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

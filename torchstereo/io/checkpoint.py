@@ -192,10 +192,11 @@ def load_checkpoint(path: str | os.PathLike, *, fingerprint: str) -> dict[str, A
 def remove_checkpoints(run_dir: str | os.PathLike) -> list[Path]:
     """Delete the checkpoints of a finished run: ``run_dir/checkpoints/*.pt`` with the
     temporary files of their writes, then the folder if that left it empty. Other files are
-    left alone. Returns the files removed (none when there is no such folder)."""
+    left alone, and so is a ``checkpoints`` that is a symbolic link (its target is not the run's
+    to delete). Returns the files removed (none when there is no such folder)."""
     folder = Path(run_dir) / "checkpoints"
     removed: list[Path] = []
-    if not folder.is_dir():
+    if not folder.is_dir() or folder.is_symlink():  # never delete through a link
         return removed
     temporary = temporary_names(r".+\.pt")
     for entry in sorted(folder.iterdir()):
