@@ -799,3 +799,29 @@ def test_a_link_where_the_run_writes_is_refused_and_its_target_untouched(tmp_pat
     assert remove_checkpoints(folder) == [] or link != "checkpoints"
     assert (outside / "keep.pt").read_bytes() == b"precious"
     assert (outside / "precious.txt").read_text() == "precious"
+
+
+@pytest.mark.parametrize(
+    "values, key",
+    [("roi=4,4.5", "roi"), ("signal.amplitude=0.07,1e308", "amplitude"),
+     ("size=8,1000000", "size"), ("seed=0,18446744073709551616", "seed")],
+)  # fmt: skip
+def test_every_sweep_job_is_checked_whatever_its_check_raises(tmp_path, values, key):
+    """Values that used to pass the sweep's pre-check (it caught only configuration errors)
+    and fail in their own job after job #0 had run: one line, exit 2, nothing run."""
+    sweep = _command("-m", *TINY, values, f"hydra.sweep.dir={tmp_path}")
+    _, err = sweep.communicate(timeout=120)
+    assert sweep.returncode == 2, err
+    assert "sweep job #1" in err and key in err and "Traceback" not in err
+    assert not list(tmp_path.rglob("results.h5"))
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [("roi=nan", "roi must be"), ("roi=2.5", "roi must be"), ("roi=x", "roi must be"),
+     ("signal.amplitude=1e308", "amplitude must be finite"), ("seed=18446744073709551616",
+     r"seed must be an integer in \[0, 2\*\*64\)"), ("size=1000000", "one float32 volume")],
+)  # fmt: skip
+def test_command_line_mistakes_are_one_line_not_a_traceback(tmp_path, override, message):
+    with pytest.raises(ConfigError, match=message):
+        run(compose(["experiment=stereo_v_white", *TINY, override]), output_dir=tmp_path)

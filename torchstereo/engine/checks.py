@@ -17,13 +17,56 @@ def check_counts(cfg: DictConfig) -> None:
         value = cfg.get(key)
         if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
             raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
-    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or cfg.seed < 0:
-        raise ConfigError(f"seed must be a non-negative integer, got {cfg.seed!r}")
+    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or not 0 <= cfg.seed < 2**64:
+        raise ConfigError(f"seed must be an integer in [0, 2**64), got {cfg.seed!r}")
+    check_geometry(cfg)
     for count in cfg.get("report_at") or ():
         if not isinstance(count, int) or not 2 <= count <= cfg.n_images:
             raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
     check_run_settings(cfg)
     check_blocks(cfg, "jackknife_blocks", " (20 or more for a useful interval)")
+
+
+def check_geometry(cfg: DictConfig) -> None:
+    """``size`` (an edge, or [D, H, W]) and ``roi`` (null, an edge, or a list of them) are
+    positive integers, and one volume fits the memory budget, before any stage is built
+    (``size: null``: given images or volumes, whose shape is their own)."""
+    size = cfg.get("size")
+    if size is not None:
+        _check_size(cfg, size)
+    roi = cfg.get("roi")
+    if roi is None:
+        return
+    parts = list(roi) if isinstance(roi, list | tuple) or hasattr(roi, "__len__") else [roi]
+    if not 1 <= len(parts) <= 3 or not all(_positive_int(part) for part in parts):
+        raise ConfigError(
+            f"roi must be null, a positive integer, or [rows, cols] / [slices, rows, cols] of "
+            f"them, got {roi!r}"
+        )
+
+
+def _check_size(cfg: DictConfig, size) -> None:
+    edges = list(size) if isinstance(size, list | tuple) or hasattr(size, "__len__") else [size]
+    if len(edges) not in (1, 3) or not all(_positive_int(e) for e in edges):
+        raise ConfigError(f"size must be a positive integer or [D, H, W] of them, got {size!r}")
+    voxels = math.prod(edges) ** (3 if len(edges) == 1 else 1)
+    limit = cfg.get("max_memory_gb")
+    budget = float(limit) * 1e9 if limit is not None else _default_budget()
+    if 4 * voxels > budget:
+        raise ConfigError(
+            f"size={size}: one float32 volume needs {4 * voxels / 1e9:.3g} GB, more than the "
+            f"memory budget of {budget / 1e9:.3g} GB (max_memory_gb); choose a smaller size"
+        )
+
+
+def _positive_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+def _default_budget() -> float:
+    from torchstereo.engine.memory import default_budget
+
+    return default_budget()
 
 
 def check_blocks(cfg: DictConfig, key: str, advice: str = "") -> int:

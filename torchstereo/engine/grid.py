@@ -91,17 +91,23 @@ def build_points(
     checks.check_counts(cfg)
     named = sweep_configs(cfg)
     first = named[0][1]
-    shared = {
-        "background": stages.get("background") or instantiate_node(first.background),
-        "display": stages.get("display") or instantiate_node(first.display),
-    }
+    try:
+        shared = {
+            "background": stages.get("background") or instantiate_node(first.background),
+            "display": stages.get("display") or instantiate_node(first.display),
+        }
+    except ValueError as error:  # a stage's own check of its arguments: one line, as config
+        raise ConfigError(str(error)) from None
     if "signal" in stages:
         shared["signal"] = stages["signal"]
     renderers: dict[float, object] = {}
     points = []
     for name, point_cfg in named:
         beta = float(point_cfg.render.get("beta", 0.0))
-        observer = Observer.from_config(point_cfg, renderer=renderers.get(beta), **shared)
+        try:
+            observer = Observer.from_config(point_cfg, renderer=renderers.get(beta), **shared)
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
         renderers.setdefault(beta, observer.renderer)
         estimator = instantiate_node(point_cfg.estimator)
         checks.check_point(point_cfg, observer, estimator)

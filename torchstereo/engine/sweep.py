@@ -50,10 +50,11 @@ class CheckSweep(Callback):
         for number, overrides in enumerate(jobs):
             try:
                 check_job(overrides)
-            except ConfigError as error:
+            except Exception as error:  # whatever a job's check raises, no job has run yet
+                what = "" if isinstance(error, ConfigError) else f"{type(error).__name__}: "
                 print(
                     f"torchstereo: configuration error in sweep job #{number} "
-                    f"({' '.join(overrides)}), nothing was run: {error}",
+                    f"({' '.join(overrides)}), nothing was run: {what}{error}",
                     file=sys.stderr,
                 )
                 raise SystemExit(2) from None
