@@ -433,8 +433,7 @@ def _decisions(result: SNRResult, acc: CovarianceAccumulator, sample, name: str)
         )
     w_here = w.to(acc.device)
     variance = float(w_here @ (acc.scatter @ w_here)) / (acc.n - 1)
-    shifted = sample.to(w.device, torch.float64) - acc._shift.to(w.device)
-    return (shifted - acc._mean.to(w.device)) @ w, variance
+    return acc.centre(sample.to(w.device)) @ w, variance
 
 
 def influence_per_image(

@@ -467,6 +467,13 @@ class CovarianceAccumulator:
         self._check_usable()
         return self._shift + self._mean
 
+    def centre(self, x: Tensor) -> Tensor:
+        """Rows ``x`` ``(k, p)`` less the mean, in float64, as ``(x − shift) − (mean about
+        shift)``: a large common offset of the data costs no digits."""
+        self._check_usable()
+        shift = self._shift.to(x.device)
+        return (x.to(torch.float64) - shift) - self._mean.to(x.device)
+
     def mean_about(self, origin: Tensor) -> Tensor:
         """``mean − origin`` without forming the mean itself: ``(shift − origin) + (mean about
         shift)``. With ``origin`` near the data the first difference is exact (Sterbenz), so a
