@@ -163,8 +163,9 @@ def plot_convergence(runs: list[Run], out: Path) -> Path | None:
             axes[0, 0].axhline(truth, color="k", ls="--", lw=1, label="Ideal2D_T (exact)")
             percent = [100 * (np.asarray(v) - truth) / truth for v in (snr, low, high)]
             line = axes[0, 1].plot(counts, percent[0], label=label, **style)[0]
+            band = f"95% {_interval_label(empirical)} interval"
             axes[0, 1].fill_between(counts, percent[1], percent[2], color=line.get_color(),
-                                    alpha=0.2, label="95% exact interval")  # fmt: skip
+                                    alpha=0.2, label=band)  # fmt: skip
     for ax in axes[0]:
         ax.set_xscale("log")
         ticks = _log_ticks(counts_shown)
@@ -174,7 +175,7 @@ def plot_convergence(runs: list[Run], out: Path) -> Path | None:
         ax.set_xlabel("signal-absent images N (Δ known)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    axes[0, 0].set_ylabel("SNR (95% exact interval)")
+    axes[0, 0].set_ylabel(f"SNR (95% {_interval_label(empirical)} interval)")
     axes[0, 1].axhline(0, color="k", lw=1)
     axes[0, 1].set_ylabel("Ideal2D_E − Ideal2D_T (% of Ideal2D_T)")
     estimators = ", ".join(sorted({str(r.snr.get("estimator", "")) for r in empirical}))
@@ -203,7 +204,7 @@ def plot_stereo2d(runs: list[Run], out: Path) -> Path | None:
     ]
     ax.set_xticks(range(len(entries)), labels, fontsize=7)
     ax.set_xlim(-0.5, len(entries) - 0.5)
-    ax.set_ylabel("SNR (95% exact interval)")
+    ax.set_ylabel(f"SNR (95% {_interval_label(stereo)} interval)")
     ax.set_title(f"Stereo_2D(β = 0) against Ideal2D_T\n{_caption(stereo)}", fontsize=9)
     ax.grid(alpha=0.3)
     return _save(fig, out / "fig8_stereo2d_vs_ideal2d.png")
@@ -395,7 +396,7 @@ def plot_displays(runs: list[Run], out: Path) -> Path | None:
                 capsize=3)  # fmt: skip
     ax.set_yticks(y, labels, fontsize=7)
     ax.set_ylim(-0.6, len(compared) - 0.4)
-    ax.set_xlabel("SNR (95% exact interval)")
+    ax.set_xlabel(f"SNR (95% {_interval_label(compared)} interval)")
     ax.set_title(_caption(compared), fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, out / "fig_displays.png", tight=False)
@@ -469,8 +470,8 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
         ax.set_xticks(labelled, [f"{v:g}" for v in labelled])
         ax.set_xticks(swept, minor=True)  # every swept value keeps a tick mark
         ax.set_xlabel(SWEEP_AXES.get(key, key))
-        ax.set_ylabel("SNR (95% exact interval)")
         members = [run for m in series for run, _ in m]
+        ax.set_ylabel(f"SNR (95% {_interval_label(members)} interval)")
         backgrounds = sorted({run.background for run in members})
         ax.set_title(f"{observer}, {', '.join(backgrounds)}\n{_caption(members, 5.2)}", fontsize=9)
         if len(series) > 1:
@@ -500,8 +501,8 @@ def plot_cho_designs(runs: list[Run], out: Path) -> Path | None:
             ax.errorbar(x, snr, yerr=_interval_bars([r for r, _ in items]), fmt="s", capsize=3,
                         label=name)  # fmt: skip
         ax.set_xticks(range(len(PLATISA_DESIGNS)), [CHO_LABELS[d] for d in PLATISA_DESIGNS])
-        ax.set_ylabel("SNR (95% exact interval)")
         members = [run for items in series.values() for run, _ in items]
+        ax.set_ylabel(f"SNR (95% {_interval_label(members)} interval)")
         ax.set_title(f"Platiša CHO designs, {panel}\n{_caption(members, 4.6)}", fontsize=9)
         ax.grid(alpha=0.3)
         if len(series) > 2:  # below the panel: inside, a long legend hides points
@@ -583,8 +584,8 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
     ax.set_xticks(ticks, [f"{n:,}" for n in ticks])
     ax.minorticks_off()
     ax.set_xlabel("training images per class (slice templates)")
-    ax.set_ylabel("SNR (95% exact interval)")
     members = [run for runs_ in lines.values() for run in runs_]
+    ax.set_ylabel(f"SNR (95% {_interval_label(members)} interval)")
     ax.set_title(f"Two-stage CHOs against training size\n{_caption(members, 4.2)}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
