@@ -36,11 +36,11 @@ jackknife_blocks: 0      # >= 20: a second pass leaves each of this many blocks 
 
 hydra:
   run:
-    dir: outputs/${observer.name}/${hydra.job.override_dirname}
+    dir: outputs/${observer.name}/${torchstereo_run_name:${hydra.overrides.task}}
   sweep:
     # Named by the sweep's own overrides, so the same -m command resumes or reads back.
     dir: outputs/multirun/${torchstereo_sweep_name:${hydra.overrides.task}}
-    subdir: ${hydra.job.override_dirname}
+    subdir: ${torchstereo_run_name:${hydra.overrides.task}}
   callbacks:
     check_sweep:           # every job of a -m sweep is checked before the first one runs
       _target_: torchstereo.engine.sweep.CheckSweep

@@ -825,3 +825,30 @@ def test_every_sweep_job_is_checked_whatever_its_check_raises(tmp_path, values, 
 def test_command_line_mistakes_are_one_line_not_a_traceback(tmp_path, override, message):
     with pytest.raises(ConfigError, match=message):
         run(compose(["experiment=stereo_v_white", *TINY, override]), output_dir=tmp_path)
+
+
+def test_long_and_absolute_paths_name_one_short_portable_run_folder(tmp_path):
+    """Two 95-character file names given as absolute paths: the run folder is one level below
+    outputs/<observer>/ (no nesting from the paths' slashes), within the name limits, and says
+    which files; before, the name crashed with 'File name too long'."""
+    from torchstereo.config import NAME_MAX, run_folder_name
+
+    rng = np.random.default_rng(0)
+    names = {}
+    for cls, shift in (("absent", 0.0), ("present", 0.5)):
+        path = tmp_path / "data" / f"{cls}_{'x' * (95 - len(cls) - 5)}.npy"
+        path.parent.mkdir(exist_ok=True)
+        np.save(path, (rng.standard_normal((300, 4, 4)) + shift).astype(np.float32))
+        names[cls] = path
+    job = _command("experiment=user_images", f"images.absent={names['absent']}",
+                   f"images.present={names['present']}", "progress=false", "tensorboard=false",
+                   cwd=tmp_path)  # fmt: skip
+    _, err = job.communicate(timeout=180)
+    assert job.returncode == 0, err
+    (folder,) = [p.parent for p in (tmp_path / "outputs").rglob("results.h5")]
+    assert folder.parent == tmp_path / "outputs" / "User_Images"
+    assert len(folder.name) <= NAME_MAX and "absent_xxx" in folder.name
+    # the rule: a path gives its file name and a digest of itself; short keys are unchanged
+    assert run_folder_name(["seed=1", "size=16"]) == "seed=1,size=16"
+    other = run_folder_name([f"images.absent=/elsewhere/{names['absent'].name}"])
+    assert other != run_folder_name([f"images.absent={names['absent']}"])

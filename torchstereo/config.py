@@ -98,8 +98,42 @@ def semantic_container(cfg: Any) -> dict:
 def sweep_name(overrides: Sequence[str]) -> str:
     """The folder name of a ``-m`` sweep: its command-line overrides without the keys of
     :func:`is_non_semantic`, sorted, so that the same sweep finds its folder again."""
-    kept = sorted(str(o) for o in overrides if not is_non_semantic(str(o).split("=", 1)[0]))
-    return ",".join(kept).replace("/", "_") or "default"
+    return run_folder_name(overrides) or "default"
+
+
+#: Longest part of a run folder's name that is kept as it is, and longest name (characters).
+NAME_PART_MAX, NAME_MAX = 64, 200
+
+
+def run_folder_name(overrides: Sequence[str]) -> str:
+    """The folder name of one run: its command-line overrides without the keys of
+    :func:`is_non_semantic`, sorted and joined by commas (Hydra's ``override_dirname``), made
+    short and portable by one rule for every key: a value holding a path contributes its file
+    name and a digest of the whole path (``images.absent=x.npy~1a2b3c``: no nested folders
+    from an absolute path), a part longer than :data:`NAME_PART_MAX` characters keeps its
+    start and a digest, and so does a whole name longer than :data:`NAME_MAX`."""
+    parts = []
+    for line in sorted(str(o) for o in overrides):
+        key, sep, value = line.partition("=")
+        if is_non_semantic(key):
+            continue
+        if "/" in value or "\\" in value:
+            tail = value.replace("\\", "/").rstrip("/").rsplit("/", 1)[-1]
+            value = f"{tail}~{_digest(value, 6)}"
+        part = f"{key}{sep}{value}"
+        if len(part) > NAME_PART_MAX:
+            part = f"{part[: NAME_PART_MAX - 9]}~{_digest(line, 8)}"
+        parts.append(part)
+    name = ",".join(parts)
+    if len(name) > NAME_MAX:
+        name = f"{name[: NAME_MAX - 13]}~{_digest(name, 12)}"
+    return name
+
+
+def _digest(text: str, length: int) -> str:
+    import hashlib
+
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
 
 
 #: The running ``-m`` sweep's folder name, set from the whole sweep's overrides when it starts
@@ -117,6 +151,8 @@ def _register_resolvers() -> None:
 
     if not OmegaConf.has_resolver("torchstereo_sweep_name"):
         OmegaConf.register_new_resolver("torchstereo_sweep_name", _sweep_folder)
+    if not OmegaConf.has_resolver("torchstereo_run_name"):
+        OmegaConf.register_new_resolver("torchstereo_run_name", run_folder_name)
 
 
 _register_resolvers()
