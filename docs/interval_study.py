@@ -4,6 +4,7 @@ Each command prints one JSON line per seed (or one line for a truth); ``table`` 
 into the rows of docs/RESULTS.md.
 
     python docs/interval_study.py replicates lumpy 4000 2000 2100 > lumpy_4000.jsonl
+    python docs/interval_study.py given lumpy 4000 2000 2100 > given.jsonl   # via observe()
     python docs/interval_study.py truth lumpy 1000000 998 [--beta 0]
     python docs/interval_study.py runs lumpy 3000 3080 [--size 16] [--n-images 4000] > cli.jsonl
     python docs/interval_study.py gains 4000 4000 4100 [--background white] > gains.jsonl
@@ -62,6 +63,27 @@ def replicates(args) -> None:
             "seed": seed, "snr": r.snr, "lo": r.ci_low, "hi": r.ci_high, "elo": r.ci_exact_low,
             "ehi": r.ci_exact_high, "q": r.se_ratio, "ka": r.kurtosis_absent,
             "kp": r.kurtosis_present,
+        }), flush=True)  # fmt: skip
+
+
+def given(args) -> None:
+    """The same simulated views handed to ``torchstereo.observe`` as the user's stereo pairs
+    (``layout="views"``; resubstitution, so that it trains on every image)."""
+    import torchstereo
+
+    observer = _observer(args.background, args.size)
+    views = observer.views
+    for seed in range(args.first, args.last):
+        stacks = []
+        for cls in ("absent", "present"):
+            x = observer(torch.arange(args.n), seed=seed, cls=cls).numpy()
+            stacks.append(x.reshape(args.n, views, *observer.image_shape))
+        r = torchstereo.observe(*stacks, layout="views", split="resubstitution")
+        snr = r.snr
+        print(json.dumps({
+            "seed": seed, "snr": snr["snr"], "lo": snr["ci_low"], "hi": snr["ci_high"],
+            "elo": snr["ci_exact_low"], "ehi": snr["ci_exact_high"], "q": snr["se_ratio"],
+            "ka": snr["kurtosis_absent"], "kp": snr["kurtosis_present"],
         }), flush=True)  # fmt: skip
 
 
@@ -172,6 +194,12 @@ def main() -> None:
     p.add_argument("first", type=int)
     p.add_argument("last", type=int)
     p.add_argument("--size", type=int, default=16)
+    p = sub.add_parser("given")
+    p.add_argument("background")
+    p.add_argument("n", type=int)
+    p.add_argument("first", type=int)
+    p.add_argument("last", type=int)
+    p.add_argument("--size", type=int, default=16)
     p = sub.add_parser("truth")
     p.add_argument("background")
     p.add_argument("n", type=int)
@@ -198,8 +226,8 @@ def main() -> None:
     p.add_argument("truth_zero", type=float)
     p.add_argument("file")
     args = parser.parse_args()
-    commands = {"replicates": replicates, "truth": truth, "runs": runs, "gains": gains,
-                "table": table, "gain-table": gain_table}  # fmt: skip
+    commands = {"replicates": replicates, "given": given, "truth": truth, "runs": runs,
+                "gains": gains, "table": table, "gain-table": gain_table}  # fmt: skip
     commands[args.command](args)
 
 
