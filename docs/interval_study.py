@@ -183,23 +183,24 @@ def gain_table(args) -> None:
     print(f"truth {truth:.4f}, mean ρ {np.mean([r['paired_correlation'] for r in rows]):.2f}")
 
 
+def _seed_range(parser, *, n: bool) -> None:
+    """``[n] first last [--size]``: images per class, the seeds first … last − 1, volume edge."""
+    if n:
+        parser.add_argument("n", type=int)
+    parser.add_argument("first", type=int)
+    parser.add_argument("last", type=int)
+    parser.add_argument("--size", type=int, default=16)
+
+
 def main() -> None:
     logging.getLogger("torchstereo").setLevel(logging.ERROR)
     torch.set_num_threads(1)
     parser = argparse.ArgumentParser(prog="python docs/interval_study.py")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("replicates")
-    p.add_argument("background")
-    p.add_argument("n", type=int)
-    p.add_argument("first", type=int)
-    p.add_argument("last", type=int)
-    p.add_argument("--size", type=int, default=16)
-    p = sub.add_parser("given")
-    p.add_argument("background")
-    p.add_argument("n", type=int)
-    p.add_argument("first", type=int)
-    p.add_argument("last", type=int)
-    p.add_argument("--size", type=int, default=16)
+    for name in ("replicates", "given"):  # the same simulated views, two paths
+        p = sub.add_parser(name)
+        p.add_argument("background")
+        _seed_range(p, n=True)
     p = sub.add_parser("truth")
     p.add_argument("background")
     p.add_argument("n", type=int)
@@ -208,16 +209,11 @@ def main() -> None:
     p.add_argument("--size", type=int, default=16)
     p = sub.add_parser("runs")
     p.add_argument("background")
-    p.add_argument("first", type=int)
-    p.add_argument("last", type=int)
-    p.add_argument("--size", type=int, default=16)
+    _seed_range(p, n=False)
     p.add_argument("--n-images", type=int, default=4000)
     p = sub.add_parser("gains")
     p.add_argument("--background", default="lumpy")
-    p.add_argument("n", type=int)
-    p.add_argument("first", type=int)
-    p.add_argument("last", type=int)
-    p.add_argument("--size", type=int, default=16)
+    _seed_range(p, n=True)
     p = sub.add_parser("table")
     p.add_argument("truth", type=float)
     p.add_argument("files", nargs="+")
