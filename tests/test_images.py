@@ -256,7 +256,9 @@ def test_holdout_split_is_seeded_disjoint_and_recorded():
     images = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=3)
     train, test = images.positions(0), images.positions(4)
     assert len(test) == 10 and not set(train) & set(test)
-    assert images.n_per_stream == 32 and len(images.positions(5)) == 8
+    # each class trains on all of its own training images: 40 absent, 32 present
+    assert images.stream_size(0) == 40 and images.stream_size(1) == 32
+    assert images.n_per_stream == 40 and len(images.positions(5)) == 8
     again = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=3)
     np.testing.assert_array_equal(again.positions(4), test)
     other = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=4)

@@ -6,5 +6,8 @@ present: ${images.present}
 layout: ${images.layout}
 dataset: ${images.dataset}
 split: ${images.split}
+test_absent: ${images.test_absent}
+test_present: ${images.test_present}
+split_index: ${images.split_index}
 test_fraction: ${images.test_fraction}
 seed: ${seed}

@@ -90,8 +90,12 @@ class StreamingLoop:
         self.checkpoint = checkpoint_path(out, self.rank, tag)
         self.key = f"{fingerprint(cfg, points[0].observer.content_fingerprint)}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
-        shape = (cfg.batch_size, *points[0].observer.background.shape)
-        self.buffer = torch.empty(shape, device=self.device)  # reused: fresh pages cost faults
+        background = points[0].observer.background
+        shape = (cfg.batch_size, *background.shape)
+        dtype = getattr(background, "dtype", torch.float32)  # given float64 images stay so
+        self.buffer = torch.empty(shape, dtype=dtype, device=self.device)  # reused: fresh
+        # pages cost faults
+        self.class_sizes = class_sizes(points[0].observer, self.classes)
         self._with_signal: torch.Tensor | None = None
         # the ranks' Ctrl-C flags: two device scalars used in turn, and the sum in flight
         self._stop_flags = torch.zeros(2, device=self.device) if world > 1 else None
@@ -101,15 +105,18 @@ class StreamingLoop:
     def process(self, indices: torch.Tensor) -> None:
         """Both classes of one batch of indices, for every point."""
         first = self.points[0].observer
+        every = indices
+        indices = self._of_class(every, "absent")
         t0 = time.perf_counter()
         volumes = first.sample(indices, self.cfg.seed, "absent", out=self.buffer[: len(indices)])
         t0 = self._tick("generate_s", t0)
-        for point in self._one_point_per_angle():
+        for point in self._one_point_per_angle() if len(indices) else ():
             views = point.observer.render(volumes, "absent")
             t0 = self._tick("render_s", t0)
             self._accumulate(point.absent_key, point, views, indices, "absent")
             t0 = time.perf_counter()
-        if "present" not in self.classes:
+        indices = self._of_class(every, "present")
+        if "present" not in self.classes or not len(indices):
             return
         volumes = first.sample(indices, self.cfg.seed, "present", out=self.buffer[: len(indices)])
         t0 = self._tick("generate_s", t0)
@@ -118,6 +125,14 @@ class StreamingLoop:
             t0 = self._tick("render_s", t0)
             self._accumulate(point.present_key, point, views, indices, "present")
             t0 = time.perf_counter()
+
+    def _of_class(self, indices: torch.Tensor, cls: str) -> torch.Tensor:
+        """The batch's indices that class ``cls`` holds (a class of given images may hold
+        fewer images than the other)."""
+        size = self.class_sizes.get(cls)
+        if size is None or int(indices[-1]) < size:
+            return indices
+        return indices[indices < size]
 
     def _signal_buffer(self, volumes: torch.Tensor) -> torch.Tensor:
         """A second volume buffer, reused, for ``volumes + s`` of the signal-present class."""
@@ -241,7 +256,11 @@ class StreamingLoop:
     def samples_of(self, point: GridPoint) -> tuple[Any, Any]:
         """The readout samples of a point's two streams (``None`` where none was kept)."""
         sample = getattr(self, "readout_sample", None) or {}
-        return sample.get(point.absent_key), sample.get(point.present_key)
+        kept = []
+        for key, cls in ((point.absent_key, "absent"), (point.present_key, "present")):
+            rows, size = sample.get(key), self.class_sizes.get(cls)
+            kept.append(rows if rows is None or size is None else rows[:size])
+        return tuple(kept)  # a class that holds fewer images than the sample has filled fewer
 
     def moments_of(self, point: GridPoint, merged: dict) -> tuple[Any, Any]:
         return merged[point.absent_key], merged.get(point.present_key)
@@ -367,6 +386,16 @@ class StreamingLoop:
             unit="img",
             desc=first if len(self.points) == 1 else f"{first} × {len(self.points)}",
         )
+
+
+def class_sizes(observer, classes) -> dict[str, int | None]:
+    """Images each class's training stream holds: ``None`` for a simulated background (as many
+    as asked), the stream's size for a finite source."""
+    background = observer.background
+    if getattr(background, "n_per_stream", None) is None:
+        return dict.fromkeys(classes)
+    size = getattr(background, "stream_size", lambda stream: background.n_per_stream)
+    return {cls: int(size(observer.class_streams[cls])) for cls in classes}
 
 
 class StepsInterrupted(Exception):

@@ -19,7 +19,7 @@ import torch
 
 from torchstereo.images.stages import TEST_STREAMS
 
-__all__ = ["decision_group", "decision_variables", "test_observer"]
+__all__ = ["decision_attrs", "decision_group", "decision_variables", "test_observer"]
 
 
 def test_observer(observer):
@@ -58,11 +58,18 @@ def decision_group(point, result, *, level: float, interval: str, seed: int) -> 
     )
     Path(point.out).mkdir(parents=True, exist_ok=True)
     write_roc_csv(Path(point.out) / "roc.csv", t["absent"], t["present"])
-    group = {f"@{key}": value for key, value in summary.attrs().items()}
-    group["@split"] = background.split
-    group["@test_fraction"] = background.test_fraction
+    group = {f"@{key}": value for key, value in decision_attrs(summary, background).items()}
     group["t_absent"] = t["absent"]
     group["t_present"] = t["present"]
     group["positions_absent"] = np.asarray(background.positions(TEST_STREAMS[0]))
     group["positions_present"] = np.asarray(background.positions(TEST_STREAMS[1]))
     return group
+
+
+def decision_attrs(summary, background) -> dict:
+    """The attributes of ``/decision``: the summary of the decision variables
+    (:class:`~torchstereo.stats.roc.AUCResult`) and the split that made the test images."""
+    attrs = dict(summary.attrs())
+    attrs["split"] = background.split
+    attrs["test_fraction"] = background.test_fraction
+    return attrs

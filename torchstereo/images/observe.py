@@ -1,15 +1,18 @@
 """``observe(absent, present)``: the project's observers on the user's own images, in one call.
 
-The same run as ``python -m torchstereo experiment=user_images images.absent=… images.present=…``
-(the Observer, the streaming moments, the estimator, the decision pass), with the images given
-as arrays, tensors or paths and the result returned in memory.
+The same observer, moments, estimator and decision pass as ``python -m torchstereo
+experiment=user_images images.absent=… images.present=…``, with the images given as arrays,
+tensors or paths. Without ``output_dir`` everything stays in memory
+(:class:`~torchstereo.experiment.Experiment`): no run folder, no ``results.h5``, no TensorBoard;
+with it, the run folder of the command line is written and read back. Both give the same
+numbers.
 """
 
 from __future__ import annotations
 
+import functools
 import os
-import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,15 +26,21 @@ CHANNELS = ("laguerre_gauss", "dense_dog", "sscho", "vcho", "mscho_a", "mscho_b"
 
 @dataclass
 class ObserveResult:
-    """What :func:`observe` measured.
+    """What :func:`observe` measured on one split of the images.
 
     ``snr`` holds the Hotelling estimate on the training images (the ``/snr`` attributes:
-    ``snr``, ``ci_low``, ``ci_high``, ``auc`` = Φ(SNR/√2) and its interval, ``rank``, …);
+    ``snr``, ``ci_low``, ``ci_high``, Φ(SNR/√2) and its interval, ``rank``, …);
     ``decision`` the test images' empirical AUC (Mann–Whitney) with its interval, the
-    decision-variable SNR and its Φ(SNR/√2), the split and the counts; ``t_absent`` and
-    ``t_present`` the decision variables; ``roc`` the empirical curve ``(fpr, tpr, threshold)``;
-    ``template`` the Hotelling template over the data vector (pixels or channel outputs);
-    ``path`` the results.h5 kept (``None`` unless ``output_dir`` was given).
+    decision-variable SNR of the test images and its Φ(SNR/√2), the split and the counts;
+    ``t_absent`` and ``t_present`` the decision variables of the test images; ``roc`` the
+    empirical curve ``(fpr, tpr, threshold)``; ``template`` the Hotelling template over the data
+    vector (pixels or channel outputs); ``template_image`` the template in image space, item
+    shaped (``U w`` with channels); ``channel_matrix`` U ``(pixels, outputs)`` (``None`` for the
+    pixels); ``split`` the positions in each given stack of the training and test images of
+    each class; ``path`` the results.h5 kept (``None`` unless ``output_dir`` was given).
+
+    With ``n_splits = K > 1`` the fields are those of split 0, ``splits`` holds the K results
+    and ``study`` the mean, SD and interval over the splits (:func:`repeated_split_summary`).
     """
 
     snr: dict[str, Any]
@@ -40,7 +49,13 @@ class ObserveResult:
     t_present: np.ndarray = field(repr=False)
     roc: tuple[np.ndarray, np.ndarray, np.ndarray] = field(repr=False)
     template: np.ndarray = field(repr=False)
+    template_image: np.ndarray | None = field(default=None, repr=False)
+    channel_matrix: np.ndarray | None = field(default=None, repr=False)
+    split: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     path: Path | None = None
+    splits: list[ObserveResult] = field(default_factory=list, repr=False)
+    study: dict[str, Any] | None = None
+    influence: tuple[np.ndarray | None, np.ndarray | None] | None = field(default=None, repr=False)
 
     @property
     def auc(self) -> float:
@@ -52,6 +67,8 @@ def observe(
     absent,
     present,
     *,
+    test=None,
+    n_splits: int = 1,
     observer: str = "hotelling",
     channels: str | dict | None = None,
     layout: str | None = None,
@@ -73,7 +90,13 @@ def observe(
         absent, present: the two classes: NumPy arrays, torch tensors or paths (``.npy``,
             ``.npz``, HDF5, NIfTI, multi-page TIFF, a folder or glob of PNG/TIFF files), of 2D
             images ``(N, H, W)``, view sets ``(N, V, H, W)`` (stereo pairs left first) or volumes
-            ``(N, D, H, W)``; the classes may differ in N, not in shape.
+            ``(N, D, H, W)``; the classes may differ in N (each trains on all of its own), not in
+            shape.
+        test: ``(absent_test, present_test)``: train on ``absent``/``present`` and test on these
+            (``split`` is then ``"given"``).
+        n_splits: K seeded random holdout splits (like readers of a study); the result holds
+            each and their mean, SD and an interval for the mean that accounts for the overlap
+            of the splits.
         observer: ``"hotelling"``, the Hotelling observer on the data vector: the pixels, or
             with ``channels`` the channel outputs (a channelized Hotelling observer).
         channels: ``None`` (the pixels), a channel set of the project (:data:`CHANNELS`:
@@ -81,9 +104,9 @@ def observe(
             volumes), or a dict ``{"kind": "laguerre_gauss", "n_channels": 10, "width": 8.0}``
             of that set's keys.
         layout: ``"images"``, ``"views"`` or ``"volumes"``; needed for 4-D stacks.
-        split: ``"holdout"`` (the default, ``None``: a seeded ``test_fraction`` of each class
-            tests the template trained on the rest) or ``"resubstitution"`` (every image trains
-            and tests: the AUC is optimistic).
+        split: ``"holdout"`` (the default without ``test``: a seeded ``test_fraction`` of each
+            class tests the template trained on the rest), ``"resubstitution"`` (every image
+            trains and tests: the AUC is optimistic) or ``"given"`` (with ``test``).
         test_fraction: the held-out fraction of each class, in (0, 1).
         level: confidence level of every interval.
         signal: ``None`` (Δ estimated from the class means: the unknown-means estimator) or the
@@ -92,12 +115,17 @@ def observe(
             estimator.
         dataset: the array or dataset inside both files (``.npz``, HDF5).
         auc_interval: ``"delong"`` or ``"bootstrap"``.
-        n_images: training images per class (``None``: all).
+        n_images: training images per class at most (``None``: all).
         seed: the holdout permutation (and any display or internal noise).
         batch_size: images per batch.
-        output_dir: keep the run folder (results.h5, roc.csv) there; ``None``: a temporary one.
+        output_dir: write the run folder (results.h5, roc.csv) there, as the command line does
+            (``split-<k>`` subfolders for repeated splits); ``None``: everything in memory.
         overrides: further config overrides (``"display=quantize"``,
             ``"estimator.pinv.atol=1e-4"``).
+
+    Precision: float64 images (and integers wider than 16 bits) are read and processed in
+    float64 up to the channel outputs or the pixel moments; every other type is exact in
+    float32, in which they are read. The moments are float64 in every case.
 
     Returns:
         :class:`ObserveResult`.
@@ -115,96 +143,287 @@ def observe(
         >>> r.snr["ci_low"] < r.snr["snr"] < r.snr["ci_high"], 0.5 < r.auc <= 1
         (True, True)
     """
-    from omegaconf import OmegaConf, open_dict
+    from torchstereo.config import ConfigError
 
-    from torchstereo.config import ConfigError, compose
-    from torchstereo.images.stages import SPLITS, UserImages
-    from torchstereo.io.results import read_results
-    from torchstereo.runner import run
-    from torchstereo.stats.roc import roc_curve
-
-    if observer != "hotelling":
-        raise ConfigError(
-            f"observer must be 'hotelling' (channels=… makes it a channelized Hotelling "
-            f"observer), got {observer!r}"
-        )
-    seed = _whole("seed", seed, minimum=0)
-    batch_size = _whole("batch_size", batch_size, minimum=1)
-    if n_images is not None:
-        n_images = _whole("n_images", n_images, minimum=1)
-    _refuse_owned_overrides(overrides)
-    split = "holdout" if split is None else split
-    if split not in SPLITS:
-        raise ConfigError(f"split must be one of {SPLITS} or None, got {split!r}")
-    if auc_interval not in ("delong", "bootstrap"):
-        raise ConfigError(f"auc_interval must be 'delong' or 'bootstrap', got {auc_interval!r}")
-    names = ["experiment=user_images", "tensorboard=false", "progress=false"]
-    channel_keys: dict[str, Any] = {}
-    if channels is not None:
-        if isinstance(channels, dict):
-            channel_keys = dict(channels)
-            kind = channel_keys.pop("kind", "laguerre_gauss")
-        else:
-            kind = channels
-        if kind not in CHANNELS:
-            raise ConfigError(f"channels must be one of {CHANNELS} or None, got {kind!r}")
-        names.append(f"channels={kind}")
-    if signal is not None:
-        names.append("estimator=known_difference")
-    cfg = compose([*names, *overrides])
-    with open_dict(cfg):
-        cfg.images.absent = _describe(absent)
-        cfg.images.present = _describe(present)
-        cfg.images.layout = layout
-        cfg.images.dataset = dataset
-        cfg.images.split = split
-        cfg.images.test_fraction = float(test_fraction)
-        cfg.images.auc_interval = auc_interval
-        cfg.images.signal = _describe(signal) if signal is not None else None
-        cfg.estimator.level = float(level)
-        cfg.seed = int(seed)
-        cfg.batch_size = int(batch_size)
-        cfg.n_images = n_images
-        for key, value in channel_keys.items():
-            cfg.channels[key] = value
-    try:
-        background = UserImages(
-            absent=absent,
-            present=present,
-            layout=layout,
-            dataset=dataset,
-            split=split,
-            test_fraction=test_fraction,
-            seed=seed,
-        )
-    except ValueError as error:
-        raise ConfigError(str(error)) from None
+    options = _checked_options(
+        observer=observer, channels=channels, split=split, test=test, n_splits=n_splits,
+        auc_interval=auc_interval, seed=seed, batch_size=batch_size, n_images=n_images,
+        overrides=overrides,
+    )  # fmt: skip
+    cfg = _config(
+        options, absent=absent, present=present, test=test, layout=layout, dataset=dataset,
+        test_fraction=test_fraction, level=level, signal=signal, n_images=options["n_images"],
+    )  # fmt: skip
+    background = _background(
+        absent, present, test=test, layout=layout, dataset=dataset, split=options["split"],
+        test_fraction=test_fraction, seed=options["seed"],
+    )  # fmt: skip
     if _same_source(absent, present):
         raise ConfigError(
             "absent and present are the same images: the two classes must be different "
             "images (one without the signal, one with it)"
         )
-    stages = {"background": background}
-    if signal is not None:
-        from torchstereo.images.stages import InDataSignal
+    results = []
+    for index in range(options["n_splits"]):
+        images = background if index == 0 else background.with_split(index)
+        stages = _stages(images, signal)
+        point_cfg = _copy(cfg)
+        if output_dir is None:
+            results.append(_in_memory(point_cfg, stages, level=level, interval=auc_interval))
+        else:
+            out = Path(output_dir) if options["n_splits"] == 1 else Path(output_dir)
+            if options["n_splits"] > 1:
+                out = out / f"split-{index}"
+                point_cfg.images.split_index = index
+            results.append(_in_folder(point_cfg, stages, out))
+    if len(results) == 1:
+        return results[0]
+    return replace(results[0], splits=results, study=repeated_split_summary(results, level=level))
 
-        given = OmegaConf.to_container(signal) if OmegaConf.is_config(signal) else signal
-        stages["signal"] = InDataSignal(given)
-    keep = output_dir is not None
-    with tempfile.TemporaryDirectory(prefix="torchstereo-observe-") as scratch:
-        out = Path(output_dir) if keep else Path(scratch)
-        result = run(cfg, output_dir=out, stages=stages)
-        stored = read_results(result.path)
+
+# ---------------------------------------------------------------------- the two sinks
+def _in_memory(cfg, stages: dict, *, level: float, interval: str) -> ObserveResult:
+    """The observer on the images in memory (:class:`~torchstereo.experiment.Experiment`)."""
+    from torchstereo.engine.grid import build_points
+    from torchstereo.engine.outputs import expand_identical_views, snr_attrs
+    from torchstereo.experiment import Experiment, plain_attrs
+    from torchstereo.images.decision import decision_attrs
+    from torchstereo.stats import influence_per_image
+    from torchstereo.stats.roc import roc_curve
+
+    point = build_points(cfg, stages=stages)[0]
+    experiment = Experiment(point, seed=int(cfg.seed), batch_size=int(cfg.batch_size))
+    moments = experiment.moments(int(cfg.n_images))
+    result = experiment.estimate(moments)
+    decided = experiment.decide(result.template, level=float(level), interval=interval)
+    background = point.observer.background
+    decision = plain_attrs(decision_attrs(decided["summary"], background))
+    influence = None
+    if moments.absent_sample is not None:
+        values = influence_per_image(result, moments.absent, moments.present, *moments.samples)
+        if values is not None:
+            influence = tuple(None if v is None else v.cpu().numpy() for v in values)
+    reported = expand_identical_views(point.observer, result)
+    t_absent, t_present = decided["t_absent"], decided["t_present"]
+    return ObserveResult(
+        snr=plain_attrs(snr_attrs(reported)),
+        decision=decision,
+        t_absent=t_absent,
+        t_present=t_present,
+        roc=roc_curve(t_absent, t_present),
+        template=reported.template.detach().cpu().numpy(),
+        **_image_space(point.observer, reported.template),
+        split=_split_positions(background),
+        influence=influence,
+    )
+
+
+def _in_folder(cfg, stages: dict, out: Path) -> ObserveResult:
+    """The run folder of the command line, written in ``out`` and read back."""
+    from torchstereo.engine.grid import build_points
+    from torchstereo.io.results import read_results
+    from torchstereo.runner import run
+    from torchstereo.stats.roc import roc_curve
+
+    result = run(cfg, output_dir=out, stages=stages)
+    stored = read_results(result.path)
     t_absent, t_present = stored["decision/t_absent"], stored["decision/t_present"]
+    observer = build_points(_copy(cfg), stages=stages)[0].observer
+    template = np.asarray(stored["template"])
     return ObserveResult(
         snr=stored["snr"],
         decision=stored["decision"],
         t_absent=t_absent,
         t_present=t_present,
         roc=roc_curve(t_absent, t_present),
-        template=np.asarray(stored["template"]),
-        path=result.path if keep else None,
+        template=template,
+        **_image_space(observer, template),
+        split=_split_positions(stages["background"]),
+        path=result.path,
     )
+
+
+def _image_space(observer, template) -> dict[str, Any]:
+    """The channel matrix U and the template in image space (U w, or w itself), item shaped."""
+    import torch
+
+    views, (height, width) = observer.views, observer.image_shape
+    w = torch.as_tensor(np.asarray(template), dtype=torch.float64).reshape(-1)
+    shape = (views, height, width)
+    layout = getattr(observer.background, "layout", None)
+    item = (height, width) if layout == "images" and views == 1 else shape
+    if observer.channels is None:
+        return {"template_image": w.reshape(item).numpy(), "channel_matrix": None}
+    matrix = getattr(observer.channels, "matrix", None)
+    if matrix is None:
+        return {"template_image": None, "channel_matrix": None}
+    u = matrix(shape)
+    u = (u.to_dense() if u.is_sparse else u).double().cpu()
+    return {"template_image": (u @ w).reshape(item).numpy(), "channel_matrix": u.numpy()}
+
+
+def _split_positions(background) -> dict[str, np.ndarray]:
+    """Positions of the training and test images of each class in the given stacks."""
+    from torchstereo.images.stages import TEST_STREAMS
+
+    return {
+        "train_absent": np.asarray(background.positions(0)),
+        "train_present": np.asarray(background.positions(1)),
+        "test_absent": np.asarray(background.positions(TEST_STREAMS[0])),
+        "test_present": np.asarray(background.positions(TEST_STREAMS[1])),
+    }
+
+
+def repeated_split_summary(results: list[ObserveResult], *, level: float) -> dict[str, Any]:
+    """Mean and SD over K splits of the training SNR, the test AUC and the test-set SNR, each
+    with the corrected resampled t interval of its mean
+    (:func:`torchstereo.stats.repeated_split_interval`)."""
+    from torchstereo.stats import repeated_split_interval
+
+    first = results[0]
+    n_train = len(first.split["train_absent"]) + len(first.split["train_present"])
+    n_test = len(first.split["test_absent"]) + len(first.split["test_present"])
+    values = {
+        "snr": [r.snr["snr"] for r in results],
+        "auc": [r.decision["auc"] for r in results],
+        "snr_test": [_test_snr(r.decision) for r in results],
+    }
+    study: dict[str, Any] = {"n_splits": len(results), "n_train": n_train, "n_test": n_test}
+    for name, per_split in values.items():
+        study[name] = {
+            "values": np.asarray(per_split, dtype=float),
+            **repeated_split_interval(per_split, n_train=n_train, n_test=n_test, level=level),
+        }
+    return study
+
+
+def _test_snr(decision: dict) -> float:
+    """The decision-variable SNR of the test images (named ``snr_test``, or ``snr`` in files
+    written before the names were told apart)."""
+    return float(decision.get("snr_test", decision.get("snr", np.nan)))
+
+
+# ---------------------------------------------------------------------- building the run
+def _checked_options(**options) -> dict[str, Any]:
+    """observe()'s own arguments, checked before anything is read (one line each)."""
+    from torchstereo.config import ConfigError
+    from torchstereo.images.stages import SPLITS
+
+    if options["observer"] != "hotelling":
+        raise ConfigError(
+            f"observer must be 'hotelling' (channels=… makes it a channelized Hotelling "
+            f"observer), got {options['observer']!r}"
+        )
+    options["seed"] = _whole("seed", options["seed"], minimum=0)
+    options["batch_size"] = _whole("batch_size", options["batch_size"], minimum=1)
+    options["n_splits"] = _whole("n_splits", options["n_splits"], minimum=1)
+    if options["n_images"] is not None:
+        options["n_images"] = _whole("n_images", options["n_images"], minimum=2)
+    _refuse_owned_overrides(options["overrides"])
+    split = options["split"]
+    split = ("given" if options["test"] is not None else "holdout") if split is None else split
+    if split not in SPLITS:
+        raise ConfigError(f"split must be one of {SPLITS} or None, got {split!r}")
+    if (split == "given") != (options["test"] is not None):
+        raise ConfigError(
+            "test=(absent_test, present_test) gives the test images and makes split='given'; "
+            f"got split={split!r} {'without' if options['test'] is None else 'with'} test images"
+        )
+    if options["n_splits"] > 1 and split != "holdout":
+        raise ConfigError(
+            f"n_splits={options['n_splits']} draws random holdout splits; it needs "
+            f"split='holdout', got split={split!r}"
+        )
+    options["split"] = split
+    if options["auc_interval"] not in ("delong", "bootstrap"):
+        raise ConfigError(
+            f"auc_interval must be 'delong' or 'bootstrap', got {options['auc_interval']!r}"
+        )
+    kind, keys = _channel_choice(options["channels"])
+    options["channel_kind"], options["channel_keys"] = kind, keys
+    return options
+
+
+def _channel_choice(channels) -> tuple[str | None, dict[str, Any]]:
+    from torchstereo.config import ConfigError
+
+    if channels is None:
+        return None, {}
+    if isinstance(channels, dict):
+        keys = dict(channels)
+        kind = keys.pop("kind", "laguerre_gauss")
+    else:
+        kind, keys = channels, {}
+    if kind not in CHANNELS:
+        raise ConfigError(f"channels must be one of {CHANNELS} or None, got {kind!r}")
+    return kind, keys
+
+
+def _config(options: dict, **images) -> Any:
+    """The run's configuration: the composed ``experiment=user_images`` (composed once per set
+    of config choices and overrides, then copied) with observe()'s arguments set."""
+    from omegaconf import open_dict
+
+    names = ["experiment=user_images", "tensorboard=false", "progress=false"]
+    if options["channel_kind"] is not None:
+        names.append(f"channels={options['channel_kind']}")
+    if images["signal"] is not None:
+        names.append("estimator=known_difference")
+    cfg = _copy(_composed(tuple(names), tuple(str(o) for o in options["overrides"])))
+    with open_dict(cfg):
+        cfg.images.absent = _describe(images["absent"])
+        cfg.images.present = _describe(images["present"])
+        test = images["test"]
+        cfg.images.test_absent = None if test is None else _describe(test[0])
+        cfg.images.test_present = None if test is None else _describe(test[1])
+        cfg.images.layout = images["layout"]
+        cfg.images.dataset = images["dataset"]
+        cfg.images.split = options["split"]
+        cfg.images.test_fraction = float(images["test_fraction"])
+        cfg.images.auc_interval = options["auc_interval"]
+        cfg.images.signal = _describe(images["signal"]) if images["signal"] is not None else None
+        cfg.estimator.level = float(images["level"])
+        cfg.seed = int(options["seed"])
+        cfg.batch_size = int(options["batch_size"])
+        cfg.n_images = images["n_images"]
+        for key, value in options["channel_keys"].items():
+            cfg.channels[key] = value
+    return cfg
+
+
+@functools.lru_cache(maxsize=16)
+def _composed(names: tuple[str, ...], overrides: tuple[str, ...]):
+    from torchstereo.config import compose
+
+    return compose([*names, *overrides])
+
+
+def _copy(cfg):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+
+
+def _background(absent, present, **keys):
+    from torchstereo.config import ConfigError
+    from torchstereo.images.stages import UserImages
+
+    try:
+        return UserImages(absent=absent, present=present, **keys)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+
+
+def _stages(background, signal) -> dict[str, Any]:
+    from omegaconf import OmegaConf
+
+    stages: dict[str, Any] = {"background": background}
+    if signal is not None:
+        from torchstereo.images.stages import InDataSignal
+
+        given = OmegaConf.to_container(signal) if OmegaConf.is_config(signal) else signal
+        stages["signal"] = InDataSignal(given)
+    return stages
 
 
 #: Config keys that observe() sets from its own arguments: an override of one would be

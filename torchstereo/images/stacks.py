@@ -94,9 +94,9 @@ class _ArraySource:
         self.raw_shape = tuple(self._array.shape)
         self.dtypes = {self._array.dtype}
 
-    def read(self, positions: np.ndarray) -> np.ndarray:
+    def read(self, positions: np.ndarray, dtype=np.float32) -> np.ndarray:
         with np.errstate(over="ignore"):
-            return np.asarray(self._array[positions], dtype=np.float32)
+            return np.asarray(self._array[positions], dtype=dtype)
 
     def fingerprint(self) -> str:
         digest = hashlib.sha256(str((self.raw_shape, self._array.dtype.str)).encode())
@@ -121,8 +121,8 @@ class _FileSource:
         self.raw_shape = (self._source.n, *self._source.volume_shape)
         self.dtypes = self._source.dtypes
 
-    def read(self, positions: np.ndarray) -> np.ndarray:
-        return self._source.read(positions)
+    def read(self, positions: np.ndarray, dtype=np.float32) -> np.ndarray:
+        return self._source.read(positions, dtype=dtype)
 
     def fingerprint(self) -> str:
         from torchstereo.io.files import file_fingerprint
@@ -314,10 +314,20 @@ class ImageStack:
     def numel(self) -> int:
         return math.prod(self.item_shape)
 
-    def read(self, positions: Sequence[int] | np.ndarray) -> np.ndarray:
-        """Items at ``positions`` as float32 ``(b, *shape3)``, checked finite."""
+    @property
+    def dtypes(self) -> set:
+        """The stored element types (one per file or dataset read)."""
+        return set(self._reader.dtypes)
+
+    def read(self, positions: Sequence[int] | np.ndarray, dtype=np.float32) -> np.ndarray:
+        """Items at ``positions`` as ``dtype`` (float32, or float64 for arrays and NumPy, HDF5
+        or NIfTI files that hold more) ``(b, *shape3)``, checked finite."""
         positions = np.asarray(positions, dtype=np.int64)
-        block = self._reader.read(positions).reshape(len(positions), *self.shape3)
+        if self._reader.kind in ("array", "file"):
+            block = self._reader.read(positions, dtype=dtype)
+        else:
+            block = np.asarray(self._reader.read(positions), dtype=dtype)
+        block = block.reshape(len(positions), *self.shape3)
         self._check_finite(block, positions)
         return block
 

@@ -38,28 +38,42 @@ TRAIN_STREAMS = (0, 1, 2, 3)
 #: Class streams of the test images (decision variables, empirical AUC).
 TEST_STREAMS = (4, 5)
 #: ``holdout``: a seeded fraction of each class is kept out of training for testing;
-#: ``resubstitution``: every image trains the template and is tested on it (optimistic).
-SPLITS = ("holdout", "resubstitution")
+#: ``resubstitution``: every image trains the template and is tested on it (optimistic);
+#: ``given``: the test images are given apart from the training images.
+SPLITS = ("holdout", "resubstitution", "given")
 
 
 class UserImages(Background):
     """The signal-absent and signal-present images of the user, as a finite background.
 
-    Stream 0 (and 2) read the training images of the absent class, 1 (and 3) those of the
-    present class; :data:`TEST_STREAMS` ``(4, 5)`` read the test images. With
-    ``split="holdout"`` a seeded random ``round(test_fraction · N_c)`` images of each class
-    are test images and the rest train; the two classes train on the same number of images,
-    ``min`` over the classes (the run's ``n_images``). With ``split="resubstitution"`` every
-    image trains and is tested. The permutation of class c comes from
-    ``(seed, c, tag="holdout")`` alone (:mod:`torchstereo.random`).
+    Streams 0 (and 2) read the training images of the absent class, 1 (and 3) those of the
+    present class; :data:`TEST_STREAMS` ``(4, 5)`` read the test images. The split:
+
+    - ``holdout``: a seeded random ``round(test_fraction · N_c)`` images of each class are test
+      images and the rest train; the permutation of class c comes from
+      ``(seed, c, split_index, tag="holdout")`` alone (:mod:`torchstereo.random`), so split 0
+      is the same for every modality of a study whose classes hold the same number of cases;
+    - ``resubstitution``: every image trains and is tested (the AUC is optimistic);
+    - ``given``: ``test=(absent_test, present_test)`` are the test images, and every image of
+      ``absent`` and ``present`` trains.
+
+    Each class trains on all of its own training images: with unequal classes the streams hold
+    different numbers of images (:meth:`stream_size`), and :attr:`n_per_stream` is the larger.
+
+    Precision: images stored in float64 (or in integers wider than 16 bits, which float32 does
+    not hold exactly) are served in float64 (:attr:`dtype`), so that nothing is rounded before
+    the moments; every other type is exact in float32, the type of rendered images.
 
     Args:
         absent, present: the two classes (anything :class:`ImageStack` reads).
         layout: ``images``, ``views``, ``volumes`` or ``None`` (from the shape).
         dataset: the array or dataset name inside both files (``.npz``, HDF5).
-        split: one of :data:`SPLITS`.
+        split: one of :data:`SPLITS`; ``None``: ``given`` with ``test``, else ``holdout``.
         test_fraction: fraction of each class held out (holdout only), in (0, 1).
         seed: the run seed (the holdout permutation).
+        test: ``(absent_test, present_test)``, the test images of a ``given`` split (or
+            ``test_absent`` and ``test_present``, the config's spelling).
+        split_index: which of the seeded holdout splits (repeated splits, 0 for one).
     """
 
     has_analytic_covariance = False
@@ -72,12 +86,30 @@ class UserImages(Background):
         present,
         layout: str | None = None,
         dataset: str | None = None,
-        split: str = "holdout",
+        split: str | None = "holdout",
         test_fraction: float = 0.5,
         seed: int = 0,
+        test=None,
+        test_absent=None,
+        test_present=None,
+        split_index: int = 0,
     ) -> None:
+        if test is None and (test_absent is not None or test_present is not None):
+            if test_absent is None or test_present is None:
+                raise ValueError(
+                    "test images need both classes: test_absent and test_present, got only "
+                    f"{'test_absent' if test_present is None else 'test_present'}"
+                )
+            test = (test_absent, test_present)
+        split = ("given" if test is not None else "holdout") if split is None else split
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        if (split == "given") != (test is not None):
+            raise ValueError(
+                "split=given needs the test images (test=(absent_test, present_test)), and "
+                f"test images need split=given; got split={split!r} with "
+                f"{'no ' if test is None else ''}test images"
+            )
         fraction = float(test_fraction)
         if split == "holdout" and not (0.0 < fraction < 1.0):
             raise ValueError(
@@ -87,29 +119,61 @@ class UserImages(Background):
             ImageStack(absent, layout=layout, dataset=dataset, name="absent"),
             ImageStack(present, layout=layout, dataset=dataset, name="present"),
         )
-        first, second = self.stacks
-        if first.layout != second.layout or first.item_shape != second.item_shape:
-            raise ValueError(
-                f"the classes differ in shape: absent images are {first.layout} "
-                f"{first.item_shape}, present images {second.layout} {second.item_shape}; both "
-                "classes must hold images of one shape"
+        self.test_stacks = None
+        if test is not None:
+            if not isinstance(test, tuple | list) or len(test) != 2:
+                raise ValueError(
+                    "test must be a pair (absent_test, present_test) of image stacks, got "
+                    f"{type(test).__name__}"
+                )
+            self.test_stacks = (
+                ImageStack(test[0], layout=layout, dataset=dataset, name="absent test"),
+                ImageStack(test[1], layout=layout, dataset=dataset, name="present test"),
             )
+        first = self.stacks[0]
+        for stack in (*self.stacks, *(self.test_stacks or ())):
+            if stack.layout != first.layout or stack.item_shape != first.item_shape:
+                raise ValueError(
+                    f"the classes differ in shape: absent images are {first.layout} "
+                    f"{first.item_shape}, {stack.name} images {stack.layout} "
+                    f"{stack.item_shape}; every stack must hold images of one shape"
+                )
         super().__init__(first.shape3)
         self.layout = first.layout
         self.split = split
         self.test_fraction = fraction if split == "holdout" else 0.0
         self.seed = int(seed)
-        self._positions = self._split()
+        self.split_index = int(split_index)
         self.streams = len(TRAIN_STREAMS) + len(TEST_STREAMS)
-        self.n_per_stream = min(len(self._positions[0]), len(self._positions[1]))
-        if self.n_per_stream < 2:
-            raise ValueError(
-                f"split={split} leaves {self.n_per_stream} training image(s) per class "
-                f"(absent {first.n}, present {second.n} images); at least 2 are needed"
-            )
+        self.dtype = _serving_dtype(self.stacks, self.test_stacks)
         self._content_fingerprint: str | None = None
         self._grand: tuple[float, float] | None = None
+        self._set_split()
         self.scan()  # every image checked once, before any work
+
+    def _set_split(self) -> None:
+        self._positions = self._split()
+        counts = {cls: len(self._positions[cls]) for cls in (0, 1)}
+        self.n_per_stream = max(counts.values())
+        if min(counts.values()) < 2:
+            raise ValueError(
+                f"split={self.split} leaves {counts[0]} absent and {counts[1]} present "
+                f"training image(s) (absent {self.stacks[0].n}, present {self.stacks[1].n} "
+                "images); each class needs at least 2"
+            )
+
+    def with_split(self, split_index: int) -> UserImages:
+        """The same images under holdout split ``split_index`` (the stacks are shared, not read
+        or scanned again)."""
+        import copy
+
+        if self.split != "holdout":
+            raise ValueError(f"repeated splits need split=holdout, got split={self.split!r}")
+        other = copy.copy(self)
+        other.split_index = int(split_index)
+        other._content_fingerprint = None
+        other._set_split()
+        return other
 
     def _split(self) -> dict[int, np.ndarray]:
         """File positions of each stream: training (0–3) and test (4, 5)."""
@@ -119,6 +183,8 @@ class UserImages(Background):
         for cls, stack in enumerate(self.stacks):
             if self.split == "resubstitution":
                 train = test = np.arange(stack.n)
+            elif self.split == "given":
+                train, test = np.arange(stack.n), np.arange(self.test_stacks[cls].n)
             else:
                 n_test = int(round(self.test_fraction * stack.n))
                 if not 1 <= n_test <= stack.n - 2:
@@ -126,7 +192,7 @@ class UserImages(Background):
                         f"test_fraction={self.test_fraction} of the {stack.n} {stack.name} images "
                         f"holds out {n_test}: keep at least 1 for testing and 2 for training"
                     )
-                generator = index_generators(self.seed, cls, [0], tag="holdout")[0]
+                generator = index_generators(self.seed, cls, [self.split_index], tag="holdout")[0]
                 order = torch.randperm(stack.n, generator=generator).numpy()
                 train, test = np.sort(order[n_test:]), np.sort(order[:n_test])
             positions[cls] = positions[cls + 2] = train
@@ -134,14 +200,19 @@ class UserImages(Background):
         return positions
 
     def stream_size(self, stream: int) -> int:
-        """Images stream ``stream`` holds (training streams: :attr:`n_per_stream`)."""
-        if stream in TEST_STREAMS:
-            return len(self._positions[stream])
-        return self.n_per_stream
+        """Images stream ``stream`` holds (each class its own count)."""
+        return len(self._positions[stream])
 
     def positions(self, stream: int) -> np.ndarray:
         """Positions in the class's stack of the images of ``stream``, by index."""
-        return self._positions[stream][: self.stream_size(stream)]
+        return self._positions[stream]
+
+    def _stack_of(self, stream: int) -> ImageStack:
+        """Even streams read the absent class, odd the present; the test streams of a given
+        split read the test stacks."""
+        if self.test_stacks is not None and stream in TEST_STREAMS:
+            return self.test_stacks[stream % 2]
+        return self.stacks[stream % 2]
 
     def _check_request(self, index: Tensor, stream: int) -> None:
         if stream >= self.streams:
@@ -153,14 +224,28 @@ class UserImages(Background):
                 f"indices must lie in [0, {size - 1}]"
             )
 
+    def _output(self, batch, device, out):
+        if out is not None and out.dtype != self.dtype:
+            out = None  # float64 images are served in float64, not in the loop's buffer
+        if out is None:
+            device = torch.device("cpu") if device is None else torch.device(device)
+            return torch.empty((batch, *self.shape), dtype=self.dtype, device=device)
+        return super()._output(batch, device, out)
+
     def _fill(self, index: Tensor, seed: int, stream: int, out: Tensor) -> Tensor:
-        stack = self.stacks[stream % 2]  # even streams read the absent class, odd the present
-        block = stack.read(self._positions[stream][index.numpy()])
+        stack = self._stack_of(stream)
+        dtype = np.float64 if self.dtype == torch.float64 else np.float32
+        block = stack.read(self._positions[stream][index.numpy()], dtype=dtype)
         return out.copy_(torch.from_numpy(np.ascontiguousarray(block)))
 
     def scan(self) -> None:
-        """The one pass over both classes before any work (:meth:`ImageStack.scan`)."""
-        self._grand = _pooled(*(stack.scan() + (stack.n * stack.numel,) for stack in self.stacks))
+        """The one pass over every stack before any work (:meth:`ImageStack.scan`)."""
+        stacks = (*self.stacks, *(self.test_stacks or ()))
+        moments = [stack.scan() + (stack.n * stack.numel,) for stack in stacks]
+        grand = moments[0]
+        for other in moments[1:]:
+            grand = (*_pooled(grand, other), grand[2] + other[2])
+        self._grand = grand[:2]
 
     def mean_value(self) -> float:
         if self._grand is None:
@@ -169,11 +254,14 @@ class UserImages(Background):
 
     @property
     def content_fingerprint(self) -> str:
-        """SHA-256 of both classes' content and the split (its identity in a run)."""
+        """SHA-256 of every stack's content and the split (its identity in a run)."""
         if self._content_fingerprint is None:
             import hashlib
 
-            text = f"{self.stacks[0].fingerprint},{self.stacks[1].fingerprint},{self.split}"
+            stacks = (*self.stacks, *(self.test_stacks or ()))
+            text = ",".join(stack.fingerprint for stack in stacks) + f",{self.split}"
+            if self.split_index:
+                text += f",split_index={self.split_index}"
             self._content_fingerprint = hashlib.sha256(text.encode()).hexdigest()
         return self._content_fingerprint
 
@@ -184,6 +272,18 @@ class UserImages(Background):
             "layout": self.layout,
             "split": self.split,
         }
+
+
+def _serving_dtype(stacks, test_stacks) -> torch.dtype:
+    """float64 where some stack holds float64 (or wider) or integers wider than 16 bits, whose
+    values float32 would round; float32 otherwise."""
+    for stack in (*stacks, *(test_stacks or ())):
+        for dtype in stack.dtypes:
+            dtype = np.dtype(dtype)
+            wide_int = dtype.kind in "iu" and dtype.itemsize > 2
+            if (dtype.kind == "f" and dtype.itemsize > 4) or wide_int:
+                return torch.float64
+    return torch.float32
 
 
 def _pooled(a: tuple[float, float, int], b: tuple[float, float, int]) -> tuple[float, float]:

@@ -209,8 +209,9 @@ class _Source:
         self._nifti = img
         self.dtypes = {np.dtype(img.get_data_dtype())}
 
-    def read(self, file_indices: np.ndarray) -> np.ndarray:
-        """Volumes ``[b, D, H, W]`` float32 at the given file indices (any order, repeats ok)."""
+    def read(self, file_indices: np.ndarray, dtype=np.float32) -> np.ndarray:
+        """Volumes ``[b, D, H, W]`` as ``dtype`` (float32 unless asked) at the given file
+        indices (any order, repeats ok)."""
         order = np.unique(file_indices)
         if self.kind in ("npy", "npz"):
             arr = self._array
@@ -234,7 +235,7 @@ class _Source:
                     [np.asarray(proxy[..., int(i)], dtype=np.float64).T for i in order]
                 )
         with np.errstate(over="ignore"):  # beyond float32: Inf, refused by the finite check
-            block = np.asarray(block, dtype=np.float32)
+            block = np.asarray(block, dtype=dtype)
         position = np.searchsorted(order, file_indices) if not self.single else file_indices * 0
         return block[position]
 
