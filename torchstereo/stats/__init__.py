@@ -10,6 +10,8 @@
 - :mod:`.intervals`: γ, exact χ² and noncentral-F intervals (a noncentral-F CDF valid for
   λ up to 1e14), AUC and M-AFC percent correct.
 - :mod:`.kprime`: the stationary covariance view K′ (Eq. 25–27).
+- :mod:`.paired`: the paired ΔAUC of two modalities on the same cases (DeLong et al. 1988) and
+  the corrected resampled t interval of repeated train/test splits (Nadeau & Bengio 2003).
 - :mod:`.roc`: the empirical AUC (Mann–Whitney) of test decision variables with DeLong or
   bootstrap intervals, the empirical ROC curve and the decision-variable SNR.
 
@@ -57,6 +59,7 @@ from .moments import (
     mean_difference,
     merge_moments,
 )
+from .paired import delong_difference, delong_pairs, repeated_split_interval
 from .roc import (
     AUCResult,
     bootstrap_auc_interval,
@@ -86,7 +89,9 @@ __all__ = [
     "chi2_interval",
     "chi2_interval_rootfind",
     "decision_snr",
+    "delong_difference",
     "delong_interval",
+    "delong_pairs",
     "empirical_auc",
     "gamma2",
     "gamma_unbiased",
@@ -103,6 +108,7 @@ __all__ = [
     "ncf_interval",
     "placement_values",
     "plot_roc",
+    "repeated_split_interval",
     "roc_curve",
     "snr_known_difference",
     "snr_theoretical",
