@@ -38,8 +38,8 @@ the correlation ``ρ ≈ n_test/N`` of two splits' values. It is a heuristic, no
 interval; tests/test_stats_paired.py measures its coverage by simulation.
 
 References: E. R. DeLong, D. M. DeLong, D. L. Clarke-Pearson, Biometrics 44:837 (1988);
-C. Nadeau, Y. Bengio, Machine Learning 52:239 (2003); docs/design.md, Paired comparisons and
-repeated splits.
+C. Nadeau, Y. Bengio, Machine Learning 52:239 (2003). The equations are in
+docs/design.md, Paired comparisons and repeated splits.
 
 Example:
     >>> import numpy as np
