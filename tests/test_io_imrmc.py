@@ -243,3 +243,12 @@ def test_reader_follows_imrmc_line_rules(tmp_path):
 def test_reader_refuses_malformed_files(tmp_path, text, message):
     with pytest.raises(ValueError, match=message):
         read_text(tmp_path, text)
+
+
+def test_default_description_is_a_valid_header(tmp_path):
+    parsed = read_imrmc(write_imrmc(tmp_path / "one.imrmc", {"N0": GOOD}))
+    assert parsed.title == (
+        "torchstereo observer decision variables of 1 modality (N0) on 3 signal-absent and "
+        "3 signal-present cases"
+    )
+    assert parsed.counts == {"NR": 1, "N0": 3, "N1": 3, "NM": 1}

@@ -188,8 +188,9 @@ def write_imrmc(
     absent_ids, present_ids = _case_ids(case_ids, m, n)
     if description is None:
         description = (
-            f"torchstereo observer decision variables of {len(names)} modalities "
-            f"({' '.join(names)}) on {m} signal-absent and {n} signal-present cases"
+            f"torchstereo observer decision variables of {len(names)} "
+            f"{'modality' if len(names) == 1 else 'modalities'} ({' '.join(names)}) "
+            f"on {m} signal-absent and {n} signal-present cases"
         )
     lines = _check_description(description)
     lines += ["NR: 1", f"N0: {m}", f"N1: {n}", f"NM: {len(names)}", BEGIN_DATA]

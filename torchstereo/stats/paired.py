@@ -60,7 +60,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from .intervals import _check_level
-from .roc import _decisions, _placements
+from .roc import _decisions, _degenerate, _placements
 
 __all__ = ["delong_difference", "delong_pairs", "repeated_split_interval"]
 
@@ -105,8 +105,8 @@ def _difference(a: _Components, b: _Components, level: float) -> dict:
     # without the cancellation of two nearly equal variances
     var = 0.0 if degenerate else float(np.var(d10, ddof=1) / n + np.var(d01, ddof=1) / m)
     se = math.sqrt(max(var, 0.0))
-    both = var_a > 0.0 and var_b > 0.0
-    correlation = float(s[0, 1] / math.sqrt(var_a * var_b)) if both else math.nan
+    either = _degenerate(a.v10, a.v01) or _degenerate(b.v10, b.v01)  # a variance exactly 0
+    correlation = math.nan if either else float(s[0, 1] / math.sqrt(var_a * var_b))
     if degenerate or se == 0.0:
         low = high = delta
         p_value = 1.0 if delta == 0.0 else 0.0
@@ -122,8 +122,8 @@ def _difference(a: _Components, b: _Components, level: float) -> dict:
         "p_value": p_value,
         "auc_a": float(a.auc),
         "auc_b": float(b.auc),
-        "se_a": math.sqrt(max(var_a, 0.0)),
-        "se_b": math.sqrt(max(var_b, 0.0)),
+        "se_a": 0.0 if _degenerate(a.v10, a.v01) else math.sqrt(max(var_a, 0.0)),
+        "se_b": 0.0 if _degenerate(b.v10, b.v01) else math.sqrt(max(var_b, 0.0)),
         "correlation": correlation,
         "level": level,
         "n_absent": int(m),
