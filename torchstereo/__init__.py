@@ -21,6 +21,10 @@ def __getattr__(name: str):
         from torchstereo.images import observe
 
         return observe
+    if name == "compare":
+        from torchstereo.images import compare
+
+        return compare
     if name == "compose":
         from torchstereo.config import compose
 

@@ -137,6 +137,20 @@ class Experiment:
                 self.point, moments.absent, moments.present, final=True, samples=samples
             )
 
+    def influence(self, result, moments: Moments):
+        """The relative influence ψ/T of each sampled image of each class on T̂ (float64
+        NumPy arrays, ``None`` where there is none), for paired comparisons of estimates from
+        the same images (:func:`torchstereo.stats.influence_per_image`)."""
+        from torchstereo.stats import influence_per_image
+
+        if moments.absent_sample is None:
+            return None
+        with single_thread_linalg(self.observer.p_accumulated):
+            values = influence_per_image(result, moments.absent, moments.present, *moments.samples)
+        if values is None:
+            return None
+        return tuple(None if v is None else v.cpu().numpy() for v in values)
+
     # ------------------------------------------------------------------ 3. test decisions
     def decide(self, template: torch.Tensor, *, level: float, interval: str) -> dict[str, Any]:
         """The decision variables of every test image and their summary: ``{"t_absent",

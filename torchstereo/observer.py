@@ -264,7 +264,8 @@ class Observer(nn.Module):
         present = cls == "present" and self.signal.added
         if present and self.signal.space == "volume":
             volumes = torch.add(volumes, self.signal_values, out=out)
-        views = render_batch(self.renderer, volumes)
+        identity = getattr(self.renderer, "is_identity", False)
+        views = volumes if identity else render_batch(self.renderer, volumes)
         if present and self.signal.space == "image":
             views = views + self.signal_values
         return views

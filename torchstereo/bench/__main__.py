@@ -23,6 +23,7 @@ BENCHMARKS = (
     "speed_vs_error",
     "peer",
     "gpu",
+    "observe",
 )
 
 

@@ -84,9 +84,10 @@ class Channelizer(nn.Module):
         self._check_shape(v, h, w)
         x = images.to(torch.float64)
         u = self.channels.to(x.device)
-        if self.per_view:
-            return torch.einsum("bvhw,nhw->bvn", x, u).reshape(b, v * self.n_channels)
-        return torch.einsum("bvhw,nvhw->bn", x, u)
+        if self.per_view:  # one GEMM: (B·views, H·W) @ (H·W, n)
+            flat = x.reshape(b * v, h * w) @ u.reshape(self.n_channels, h * w).T
+            return flat.reshape(b, v * self.n_channels)
+        return x.reshape(b, v * h * w) @ u.reshape(self.n_channels, v * h * w).T
 
     def matrix(self, image_shape: Sequence[int]) -> Tensor:
         """Dense float64 channel matrix ``U [views·H·W, n_outputs]`` with ``v = Uᵀ vec(L)``."""

@@ -2,19 +2,24 @@
 
 - :func:`observe`: two stacks in (arrays, tensors or files), the Hotelling or channelized
   Hotelling SNR with its interval (valid for non-Gaussian images), decision variables,
-  empirical AUC and ROC out.
+  empirical AUC and ROC out; explicit test sets, repeated splits (``n_splits``), iMRMC
+  export and tables.
+- :func:`compare`: the same observer on two or more modalities of the same cases, on one
+  split, with the paired ΔAUC (DeLong) and ΔSNR intervals.
 - :class:`ImageStack`: one class of images, read lazily (``.npy``, ``.npz``, HDF5, NIfTI,
   TIFF, folders of PNG/TIFF) and checked once.
 - :class:`UserImages`, :class:`GivenViews`, :class:`InDataSignal`: the stages that put given
   images into an :class:`~torchstereo.observer.Observer` (``experiment=user_images``).
 """
 
+from torchstereo.images.compare import CompareResult, compare
 from torchstereo.images.observe import ObserveResult, observe
 from torchstereo.images.stacks import LAYOUTS, ImageStack
 from torchstereo.images.stages import SPLITS, TEST_STREAMS, GivenViews, InDataSignal, UserImages
 
 __all__ = [
     "LAYOUTS",
+    "CompareResult",
     "SPLITS",
     "TEST_STREAMS",
     "GivenViews",
@@ -22,5 +27,6 @@ __all__ = [
     "InDataSignal",
     "ObserveResult",
     "UserImages",
+    "compare",
     "observe",
 ]

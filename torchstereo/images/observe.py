@@ -62,6 +62,25 @@ class ObserveResult:
         """The empirical AUC of the test images."""
         return float(self.decision["auc"])
 
+    def to_imrmc(
+        self, path: str | os.PathLike, *, reader: str = "torchstereo", modality: str = "images"
+    ) -> Path:
+        """The test decision variables as an iMRMC input file (one reader, one modality; the
+        cases named by their positions in the given stacks); with repeated splits, split 0."""
+        from torchstereo.io.imrmc import write_imrmc
+
+        return write_imrmc(
+            path, {modality: (self.t_absent, self.t_present)}, reader=reader,
+            case_ids=_case_ids(self),
+            description="torchstereo model observer: test decision variables",
+        )  # fmt: skip
+
+    def to_frame(self):
+        """A pandas DataFrame with one row per split (pandas is an optional dependency:
+        ``pip install 'torchstereo[tables]'``)."""
+        splits = self.splits or [self]
+        return _frame([{"split_index": k, **_row(r)} for k, r in enumerate(splits)])
+
 
 def observe(
     absent,
@@ -83,6 +102,7 @@ def observe(
     batch_size: int = 500,
     output_dir: str | os.PathLike | None = None,
     overrides: tuple[str, ...] | list[str] = (),
+    _paired: bool = False,
 ) -> ObserveResult:
     """Detectability of the signal in the user's images: SNR, AUC and ROC.
 
@@ -167,9 +187,11 @@ def observe(
     for index in range(options["n_splits"]):
         images = background if index == 0 else background.with_split(index)
         stages = _stages(images, signal)
-        point_cfg = _copy(cfg)
+        point_cfg = _copy(cfg) if index < options["n_splits"] - 1 else cfg
         if output_dir is None:
-            results.append(_in_memory(point_cfg, stages, level=level, interval=auc_interval))
+            results.append(
+                _in_memory(point_cfg, stages, level=level, interval=auc_interval, paired=_paired)
+            )
         else:
             out = Path(output_dir) if options["n_splits"] == 1 else Path(output_dir)
             if options["n_splits"] > 1:
@@ -182,13 +204,15 @@ def observe(
 
 
 # ---------------------------------------------------------------------- the two sinks
-def _in_memory(cfg, stages: dict, *, level: float, interval: str) -> ObserveResult:
-    """The observer on the images in memory (:class:`~torchstereo.experiment.Experiment`)."""
+def _in_memory(
+    cfg, stages: dict, *, level: float, interval: str, paired: bool = False
+) -> ObserveResult:
+    """The observer on the images in memory (:class:`~torchstereo.experiment.Experiment`);
+    ``paired``: keep the per-image influence values that pair it with another modality."""
     from torchstereo.engine.grid import build_points
     from torchstereo.engine.outputs import expand_identical_views, snr_attrs
     from torchstereo.experiment import Experiment, plain_attrs
     from torchstereo.images.decision import decision_attrs
-    from torchstereo.stats import influence_per_image
     from torchstereo.stats.roc import roc_curve
 
     point = build_points(cfg, stages=stages)[0]
@@ -198,11 +222,7 @@ def _in_memory(cfg, stages: dict, *, level: float, interval: str) -> ObserveResu
     decided = experiment.decide(result.template, level=float(level), interval=interval)
     background = point.observer.background
     decision = plain_attrs(decision_attrs(decided["summary"], background))
-    influence = None
-    if moments.absent_sample is not None:
-        values = influence_per_image(result, moments.absent, moments.present, *moments.samples)
-        if values is not None:
-            influence = tuple(None if v is None else v.cpu().numpy() for v in values)
+    influence = experiment.influence(result, moments) if paired else None
     reported = expand_identical_views(point.observer, result)
     t_absent, t_present = decided["t_absent"], decided["t_present"]
     return ObserveResult(
@@ -301,6 +321,38 @@ def _test_snr(decision: dict) -> float:
     """The decision-variable SNR of the test images (named ``snr_test``, or ``snr`` in files
     written before the names were told apart)."""
     return float(decision.get("snr_test", decision.get("snr", np.nan)))
+
+
+def _case_ids(result: ObserveResult) -> tuple[list[str], list[str]]:
+    """The test cases named by their positions in each class's stack."""
+    return (
+        [f"absent{int(i)}" for i in result.split["test_absent"]],
+        [f"present{int(i)}" for i in result.split["test_present"]],
+    )
+
+
+def _row(result: ObserveResult) -> dict[str, Any]:
+    """One row of a table: the training estimate and the test figures of merit."""
+    snr, decision = result.snr, result.decision
+    return {
+        "snr": snr["snr"], "snr_ci_low": snr["ci_low"], "snr_ci_high": snr["ci_high"],
+        "ci_method": snr.get("ci_method"), "auc": decision["auc"],
+        "auc_ci_low": decision["ci_low"], "auc_ci_high": decision["ci_high"],
+        "snr_test": decision.get("snr_test", decision.get("snr")),
+        "n_train_absent": snr["n_absent"], "n_train_present": snr["n_present"],
+        "n_test_absent": decision["n_absent"], "n_test_present": decision["n_present"],
+        "split": decision.get("split"),
+    }  # fmt: skip
+
+
+def _frame(rows: list[dict]):
+    try:
+        import pandas
+    except ImportError:
+        raise ImportError(
+            "to_frame() needs pandas: pip install pandas (or 'torchstereo[tables]')"
+        ) from None
+    return pandas.DataFrame(rows)
 
 
 # ---------------------------------------------------------------------- building the run

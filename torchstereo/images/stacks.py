@@ -95,8 +95,14 @@ class _ArraySource:
         self.dtypes = {self._array.dtype}
 
     def read(self, positions: np.ndarray, dtype=np.float32) -> np.ndarray:
+        """The items at ``positions``; a run of consecutive positions is a view of the array
+        where the type needs no conversion (no copy)."""
+        consecutive = len(positions) > 0 and positions[-1] - positions[0] == len(positions) - 1
+        if consecutive and len(positions) > 1:
+            consecutive = bool((np.diff(positions) == 1).all())
+        part = self._array[positions[0] : positions[-1] + 1] if consecutive else None
         with np.errstate(over="ignore"):
-            return np.asarray(self._array[positions], dtype=dtype)
+            return np.asarray(self._array[positions] if part is None else part, dtype=dtype)
 
     def fingerprint(self) -> str:
         digest = hashlib.sha256(str((self.raw_shape, self._array.dtype.str)).encode())
@@ -206,6 +212,16 @@ class _FolderSource:
         return digest.hexdigest()
 
 
+def _moments(block: np.ndarray) -> tuple[int, float, float]:
+    """Count, mean and sum of squared deviations of ``block``'s values, summed in float64
+    (the deviations from the float64 mean are formed in the block's own type)."""
+    flat = block.reshape(-1)
+    mean = float(flat.sum(dtype=np.float64)) / flat.size
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/Inf: refused by the caller
+        deviation = flat - flat.dtype.type(mean) if flat.dtype.kind == "f" else flat - mean
+        return flat.size, mean, float(np.square(deviation).sum(dtype=np.float64))
+
+
 def _optional(module: str, path) -> object:
     try:
         return __import__(module)
@@ -309,6 +325,7 @@ class ImageStack:
         self.shape3 = (1, *self.item_shape) if self.layout == "images" else self.item_shape
         self._fingerprint: str | None = None
         self._grand: tuple[float, float] | None = None
+        self._scanned = False
 
     @property
     def numel(self) -> int:
@@ -328,7 +345,8 @@ class ImageStack:
         else:
             block = np.asarray(self._reader.read(positions), dtype=dtype)
         block = block.reshape(len(positions), *self.shape3)
-        self._check_finite(block, positions)
+        if not (self._scanned and self._reader.kind == "array"):  # (scanned arrays are finite)
+            self._check_finite(block, positions)
         return block
 
     def _check_finite(self, block: np.ndarray, positions: np.ndarray) -> None:
@@ -349,23 +367,24 @@ class ImageStack:
     def scan(self) -> tuple[float, float]:
         """One pass before any work: refuse NaN/Inf (first bad image named) and a stack whose
         images are all identical; return the grand mean and standard deviation (float64,
-        merged block by block)."""
+        merged piece by piece)."""
         if self._grand is not None:
             return self._grand
         count, mean, m2 = 0, 0.0, 0.0
         first: np.ndarray | None = None
         varies = False
-        for _, block in self.chunks():
+        for positions, block in self._raw_chunks():
             if first is None:
                 first = block[0].copy()
-            varies = varies or bool((block != first).any())
-            x = block.astype(np.float64).ravel()
-            mean_b = float(x.mean())
-            m2_b = float(np.square(x - mean_b).sum())
-            total = count + x.size
-            delta = mean_b - mean
-            mean += delta * x.size / total
-            m2 += m2_b + delta * delta * count * x.size / total
+            # a NaN or Inf makes the sums non-finite: only then is each image looked at
+            size, block_mean, block_m2 = _moments(block)
+            if not (math.isfinite(block_mean) and math.isfinite(block_m2)):
+                self._check_finite(block, positions)
+            varies = varies or bool((block[-1] != first).any()) or bool((block != first).any())
+            total = count + size
+            delta = block_mean - mean
+            mean += delta * size / total
+            m2 += block_m2 + delta * delta * count * size / total
             count = total
         if not varies:
             raise ValueError(
@@ -373,7 +392,16 @@ class ImageStack:
                 "so nothing can be estimated from them"
             )
         self._grand = (mean, math.sqrt(m2 / max(count - 1, 1)))
+        self._scanned = True
         return self._grand
+
+    def _raw_chunks(self):
+        """``(positions, block)`` over the whole stack in order, without the finite check."""
+        step = max(1, self.CHUNK_BYTES // (4 * self.numel))
+        for start in range(0, self.n, step):
+            positions = np.arange(start, min(start + step, self.n))
+            block = self._reader.read(positions).reshape(len(positions), *self.shape3)
+            yield positions, block
 
     @property
     def fingerprint(self) -> str:

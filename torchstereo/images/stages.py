@@ -225,18 +225,23 @@ class UserImages(Background):
             )
 
     def _output(self, batch, device, out):
-        if out is not None and out.dtype != self.dtype:
-            out = None  # float64 images are served in float64, not in the loop's buffer
-        if out is None:
-            device = torch.device("cpu") if device is None else torch.device(device)
-            return torch.empty((batch, *self.shape), dtype=self.dtype, device=device)
-        return super()._output(batch, device, out)
+        """The caller's buffer; without one (or for float64 images, which the loop's float32
+        buffer would round) ``None`` on the CPU: the images are then served as read, without
+        a copy where they are a view of the user's array."""
+        device = torch.device("cpu") if device is None else torch.device(device)
+        if out is not None and out.dtype == self.dtype:
+            return super()._output(batch, out.device, out)
+        if device.type == "cpu" and batch:
+            return None
+        return torch.empty((batch, *self.shape), dtype=self.dtype, device=device)
 
-    def _fill(self, index: Tensor, seed: int, stream: int, out: Tensor) -> Tensor:
+    def _fill(self, index: Tensor, seed: int, stream: int, out: Tensor | None) -> Tensor:
         stack = self._stack_of(stream)
         dtype = np.float64 if self.dtype == torch.float64 else np.float32
-        block = stack.read(self._positions[stream][index.numpy()], dtype=dtype)
-        return out.copy_(torch.from_numpy(np.ascontiguousarray(block)))
+        block = np.ascontiguousarray(stack.read(self._positions[stream][index.numpy()], dtype))
+        if out is None:
+            return torch.from_numpy(block)
+        return out.copy_(torch.from_numpy(block))
 
     def scan(self) -> None:
         """The one pass over every stack before any work (:meth:`ImageStack.scan`)."""
@@ -303,6 +308,8 @@ class GivenViews(nn.Module):
 
     method = "given"
     is_linear = True
+    #: S = I: the observer passes the images on without rendering them.
+    is_identity = True
     views_identical = False
     selects_voxels = True
 

@@ -59,7 +59,13 @@ from .moments import (
     mean_difference,
     merge_moments,
 )
-from .paired import delong_difference, delong_pairs, repeated_split_interval
+from .paired import (
+    delong_difference,
+    delong_pairs,
+    influence_correlation,
+    paired_snr_difference,
+    repeated_split_interval,
+)
 from .roc import (
     AUCResult,
     bootstrap_auc_interval,
@@ -96,6 +102,7 @@ __all__ = [
     "gamma2",
     "gamma_unbiased",
     "hotelling_form",
+    "influence_correlation",
     "influence_per_image",
     "kprime",
     "kprime_reference",
@@ -108,6 +115,7 @@ __all__ = [
     "ncf_interval",
     "placement_values",
     "plot_roc",
+    "paired_snr_difference",
     "repeated_split_interval",
     "roc_curve",
     "snr_known_difference",

@@ -62,7 +62,13 @@ import numpy as np
 from .intervals import _check_level
 from .roc import _decisions, _degenerate, _placements
 
-__all__ = ["delong_difference", "delong_pairs", "repeated_split_interval"]
+__all__ = [
+    "delong_difference",
+    "delong_pairs",
+    "influence_correlation",
+    "paired_snr_difference",
+    "repeated_split_interval",
+]
 
 _EXACT = 1e-12  # placements are multiples of 1/(2m), 1/(2n): any real spread is far above this
 
@@ -268,3 +274,54 @@ def repeated_split_interval(values, *, n_train: int, n_test: int, level: float =
         "level": level,
         "method": "corrected-resampled-t",
     }
+
+
+def influence_correlation(values_a, values_b, counts) -> float:
+    """The correlation of two estimates from the same images, from the relative influence
+    values φ = ψ/T of each sampled image of each class (:func:`.influence_per_image`):
+    ``ρ = Σ_c n_c·mean(φ_a φ_b) / sqrt(Σ_c n_c·mean(φ_a²) · Σ_c n_c·mean(φ_b²))``
+    (docs/design.md, Paired gain intervals).
+
+    ``values_a``, ``values_b``: one array per class (``None`` for a class the estimate does
+    not depend on, e.g. the signal-present images of a known-Δ estimate from the absent ones);
+    ``counts``: the images per class of the estimates. NaN where a moment is zero."""
+    pairs = [
+        (np.asarray(a, float), np.asarray(b, float), n)
+        for a, b, n in zip(values_a, values_b, counts)
+        if a is not None and b is not None
+    ]
+    if not pairs or any(a.shape != b.shape for a, b, _ in pairs):
+        raise ValueError("values_a and values_b must hold the same sampled images of each class")
+
+    def moment(left: int, right: int) -> float:
+        return sum(n * float(np.mean(pair[left] * pair[right])) for *pair, n in pairs)
+
+    denominator = moment(0, 0) * moment(1, 1)
+    return moment(0, 1) / math.sqrt(denominator) if denominator > 0 else math.nan
+
+
+def paired_snr_difference(
+    a: Mapping, b: Mapping, correlation: float, *, level: float = 0.95
+) -> dict:
+    """ΔSNR = SNR_a − SNR_b of two estimates from the same images, with a Wald interval.
+
+    ``a``, ``b``: the ``/snr`` attributes of each (``snr`` and its valid interval ``ci_low``,
+    ``ci_high`` at ``level``); each SE is the interval's half-width over z (the interval of
+    :func:`.with_interval`, asymmetric to second order only). ``correlation``: ρ of the two
+    estimates (:func:`influence_correlation`). ``Var(ΔSNR) = se_a² + se_b² − 2ρ·se_a·se_b``;
+    returns ``delta``, ``se``, ``ci_low``, ``ci_high``, ``p_value`` (two-sided, H₀: equal
+    SNR), ``correlation`` and ``level``."""
+    from scipy import stats  # imported where used: slow to load
+
+    level = _check_level(level)
+    z = float(stats.norm.ppf((1.0 + level) / 2.0))
+    se_a = (float(a["ci_high"]) - float(a["ci_low"])) / (2 * z)
+    se_b = (float(b["ci_high"]) - float(b["ci_low"])) / (2 * z)
+    rho = float(correlation) if math.isfinite(correlation) else 0.0
+    se = math.sqrt(max(se_a**2 + se_b**2 - 2 * rho * se_a * se_b, 0.0))
+    delta = float(a["snr"]) - float(b["snr"])
+    p_value = float(2 * stats.norm.sf(abs(delta) / se)) if se > 0 else float(delta == 0)
+    return {
+        "delta": delta, "se": se, "ci_low": delta - z * se, "ci_high": delta + z * se,
+        "p_value": p_value, "correlation": float(correlation), "level": level,
+    }  # fmt: skip
