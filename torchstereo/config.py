@@ -401,7 +401,7 @@ class EstimatorSpec:
         return ("absent", "present")
 
 
-CHANNEL_KINDS = ("laguerre_gauss", "dense_dog")
+CHANNEL_KINDS = ("laguerre_gauss", "dense_dog", "gabor", "sparse_dog")
 
 
 @dataclass(frozen=True)
@@ -409,10 +409,18 @@ class ChannelSpec:
     """Channels applied to every displayed view before the moments (a stereo CHO).
 
     ``laguerre_gauss``: 2D Laguerre–Gauss channels of width ``width`` pixels centred on the
-    signal (torchstereo.channels.laguerre_gauss_2d); ``dense_dog``: the dense
+    signal (torchstereo.channels.laguerre_gauss_2d); ``width: auto`` is LCD_CT's rule
+    a = ⅔ × the signal's diameter, resolved by :meth:`for_signal` from the signal's size
+    (torchstereo.channels.channel_width_for_signal). ``dense_dog``: the dense
     difference-of-Gaussians channels of Abbey & Barrett (2001) tuned to human contrast
     sensitivity (torchstereo.channels.dense_dog_2d), the anthropomorphic stereo observer of the
     paper's discussion together with a human stereo angle (6–10°) and internal noise.
+    ``gabor``: LCD_CT's Gabor channels, ``n_bands`` octave bands below ``f_max`` cycles/pixel
+    × ``n_orientations`` × ``phases`` (torchstereo.channels.gabor_2d); ``n_channels`` must be
+    their product. ``sparse_dog``: LCD_CT's sparse DoG channels σ_j = σ₀α^(j−1)
+    (torchstereo.channels.sparse_dog_2d; ``sigma0``, ``alpha``, ``q``, ``sampling``; null
+    gives LCD_CT's sparse values; ``dense_dog`` reads ``sigma0``, ``alpha``, ``q`` too, in its
+    own indexing σ_j = σ₀αʲ, and is always sampled analytically).
     ``internal_noise_std`` adds N(0, std²) to every channel output, reproducibly per image
     (the proportional model K_int = ε·diag(K_v) is std = sqrt(ε·diag(K_v)) from a pilot run).
     The estimators then see p = views × n_channels.
@@ -420,8 +428,16 @@ class ChannelSpec:
 
     kind: str = "laguerre_gauss"
     n_channels: int = 10
-    width: float = 8.0
+    width: float | str = 8.0
     internal_noise_std: float = 0.0
+    n_bands: int = 4
+    n_orientations: int = 4
+    phases: Any = (0.0,)
+    f_max: float = 0.125
+    sigma0: float | None = None
+    alpha: float | None = None
+    q: float | None = None
+    sampling: str | None = None
 
     #: Per-view channels read any views; only the volumetric CHOs need the slices.
     reads_slices = False
@@ -431,16 +447,113 @@ class ChannelSpec:
     def __post_init__(self) -> None:
         if self.kind not in CHANNEL_KINDS:
             raise ConfigError(f"channels.kind must be one of {CHANNEL_KINDS}, got {self.kind!r}")
-        _check_channel_set(self.n_channels, self.width, self.internal_noise_std)
+        _check_channel_set(
+            self.n_channels,
+            self.width,
+            self.internal_noise_std,
+            auto_width=self.kind == "laguerre_gauss",
+        )
+        phases = self.phases
+        if isinstance(phases, int | float) and not isinstance(phases, bool):
+            phases = (phases,)
+        try:
+            phases = tuple(float(p) for p in phases)
+        except (TypeError, ValueError) as error:
+            raise ConfigError(
+                f"channels.phases must be a list of radians, got {phases!r}"
+            ) from error
+        if not phases or not all(math.isfinite(p) for p in phases):
+            raise ConfigError(
+                f"channels.phases must be a non-empty list of finite radians, got {phases!r}"
+            )
+        object.__setattr__(self, "phases", phases)
+        for name in ("n_bands", "n_orientations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"channels.{name} must be an integer >= 1, got {value!r}")
+        if not (math.isfinite(float(self.f_max)) and 0 < float(self.f_max) <= 0.5):
+            raise ConfigError(
+                f"channels.f_max must be in (0, 0.5] cycles/pixel, got {self.f_max!r}"
+            )
+        for name, low in (("sigma0", 0.0), ("alpha", 1.0), ("q", 1.0)):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(float(value)) and float(value) > low):
+                raise ConfigError(
+                    f"channels.{name} must be null or a number > {low:g}, got {value!r}"
+                )
+        if self.sampling not in (None, "dft", "analytic"):
+            raise ConfigError(
+                f"channels.sampling must be null, dft or analytic, got {self.sampling!r}"
+            )
+        if self.kind == "dense_dog" and self.sampling not in (None, "analytic"):
+            raise ConfigError("channels.sampling: dense_dog channels are sampled analytically")
+        if self.kind == "gabor":
+            count = self.n_bands * self.n_orientations * len(phases)
+            if int(self.n_channels) != count:
+                raise ConfigError(
+                    f"channels.n_channels must be n_bands × n_orientations × len(phases) = "
+                    f"{self.n_bands} × {self.n_orientations} × {len(phases)} = {count} for "
+                    f"kind=gabor, got {self.n_channels!r}"
+                )
+
+    def for_signal(
+        self, *, variance: float | None = None, diameter: float | None = None
+    ) -> ChannelSpec:
+        """This spec with ``width: auto`` resolved from the signal's size (LCD_CT's rule).
+
+        Give the signal's ``variance`` (pixels², a Gaussian signal: diameter 4√v) or its
+        ``diameter`` (pixels, e.g. ``torchstereo.channels.insert_diameter`` of a truth mask);
+        the width becomes ⅔ × diameter. A spec with a numeric width is returned unchanged.
+        """
+        from dataclasses import replace
+
+        from torchstereo.channels import channel_width_for_signal
+
+        if self.width != "auto":
+            return self
+        try:
+            width = channel_width_for_signal(diameter=diameter, variance=variance)
+        except ValueError as error:
+            raise ConfigError(f"channels.width=auto: {error}") from error
+        return replace(self, width=width)
 
     def build(self, views: int, shape: tuple[int, int]):
         """The :class:`torchstereo.channels.Channelizer` for ``views`` views of ``shape``."""
-        from torchstereo.channels import Channelizer, dense_dog_2d, laguerre_gauss_2d
+        from torchstereo.channels import (
+            SPARSE_DOG,
+            Channelizer,
+            dense_dog_2d,
+            gabor_2d,
+            laguerre_gauss_2d,
+            sparse_dog_2d,
+        )
 
+        n = int(self.n_channels)
+        dog = {
+            k: float(getattr(self, k))
+            for k in ("sigma0", "alpha", "q")
+            if getattr(self, k) is not None
+        }
         if self.kind == "laguerre_gauss":
-            channels = laguerre_gauss_2d(int(self.n_channels), float(self.width), shape)
+            if self.width == "auto":
+                raise ConfigError(
+                    "channels.width=auto is set from the signal's size: resolve it with "
+                    "ChannelSpec.for_signal(variance=…) or (diameter=…) before build"
+                )
+            channels = laguerre_gauss_2d(n, float(self.width), shape)
+        elif self.kind == "dense_dog":
+            channels = dense_dog_2d(shape, n_channels=n, **dog)
+        elif self.kind == "gabor":
+            channels = gabor_2d(
+                shape,
+                n_bands=int(self.n_bands),
+                n_orientations=int(self.n_orientations),
+                phases=self.phases,
+                f_max=float(self.f_max),
+            )
         else:
-            channels = dense_dog_2d(shape, n_channels=int(self.n_channels))
+            sparse = {k: v for k, v in SPARSE_DOG.items() if k != "n_channels"} | dog
+            channels = sparse_dog_2d(shape, n_channels=n, sampling=self.sampling or "dft", **sparse)
         return Channelizer(channels=channels)  # float64: the channels as their formula gives them
 
     def internal_noise(self, outputs: int):
@@ -448,11 +561,18 @@ class ChannelSpec:
         return _internal_noise(outputs, self.internal_noise_std)
 
 
-def _check_channel_set(n_channels: Any, width: Any, internal_noise_std: Any) -> None:
-    """The checks every channel config shares: count, LG width, internal noise."""
+def _check_channel_set(
+    n_channels: Any, width: Any, internal_noise_std: Any, *, auto_width: bool = False
+) -> None:
+    """The checks every channel config shares: count, LG width (``auto`` where
+    ``auto_width``), internal noise."""
     if isinstance(n_channels, bool) or int(n_channels) < 1:
         raise ConfigError(f"channels.n_channels must be >= 1, got {n_channels!r}")
-    if not (math.isfinite(float(width)) and float(width) > 0):
+    if isinstance(width, str):
+        if not (auto_width and width == "auto"):
+            allowed = "a positive number or auto" if auto_width else "a positive number"
+            raise ConfigError(f"channels.width must be {allowed}, got {width!r}")
+    elif not (math.isfinite(float(width)) and float(width) > 0):
         raise ConfigError(f"channels.width must be a positive number, got {width!r}")
     std = float(internal_noise_std)
     if not (math.isfinite(std) and std >= 0):

@@ -267,13 +267,30 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "",
         "ChannelSpec | PlatisaSpec",
     ),
-    "channels.kind": ("the channel family", "", "laguerre_gauss | dense_dog"),
+    "channels.kind": ("the channel family", "", "laguerre_gauss | dense_dog | gabor | sparse_dog"),
     "channels.n_channels": (
         "channels per view (per slice for the Platiša designs)",
         "channels",
         "integer ≥ 1",
     ),
-    "channels.width": ("Laguerre–Gauss width a (unused by dense_dog)", "pixels", "number > 0"),
+    "channels.width": (
+        "Laguerre–Gauss width a (unused by the other kinds); auto: LCD_CT's rule a = 2/3 × the "
+        "signal's diameter (a Gaussian of variance v: diameter 4√v), ChannelSpec.for_signal",
+        "pixels",
+        "number > 0, or auto (laguerre_gauss)",
+    ),
+    "channels.n_bands": (None, "octave bands", "integer ≥ 1 (gabor)"),
+    "channels.n_orientations": (None, "orientations", "integer ≥ 1 (gabor)"),
+    "channels.phases": (None, "radians", "non-empty list of numbers (gabor)"),
+    "channels.f_max": (None, "cycles/pixel", "(0, 0.5] (gabor)"),
+    "channels.sigma0": (
+        "σ of the first channel's profiles (null: the kind's published value)",
+        "cycles/pixel",
+        "null or number > 0 (sparse_dog, dense_dog)",
+    ),
+    "channels.alpha": (None, "", "null or number > 1 (sparse_dog, dense_dog)"),
+    "channels.q": (None, "", "null or number > 1 (sparse_dog, dense_dog)"),
+    "channels.sampling": (None, "", "dft | analytic (sparse_dog)"),
     "channels.internal_noise_std": (
         "standard deviation of the internal noise added to every channel output",
         "channel output units",
