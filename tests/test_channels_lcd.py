@@ -23,7 +23,6 @@ import torch
 from torchstereo.channels import (
     DENSE_DOG_LCD_CT,
     SPARSE_DOG,
-    Channelizer,
     channel_width_for_signal,
     dense_dog_2d,
     dog_frequency_response,
@@ -32,6 +31,7 @@ from torchstereo.channels import (
     gabor_2d,
     gaussian_diameter,
     insert_diameter,
+    laguerre_gauss_2d,
     linear_decision_variables,
     npwe_template,
     sparse_dog_2d,
@@ -111,8 +111,9 @@ def _centred_gaussian(shape, variance, amplitude=1.0):
 def test_gabor_matches_the_formula_written_out_pixel_by_pixel():
     shape, center, f_max = (9, 12), (3.5, 7.25), 0.2
     phases, n_orient = (0.0, math.pi / 2), 3
-    u = gabor_2d(shape, n_bands=2, n_orientations=n_orient, phases=phases, f_max=f_max,
-                 center=center).numpy()  # fmt: skip
+    u = gabor_2d(
+        shape, n_bands=2, n_orientations=n_orient, phases=phases, f_max=f_max, center=center
+    ).numpy()
     assert u.shape == (2 * 3 * 2, *shape) and u.dtype == np.float64
     f0, index = f_max, 0
     for _band in range(2):
@@ -159,6 +160,17 @@ def test_gabor_bands_peak_at_their_centre_with_the_octave_width():
                 i += step
             edges.append(i + step * (profile[i] - half) / (profile[i] - profile[i + step]))
         assert abs(abs(edges[0] - edges[1]) / n - upper / 2) <= 0.5 / n
+
+
+def test_gabor_quadrature_pairs_are_orthogonal_and_even_channels_symmetric():
+    """Centred, the phase-0 channels are even and the phase-π/2 ones odd under r → −r, so
+    each pair is orthogonal over the image (a sum over pixels, not the formula)."""
+    u = gabor_2d((21, 25), n_bands=3, phases=(0.0, math.pi / 2)).numpy()
+    even, odd = u[0::2], u[1::2]
+    assert np.allclose(even, even[:, ::-1, ::-1], rtol=0, atol=1e-15)
+    assert np.allclose(odd, -odd[:, ::-1, ::-1], rtol=0, atol=1e-15)
+    inner = (even * odd).sum(axis=(1, 2))
+    assert np.abs(inner).max() <= 1e-12 * (even * even).sum(axis=(1, 2)).max()
 
 
 def test_gabor_checks():
@@ -214,8 +226,9 @@ def test_sparse_dog_analytic_is_the_dense_dog_formula_one_step_of_alpha_down():
     """dense_dog_2d indexes σ_j = σ₀αʲ, LCD_CT σ₀α^(j−1): the same channels, shifted."""
     shape, center = (17, 20), (8.0, 9.5)
     dense = dense_dog_2d(shape, n_channels=4, sigma0=0.02, alpha=1.6, q=1.7, center=center)
-    sparse = sparse_dog_2d(shape, n_channels=4, sigma0=0.02 * 1.6, alpha=1.6, q=1.7,
-                           sampling="analytic", center=center)  # fmt: skip
+    sparse = sparse_dog_2d(
+        shape, n_channels=4, sigma0=0.02 * 1.6, alpha=1.6, q=1.7, sampling="analytic", center=center
+    )
     assert torch.allclose(dense, sparse, rtol=1e-13, atol=1e-16)
     # the analytic and the periodic (dft) channels approach one another on large images
     big_a = sparse_dog_2d(161, sampling="analytic")
@@ -320,9 +333,7 @@ def test_channel_spec_width_auto_is_resolved_from_the_signal():
         spec.build(2, (15, 15))
     resolved = spec.for_signal(variance=4.0)
     assert resolved.width == pytest.approx(16 / 3)
-    ours = resolved.build(2, (15, 15)).channels
-    assert torch.equal(ours, Channelizer(channels=ChannelSpec(width=16 / 3, n_channels=5)
-                                         .build(1, (15, 15)).channels).channels)  # fmt: skip
+    assert torch.equal(resolved.build(2, (15, 15)).channels, laguerre_gauss_2d(5, 16 / 3, 15))
     assert spec.for_signal(diameter=9).width == pytest.approx(6.0)
     assert ChannelSpec(width=3.0).for_signal(variance=4.0).width == 3.0
     with pytest.raises(ConfigError, match="width"):
@@ -336,17 +347,20 @@ def test_channel_spec_width_auto_is_resolved_from_the_signal():
 def test_channel_spec_builds_the_lcd_ct_sets():
     gabor = ChannelSpec(kind="gabor", n_channels=16).build(2, (15, 15))
     assert torch.equal(gabor.channels, gabor_2d(15)) and gabor.n_outputs(2) == 32
-    variant = ChannelSpec(kind="gabor", n_channels=12, n_bands=2, n_orientations=3,
-                          phases=[0.0, 1.5]).build(1, (15, 15))  # fmt: skip
-    assert torch.equal(variant.channels, gabor_2d(15, n_bands=2, n_orientations=3,
-                                                  phases=(0.0, 1.5)))  # fmt: skip
+    variant = ChannelSpec(
+        kind="gabor", n_channels=12, n_bands=2, n_orientations=3, phases=[0.0, 1.5]
+    ).build(1, (15, 15))
+    assert torch.equal(
+        variant.channels, gabor_2d(15, n_bands=2, n_orientations=3, phases=(0.0, 1.5))
+    )
     with pytest.raises(ConfigError, match="n_bands × n_orientations"):
         ChannelSpec(kind="gabor", n_channels=10)
     sparse = ChannelSpec(kind="sparse_dog", n_channels=3).build(1, (15, 15))
     assert torch.equal(sparse.channels, sparse_dog_2d(15))
     analytic = ChannelSpec(kind="sparse_dog", n_channels=3, sampling="analytic", q=1.5)
-    assert torch.equal(analytic.build(1, (9, 9)).channels,
-                       sparse_dog_2d(9, q=1.5, sampling="analytic"))  # fmt: skip
+    assert torch.equal(
+        analytic.build(1, (9, 9)).channels, sparse_dog_2d(9, q=1.5, sampling="analytic")
+    )
     dense = ChannelSpec(kind="dense_dog", n_channels=10).build(1, (15, 15))
     assert torch.equal(dense.channels, dense_dog_2d(15))  # unchanged
     with pytest.raises(ConfigError, match="sampling"):
@@ -379,8 +393,10 @@ def test_fixture_provenance_names_the_lcd_ct_commit():
 
 def test_channels_equal_lcd_ct_channels(lcd):
     assert _max_rel(gabor_2d(15), lcd["g_ch"]) < 1e-14
-    assert _max_rel(gabor_2d(15, n_bands=2, n_orientations=3, phases=(0, math.pi / 2)),
-                    lcd["h_ch"]) < 1e-14  # fmt: skip
+    assert (
+        _max_rel(gabor_2d(15, n_bands=2, n_orientations=3, phases=(0, math.pi / 2)), lcd["h_ch"])
+        < 1e-14
+    )
     assert _max_rel(gabor_2d(16), lcd["e_ch"]) < 1e-14
     assert _max_rel(sparse_dog_2d(15), lcd["s_ch"]) < 1e-14
     assert _max_rel(sparse_dog_2d(15, **DENSE_DOG_LCD_CT), lcd["d_ch"]) < 1e-14
