@@ -363,6 +363,13 @@ def test_channel_spec_builds_the_lcd_ct_sets():
     )
     dense = ChannelSpec(kind="dense_dog", n_channels=10).build(1, (15, 15))
     assert torch.equal(dense.channels, dense_dog_2d(15))  # unchanged
+    tuned = ChannelSpec(kind="dense_dog", n_channels=4, sigma0=0.01, alpha=1.5, q=1.8)
+    assert torch.equal(
+        tuned.build(1, (9, 9)).channels,
+        dense_dog_2d(9, n_channels=4, sigma0=0.01, alpha=1.5, q=1.8),
+    )
+    with pytest.raises(ConfigError, match="analytically"):
+        ChannelSpec(kind="dense_dog", sampling="dft")
     with pytest.raises(ConfigError, match="sampling"):
         ChannelSpec(kind="sparse_dog", n_channels=3, sampling="fft")
     with pytest.raises(ConfigError, match="alpha"):
