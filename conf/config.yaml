@@ -18,6 +18,7 @@ n_images: 30000          # images per class (the paper: 30,000 signal-absent + 3
 seed: 0                  # volume i of class c depends only on (seed, c, i)
 batch_size: 500          # volumes per batch and rank (changes round-off only)
 roi: null                # central region of interest: n, [rows, cols] or [slices, rows, cols]
+roi_center: null         # [row, col]: centre the region of interest (and its channels) there
 max_covariance_gb: 2.0   # refuse, before any work, to build covariances larger than this in all
 max_memory_gb: null      # refuse runs whose buffers need more (null: 80% of physical memory)
 samples_to_save: 4       # rendered images of each class kept in results.h5 and TensorBoard

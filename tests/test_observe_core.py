@@ -175,3 +175,76 @@ def test_split_and_test_arguments_are_checked():
         observe(absent, present, n_splits=3, split="resubstitution")
     with pytest.raises(ValueError, match="classes differ in shape"):
         observe(absent, present, test=(absent[:10, :2], present[:10]))
+
+
+@pytest.mark.parametrize("kind", ["npw", "npwe"])
+def test_npw_and_npwe_score_the_test_images_with_the_training_mean_difference(kind):
+    """The NPW template is Δ̂, the difference of the training class means; the NPWE one is
+    Re F⁻¹[E²·FΔ̂] (computed here with NumPy's FFT). The decision variables are those
+    templates applied to the test pixels, up to a positive factor."""
+    from torchstereo.channels import eye_filter_2d
+
+    rng = np.random.default_rng(8)
+    shape = (15, 15)
+    absent, present = classes(rng, 300, 300, shape, amplitude=0.3)
+    r = observe(absent, present, observer=kind)
+    train = [np.asarray(c, dtype=np.float64)[r.split[f"train_{n}"]]
+             for c, n in ((absent, "absent"), (present, "present"))]  # fmt: skip
+    delta = train[1].mean(0) - train[0].mean(0)
+    template = delta
+    if kind == "npwe":
+        eye = eye_filter_2d(shape).numpy()
+        template = np.real(np.fft.ifft2(eye**2 * np.fft.fft2(delta)))
+    t_absent = absent[r.split["test_absent"]].reshape(-1, delta.size) @ template.reshape(-1)
+    t_present = present[r.split["test_present"]].reshape(-1, delta.size) @ template.reshape(-1)
+    factor = r.t_absent[0] / t_absent[0]
+    assert factor > 0
+    np.testing.assert_allclose(r.t_absent, factor * t_absent, rtol=1e-9)
+    np.testing.assert_allclose(r.t_present, factor * t_present, rtol=1e-9)
+    assert r.auc == pytest.approx(mann_whitney(t_absent, t_present), abs=1e-12)
+    assert r.snr["p"] == 1
+    with pytest.raises(ValueError, match="channels= applies to observer='hotelling' only"):
+        observe(absent, present, observer=kind, channels="laguerre_gauss")
+
+
+def lesion(shape, centre, amplitude, variance=2.0):
+    rows, cols = np.mgrid[: shape[0], : shape[1]]
+    r2 = (rows - centre[0]) ** 2 + (cols - centre[1]) ** 2
+    return amplitude * np.exp(-r2 / (2 * variance))
+
+
+def test_roi_and_channels_centred_at_an_off_centre_lesion():
+    """A lesion at (5, 14) of 24 × 24 images: the ROI and LG channels centred there see it as
+    a central lesion does in its own images; the central ROI does not see it at all."""
+    rng = np.random.default_rng(9)
+    shape, n, lg = (24, 24), 600, {"kind": "laguerre_gauss", "n_channels": 3, "width": 3.0}
+    noise = rng.normal(size=(2, n, *shape))
+    off = (noise[0], noise[1] + lesion(shape, (5, 14), 0.6))
+    central = (noise[0], noise[1] + lesion(shape, (11.5, 11.5), 0.6))
+    located = observe(*off, roi=8, center=(5, 14), channels=lg)
+    middle = observe(*central, roi=8, channels=lg)
+    assert located.template_image.shape == (8, 8)
+    assert located.snr["snr"] == pytest.approx(middle.snr["snr"], rel=0.1)
+    missed = observe(*off, roi=8, channels=lg)
+    assert missed.snr["ci_low"] <= 0.05 < located.snr["ci_low"]
+    with pytest.raises(ValueError, match="leaves the 24 x 24 image"):
+        observe(*off, roi=8, center=(1, 14))
+
+
+def test_each_lesion_of_a_truth_mask_is_measured_where_it_is():
+    from torchstereo.images import observe_locations
+
+    rng = np.random.default_rng(10)
+    shape, n = (20, 20), 500
+    mask = np.zeros(shape, dtype=np.int16)
+    mask[4:7, 4:7] = 1  # a faint lesion at (5, 5)
+    mask[13:16, 12:15] = 2  # a bright one at (14, 13)
+    signal = lesion(shape, (5, 5), 0.25) + lesion(shape, (14, 13), 0.8)
+    absent, present = rng.normal(size=(n, *shape)), rng.normal(size=(n, *shape)) + signal
+    results = observe_locations(absent, present, mask, roi=6)
+    assert list(results) == [1, 2]
+    assert results[1].auc < results[2].auc
+    single = observe(absent, present, roi=6, center=(5.0, 5.0))
+    assert results[1].snr["snr"] == single.snr["snr"]
+    with pytest.raises(ValueError, match="holds no lesion"):
+        observe_locations(absent, present, np.zeros(shape, dtype=int), roi=6)

@@ -42,7 +42,9 @@ class Observer(nn.Module):
         signal: a :class:`~torchstereo.stages.SignalStage` (its amplitude in data units).
         renderer: S, a :class:`~torchstereo.stages.RendererStage` (an ``nn.Module``).
         display: T, a :class:`~torchstereo.stages.DisplayStage` (an ``nn.Module``).
-        roi: central region of interest ``(views, rows, cols)``, or ``None`` for all of it.
+        roi: region of interest ``(views, rows, cols)``, or ``None`` for all of it.
+        roi_center: ``(row, col)`` of each view where the region of interest is centred (a
+            lesion's location), or ``None`` for the centre of the view.
         channels: the channel readout U (``Channelizer``), or ``None`` for the pixels.
         internal_noise: noise added to the channel outputs (``InternalNoise``), or ``None``.
         trainable: a two-stage volumetric CHO (``PlatisaCHO``) whose final stage
@@ -63,6 +65,7 @@ class Observer(nn.Module):
         renderer: nn.Module,
         display: nn.Module,
         roi: tuple[int, int, int] | None = None,
+        roi_center: tuple[float, float] | None = None,
         channels: nn.Module | None = None,
         internal_noise: nn.Module | None = None,
         trainable: Any = None,
@@ -80,6 +83,11 @@ class Observer(nn.Module):
         self.class_streams = dict(class_streams or CLASS_STREAMS)
         self.full_views = tuple(renderer.output_shape(tuple(background.shape)))
         self.roi = roi
+        self.roi_center = None if roi_center is None else tuple(float(c) for c in roi_center)
+        if self.roi_center is not None:
+            if roi is None:
+                raise ConfigError("roi_center needs a region of interest (roi=…) to place")
+            roi_starts(roi, self.full_views, self.roi_center)  # refused here if it leaves
         views, height, width = roi if roi is not None else self.full_views
         self.views, self.image_shape = int(views), (int(height), int(width))
         self.register_buffer("_anchor", torch.empty(0), persistent=False)
@@ -96,7 +104,8 @@ class Observer(nn.Module):
         """Instantiate every stage of ``cfg`` (Hydra nodes) and check that they fit together.
 
         ``stage_overrides`` replaces an instantiated stage (e.g. ``renderer=`` to share one
-        between the points of a grid). Raises :class:`ConfigError` before any work.
+        between the points of a grid, ``channels=`` for a readout fitted beforehand). Raises
+        :class:`ConfigError` before any work.
         """
         stages = {
             "background": lambda: instantiate_node(cfg.background),
@@ -109,10 +118,16 @@ class Observer(nn.Module):
             built["signal"] = built["signal"].bind(tuple(built["background"].shape))
         full = built["renderer"].output_shape(tuple(built["background"].shape))
         roi = region_of_interest(cfg.get("roi"), full, built["renderer"].views_are_slices)
-        readout = _readout(cfg, built["renderer"], roi or full)
+        given = stage_overrides.get("channels")  # a readout fitted beforehand (NPWE)
+        readout = (
+            {"channels": given}
+            if given is not None
+            else _readout(cfg, built["renderer"], roi or full)
+        )
         return cls(
             name=str(cfg.observer.name),
             roi=roi,
+            roi_center=_roi_center(cfg.get("roi_center")),
             class_streams=class_streams(cfg),
             **built,
             **readout,
@@ -135,6 +150,7 @@ class Observer(nn.Module):
             renderer=self.renderer,
             display=self.display,
             roi=self.roi,
+            roi_center=self.roi_center,
             channels=self.channels,
             internal_noise=self.internal_noise if internal_noise else None,
             class_streams=dict(zip(CLASS_STREAMS, streams)),
@@ -273,7 +289,8 @@ class Observer(nn.Module):
     def show(self, views: Tensor, indices, seed: int, cls: str) -> Tensor:
         """T, then the region of interest: the displayed views ``(B, views, H, W)``."""
         stream = self.class_streams[cls]
-        return crop(self.display(views, indices=indices, seed=seed, stream=stream), self.roi)
+        shown = self.display(views, indices=indices, seed=seed, stream=stream)
+        return crop(shown, self.roi, self.roi_center)
 
     def readout(self, views: Tensor, indices, seed: int, cls: str) -> Tensor:
         """The vectors ``(B, p_accumulated)`` of displayed views: pixels or channel outputs."""
@@ -305,7 +322,7 @@ class Observer(nn.Module):
                 views = self.renderer(self.signal_values[None])
             else:
                 views = self.signal_values.expand(1, *self.full_views).contiguous()
-            views = crop(self.display(views), self.roi)
+            views = crop(self.display(views), self.roi, self.roi_center)
             vector = views.reshape(1, -1) if self.channels is None else self.channels(views)
             self._delta = vector.reshape(-1).double()
         return self._delta
@@ -348,7 +365,7 @@ class Observer(nn.Module):
         """The rows of A (sparse) that the region of interest keeps."""
         matrix = self.renderer.matrix().coalesce().cpu()
         index = torch.arange(math.prod(self.full_views)).reshape(self.full_views)
-        rows = crop(index, self.roi).reshape(-1)
+        rows = crop(index, self.roi, self.roi_center).reshape(-1)
         return torch.index_select(matrix, 0, rows).coalesce()
 
     def _pixel_covariance(self, voxel_covariance: Tensor | None) -> Tensor:
@@ -390,6 +407,8 @@ def _readout(cfg: DictConfig, renderer: Any, shape: tuple[int, int, int]) -> dic
     if cfg.get("channels") is None:
         return {}
     spec = instantiate_node(cfg.channels)
+    if getattr(spec, "width", None) == "auto":
+        spec = spec.for_signal(variance=_signal_variance(cfg))
     if spec.reads_slices and not renderer.views_are_slices:
         raise ConfigError(
             f"channels.design={spec.design} (Platiša et al.) reads the volume slice by slice: "
@@ -405,6 +424,36 @@ def _readout(cfg: DictConfig, renderer: Any, shape: tuple[int, int, int]) -> dic
         }
     channels = spec.build(views, image_shape)
     return {"channels": channels, "internal_noise": spec.internal_noise(channels.n_outputs(views))}
+
+
+def _signal_variance(cfg: DictConfig) -> float:
+    """The variance (pixels², voxel = pixel) of the run's Gaussian signal, from which
+    ``channels.width=auto`` takes the channel width (LCD_CT's rule: ⅔ of the diameter)."""
+    signal = cfg.get("signal") or {}
+    variance = signal.get("variance") if hasattr(signal, "get") else None
+    given = (cfg.get("images") or {}).get("signal") if cfg.get("images") else None
+    if variance is None and hasattr(given, "get"):
+        variance = given.get("variance")
+    if variance is None:
+        raise ConfigError(
+            "channels.width=auto takes the width from the signal's size, but this run's signal "
+            "has no variance (a given signal image or Δ estimated from the classes): set "
+            "channels.width in pixels"
+        )
+    return float(variance)
+
+
+def _roi_center(center: Any) -> tuple[float, float] | None:
+    """``roi_center`` of the config: null, or [row, col] of finite numbers."""
+    if center is None:
+        return None
+    try:
+        values = tuple(float(c) for c in center)
+    except (TypeError, ValueError):
+        values = ()
+    if len(values) != 2 or not all(math.isfinite(v) for v in values):
+        raise ConfigError(f"roi_center must be null or [row, col] in pixels, got {center!r}")
+    return values
 
 
 def region_of_interest(
@@ -434,15 +483,35 @@ def region_of_interest(
     return values
 
 
-def crop(views: Tensor, roi: tuple[int, int, int] | None) -> Tensor:
-    """The central ``roi`` of ``(..., views, H, W)``."""
+def crop(
+    views: Tensor, roi: tuple[int, int, int] | None, center: tuple[float, float] | None = None
+) -> Tensor:
+    """The ``roi`` of ``(..., views, H, W)``: central, or centred at pixel ``center`` =
+    (row, col) of each view (:func:`roi_starts`)."""
     if roi is None:
         return views
-    slices = []
-    for extent, size in zip(roi, views.shape[-3:]):
-        start = (size - extent) // 2
-        slices.append(slice(start, start + extent))
+    starts = roi_starts(roi, tuple(views.shape[-3:]), center)
+    slices = [slice(start, start + extent) for start, extent in zip(starts, roi)]
     return views[(..., *slices)]
+
+
+def roi_starts(
+    roi: tuple[int, int, int], shape: tuple[int, int, int], center: tuple[float, float] | None
+) -> tuple[int, int, int]:
+    """First (view, row, col) of a region of interest ``roi`` in views of ``shape``: central,
+    or with its middle pixel at ``center`` = (row, col) (a half-integer centre of an even
+    extent falls between pixels; it is rounded to the nearest start)."""
+    starts = [(size - extent) // 2 for extent, size in zip(roi, shape)]
+    if center is not None:
+        for axis, c in ((1, center[0]), (2, center[1])):
+            start = int(math.floor(float(c) - (roi[axis] - 1) / 2 + 0.5))
+            if not 0 <= start <= shape[axis] - roi[axis]:
+                raise ConfigError(
+                    f"roi_center {tuple(center)}: a {roi[1]} x {roi[2]} region of interest "
+                    f"centred there leaves the {shape[1]} x {shape[2]} image"
+                )
+            starts[axis] = start
+    return tuple(starts)
 
 
 #: Fewest volumes per CPU thread when :func:`render_batch` splits a batch.

@@ -76,7 +76,8 @@ def build_points(
 
     The points share one background, one display and one renderer per stereo angle, so a
     β × a′ grid builds as many ray plans as it has angles. ``stages`` gives built stages
-    (``background``, ``signal``, ``display``) instead of the config's. ``n_images: null`` takes
+    (``background``, ``signal``, ``display``, a fitted ``channels`` readout) instead of the
+    config's. ``n_images: null`` takes
     every image a finite source holds per class.
     """
     out = Path("outputs") / str(cfg.observer.name) if out is None else Path(out)
@@ -98,8 +99,9 @@ def build_points(
         }
     except ValueError as error:  # a stage's own check of its arguments: one line, as config
         raise ConfigError(str(error)) from None
-    if "signal" in stages:
-        shared["signal"] = stages["signal"]
+    for stage in ("signal", "channels"):
+        if stage in stages:
+            shared[stage] = stages[stage]
     renderers: dict[float, object] = {}
     points = []
     for name, point_cfg in named:

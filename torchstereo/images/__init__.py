@@ -13,7 +13,7 @@
 """
 
 from torchstereo.images.compare import CompareResult, compare
-from torchstereo.images.observe import ObserveResult, observe
+from torchstereo.images.observe import ObserveResult, observe, observe_locations
 from torchstereo.images.stacks import LAYOUTS, ImageStack
 from torchstereo.images.stages import SPLITS, TEST_STREAMS, GivenViews, InDataSignal, UserImages
 
@@ -29,4 +29,5 @@ __all__ = [
     "UserImages",
     "compare",
     "observe",
+    "observe_locations",
 ]

@@ -18,10 +18,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ObserveResult", "observe"]
+__all__ = ["ObserveResult", "observe", "observe_locations"]
+
+#: The observers: Hotelling (on the pixels or channel outputs) and the non-prewhitening
+#: matched filter with and without an eye filter.
+OBSERVERS = ("hotelling", "npwe", "npw")
 
 #: Readouts by name: the project's channel sets (conf/channels) and the pixels themselves.
-CHANNELS = ("laguerre_gauss", "dense_dog", "sscho", "vcho", "mscho_a", "mscho_b", "mscho_c")
+CHANNELS = (
+    "laguerre_gauss", "gabor", "sparse_dog", "dense_dog", "sscho", "vcho", "mscho_a",
+    "mscho_b", "mscho_c",
+)  # fmt: skip
 
 
 @dataclass
@@ -102,6 +109,9 @@ def observe(
     batch_size: int = 500,
     output_dir: str | os.PathLike | None = None,
     overrides: tuple[str, ...] | list[str] = (),
+    eye_filter: dict | None = None,
+    roi: int | tuple[int, int] | None = None,
+    center: tuple[float, float] | None = None,
     _paired: bool = False,
 ) -> ObserveResult:
     """Detectability of the signal in the user's images: SNR, AUC and ROC.
@@ -118,7 +128,19 @@ def observe(
             each and their mean, SD and an interval for the mean that accounts for the overlap
             of the splits.
         observer: ``"hotelling"``, the Hotelling observer on the data vector: the pixels, or
-            with ``channels`` the channel outputs (a channelized Hotelling observer).
+            with ``channels`` the channel outputs (a channelized Hotelling observer);
+            ``"npwe"``, the non-prewhitening matched filter with an eye filter (LCD_CT's NPWE:
+            template ``Re F⁻¹[E²·FΔ̂]`` from the training class means,
+            :func:`torchstereo.channels.npwe_template`), or ``"npw"`` without the eye filter.
+            Its SNR is that of the one template output on the training images.
+        roi: the region of interest the observer sees: ``n`` (n × n pixels of every view),
+            ``(rows, cols)``, or ``None`` for the whole image; its channels are built for it.
+        center: ``(row, col)`` in pixels where the region of interest (and so its channels)
+            is centred, e.g. a lesion's location; ``None``: the centre of the image. Several
+            lesions of a truth mask: :func:`observe_locations`.
+        eye_filter: the keys of :func:`torchstereo.channels.eye_filter_2d` for ``"npwe"``
+            (``pixel_size`` in mm, ``mm_per_degree``, ``exponent``, ``c``); LCD_CT's display
+            by default.
         channels: ``None`` (the pixels), a channel set of the project (:data:`CHANNELS`:
             Laguerre–Gauss on each view, dense DoG with internal noise, the Platiša designs on
             volumes), or a dict ``{"kind": "laguerre_gauss", "n_channels": 10, "width": 8.0}``
@@ -167,12 +189,14 @@ def observe(
 
     options = _checked_options(
         observer=observer, channels=channels, split=split, test=test, n_splits=n_splits,
+        eye_filter=eye_filter,
         auc_interval=auc_interval, seed=seed, batch_size=batch_size, n_images=n_images,
         overrides=overrides,
     )  # fmt: skip
     cfg = _config(
         options, absent=absent, present=present, test=test, layout=layout, dataset=dataset,
         test_fraction=test_fraction, level=level, signal=signal, n_images=options["n_images"],
+        roi=roi, center=center,
     )  # fmt: skip
     background = _background(
         absent, present, test=test, layout=layout, dataset=dataset, split=options["split"],
@@ -187,6 +211,8 @@ def observe(
     for index in range(options["n_splits"]):
         images = background if index == 0 else background.with_split(index)
         stages = _stages(images, signal)
+        if options["observer"] != "hotelling":
+            stages["channels"] = _npwe_readout(images, options)
         point_cfg = _copy(cfg) if index < options["n_splits"] - 1 else cfg
         if output_dir is None:
             results.append(
@@ -201,6 +227,47 @@ def observe(
     if len(results) == 1:
         return results[0]
     return replace(results[0], splits=results, study=repeated_split_summary(results, level=level))
+
+
+def observe_locations(absent, present, mask, *, roi, **observe_kwargs) -> dict[int, ObserveResult]:
+    """:func:`observe` at each lesion of a truth mask, as LCD_CT's ``measure_LCD`` does.
+
+    ``mask``: an ``(H, W)`` integer image, 0 for the background and one label per lesion (a
+    boolean mask is one lesion); ``roi``: the region of interest centred at each lesion (its
+    centroid, in pixels). Returns ``{label: ObserveResult}`` in label order, every location on
+    the same split of the images.
+    """
+    from torchstereo.config import ConfigError
+
+    labels = np.asarray(mask)
+    if labels.ndim != 2 or labels.dtype.kind not in "biu":
+        raise ConfigError(
+            f"mask must be an integer or boolean image (H, W) with 0 for the background; got "
+            f"{labels.dtype} of shape {labels.shape}"
+        )
+    found = [int(v) for v in np.unique(labels) if v != 0]
+    if not found:
+        raise ConfigError("mask holds no lesion: every pixel is 0")
+    results = {}
+    for label in found:
+        rows, cols = np.nonzero(labels == label)
+        centre = (float(rows.mean()), float(cols.mean()))
+        results[label] = observe(absent, present, roi=roi, center=centre, **observe_kwargs)
+    return results
+
+
+def _roi_value(roi) -> int | list[int]:
+    from torchstereo.config import ConfigError
+
+    if isinstance(roi, int | np.integer) and not isinstance(roi, bool):
+        return int(roi)
+    try:
+        values = [_whole("roi", r, minimum=1) for r in roi]
+    except TypeError:
+        values = []
+    if len(values) != 2:
+        raise ConfigError(f"roi must be an integer n or (rows, cols), got {roi!r}")
+    return values
 
 
 # ---------------------------------------------------------------------- the two sinks
@@ -356,16 +423,58 @@ def _frame(rows: list[dict]):
 
 
 # ---------------------------------------------------------------------- building the run
+def _npwe_readout(background, options: dict):
+    """The NPW(E) template as a one-output readout: ``w = Re F⁻¹[E²·FΔ̂]`` with Δ̂ the
+    difference of the training class means (float64), as a whole-item channel."""
+    import torch
+
+    from torchstereo.channels import Channelizer, eye_filter_2d, npwe_template
+
+    delta = _training_difference(background)
+    eye = None
+    if options["observer"] == "npwe":
+        try:
+            eye = eye_filter_2d(tuple(delta.shape[-2:]), **(options["eye_filter"] or {}))
+        except (TypeError, ValueError) as error:
+            from torchstereo.config import ConfigError
+
+            raise ConfigError(f"eye_filter: {error}") from None
+    template = npwe_template(torch.from_numpy(delta), eye)
+    return Channelizer(channels=template[None])
+
+
+def _training_difference(background) -> np.ndarray:
+    """Δ̂ = mean of the present minus mean of the absent training images, float64 ``(V, H,
+    W)``, read in blocks."""
+    means = []
+    for cls in (0, 1):
+        stack, positions = background.stacks[cls], background.positions(cls)
+        total = np.zeros(background.shape, dtype=np.float64)
+        step = max(1, stack.CHUNK_BYTES // (8 * stack.numel))
+        for start in range(0, len(positions), step):
+            block = stack.read(positions[start : start + step], dtype=np.float64)
+            total += block.sum(axis=0)
+        means.append(total / len(positions))
+    return means[1] - means[0]
+
+
 def _checked_options(**options) -> dict[str, Any]:
     """observe()'s own arguments, checked before anything is read (one line each)."""
     from torchstereo.config import ConfigError
     from torchstereo.images.stages import SPLITS
 
-    if options["observer"] != "hotelling":
+    if options["observer"] not in OBSERVERS:
         raise ConfigError(
-            f"observer must be 'hotelling' (channels=… makes it a channelized Hotelling "
-            f"observer), got {options['observer']!r}"
+            f"observer must be one of {OBSERVERS} (channels=… makes the Hotelling observer a "
+            f"channelized one), got {options['observer']!r}"
         )
+    if options["observer"] != "hotelling" and options["channels"] is not None:
+        raise ConfigError(
+            f"observer={options['observer']!r} is its own template; channels= applies to "
+            "observer='hotelling' only"
+        )
+    if options["eye_filter"] is not None and options["observer"] != "npwe":
+        raise ConfigError("eye_filter= applies to observer='npwe' only")
     options["seed"] = _whole("seed", options["seed"], minimum=0)
     options["batch_size"] = _whole("batch_size", options["batch_size"], minimum=1)
     options["n_splits"] = _whole("n_splits", options["n_splits"], minimum=1)
@@ -423,6 +532,10 @@ def _config(options: dict, **images) -> Any:
         names.append("estimator=known_difference")
     cfg = _copy(_composed(tuple(names), tuple(str(o) for o in options["overrides"])))
     with open_dict(cfg):
+        if options["observer"] != "hotelling":  # (a readout of its own: in the fingerprint)
+            cfg.observer.name = options["observer"].upper()
+            cfg.images.observer = options["observer"]
+            cfg.images.eye_filter = dict(options["eye_filter"] or {})
         cfg.images.absent = _describe(images["absent"])
         cfg.images.present = _describe(images["present"])
         test = images["test"]
@@ -438,6 +551,8 @@ def _config(options: dict, **images) -> Any:
         cfg.seed = int(options["seed"])
         cfg.batch_size = int(options["batch_size"])
         cfg.n_images = images["n_images"]
+        cfg.roi = None if images["roi"] is None else _roi_value(images["roi"])
+        cfg.roi_center = None if images["center"] is None else [float(c) for c in images["center"]]
         for key, value in options["channel_keys"].items():
             cfg.channels[key] = value
     return cfg
@@ -483,6 +598,7 @@ def _stages(background, signal) -> dict[str, Any]:
 OWNED_KEYS = {
     "seed": "seed", "batch_size": "batch_size", "n_images": "n_images",
     "estimator.level": "level", "images": "absent/present/layout/dataset/split/…",
+    "roi": "roi", "roi_center": "center",
 }  # fmt: skip
 
 
