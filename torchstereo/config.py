@@ -25,7 +25,6 @@ from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
 CONF_PACKAGE = "torchstereo.conf"
 #: Hydra's search path of the packaged configs, for ``@hydra.main`` and the compose API.
 CONFIG_PATH = f"pkg://{CONF_PACKAGE}"
-ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
 INTERVALS = ("auto", "exact", "influence")
 SIGNAL_KINDS = ("gaussian3d", "gaussian2d")
 SIGNAL_UNITS = ("display", "data")
@@ -361,10 +360,13 @@ class EstimatorSpec:
     interval_sample: int = 4000
 
     def __post_init__(self) -> None:
+        from torchstereo.stats.estimators import ESTIMATOR_TYPES
         from torchstereo.stats.hotelling import as_pinv_rule
 
-        if self.name not in ESTIMATORS:
-            raise ConfigError(f"estimator.name must be one of {ESTIMATORS}, got {self.name!r}")
+        if self.name not in ESTIMATOR_TYPES:
+            raise ConfigError(
+                f"estimator.name must be one of {tuple(ESTIMATOR_TYPES)}, got {self.name!r}"
+            )
         if not 0.0 < float(self.level) < 1.0:
             raise ConfigError(f"estimator.level must lie in (0, 1), got {self.level!r}")
         if self.interval not in INTERVALS:
@@ -391,14 +393,18 @@ class EstimatorSpec:
         object.__setattr__(self, "pinv", rule)
         object.__setattr__(self, "rtol", rule.rtol)
 
+    def build(self):
+        """The estimator object (``torchstereo.stats.ESTIMATOR_TYPES``) these settings name."""
+        from torchstereo.stats.estimators import ESTIMATOR_TYPES, KnownDifference
+
+        kind = ESTIMATOR_TYPES[self.name]
+        extra = {"pooled": self.pooled} if issubclass(kind, KnownDifference) else {}
+        return kind(level=self.level, pinv=self.pinv, **extra)
+
     @property
     def classes(self) -> tuple[str, ...]:
         """The image classes this estimator needs sampled."""
-        if self.name == "theoretical":
-            return ()
-        if self.name == "known_difference" and not self.pooled:
-            return ("absent",)
-        return ("absent", "present")
+        return self.build().classes
 
 
 CHANNEL_KINDS = ("laguerre_gauss", "dense_dog", "gabor", "sparse_dog")

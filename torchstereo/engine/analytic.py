@@ -39,7 +39,7 @@ def run_analytic(point, swept: dict[str, str] | None = None) -> outputs.RunResul
         )
     else:
         covariance = observer.covariance().cpu()
-        result = snr_theoretical(delta, covariance, pinv=point.estimator.pinv)
+        result = point.estimator.build().estimate(delta=delta, covariance=covariance)
     seconds = time.perf_counter() - start
     kprime = None
     if covariance is not None and observer.channels is None:

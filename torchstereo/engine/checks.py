@@ -155,14 +155,12 @@ def _check_analytic(cfg: DictConfig, observer: Observer) -> None:
 
 
 def _check_sampled(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -> None:
-    from torchstereo.stats import min_images
-
     blocks = check_blocks(cfg, "paired_blocks")
     p = observer.p_accumulated
     check_memory(cfg, observer, matrices=len(estimator.classes) * (2 if blocks else 1), p=p)
     # the structural rank of the sampled covariance is known only after sampling; p bounds it,
     # and the estimator itself refuses when the structural rank leaves too few images
-    needed = min_images(min_images_key(estimator), p)
+    needed = estimator.build().min_images(p)
     per_block = cfg.n_images // blocks if blocks else cfg.n_images
     if per_block * len(estimator.classes) < needed:
         per_class = math.ceil(needed / len(estimator.classes))
@@ -193,12 +191,6 @@ def _check_source(cfg: DictConfig, observer: Observer) -> None:
             f"n_images={cfg.n_images} but the background holds {available} volumes per class; "
             f"set n_images <= {available}"
         )
-
-
-def min_images_key(estimator: EstimatorSpec) -> str:
-    if estimator.name == "known_difference":
-        return "known_difference_pooled" if estimator.pooled else "known_difference"
-    return estimator.name
 
 
 def check_memory(cfg: DictConfig, observer: Observer, *, matrices: int, p: int) -> None:

@@ -43,28 +43,18 @@ def estimate(
     cases (a truncated rank with few images per pixel, an infinite SNR) are given for the final
     estimate only, not for every running one.
     """
-    from torchstereo.stats import (
-        InfiniteSNRWarning,
-        RankTruncationWarning,
-        snr_known_difference,
-        snr_unknown_means,
-        with_interval,
-    )
+    from torchstereo.stats import InfiniteSNRWarning, RankTruncationWarning, with_interval
 
-    spec = point.estimator
+    estimator = point.estimator.build()
+    delta = None
+    if estimator.needs_delta:
+        delta = point.observer.delta()[: point.observer.p_accumulated]
     with warnings.catch_warnings():
         if not final:
             warnings.simplefilter("ignore", RankTruncationWarning)
             warnings.simplefilter("ignore", InfiniteSNRWarning)
         try:
-            if spec.name == "unknown_means":
-                result = snr_unknown_means(absent, present, level=spec.level, pinv=spec.pinv)
-            else:
-                delta = point.observer.delta()[: point.observer.p_accumulated]
-                pooled = present if spec.pooled else None
-                result = snr_known_difference(
-                    delta, absent, pooled, level=spec.level, pinv=spec.pinv
-                )
+            result = estimator.estimate(absent, present, delta=delta)
         except ValueError:
             if final:
                 raise

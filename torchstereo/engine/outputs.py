@@ -84,10 +84,7 @@ def sampled_datasets(point, absent, present, result, samples: dict) -> dict[str,
     out["mean_absent"] = absent.mean.repeat(tile)
     if present is not None:
         out["mean_present"] = present.mean.repeat(tile)
-    if present is not None and point.estimator.name == "unknown_means":
-        covariance = (absent.scatter + present.scatter) / (absent.n + present.n - 2)
-    else:
-        covariance = absent.covariance
+    covariance = point.estimator.build().covariance(absent, present)
     if tile > 1:
         covariance = covariance.repeat(tile, tile)
     out["covariance"] = covariance if covariance.shape[0] <= COVARIANCE_MAX_P else None

@@ -63,6 +63,7 @@ def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
     """Fit ``point``'s readout from first-stage moments streamed on the training images
     (checkpointed as ``train-rank<r>.pt``, so an interrupted training resumes too)."""
     from torchstereo.engine.loop import StreamingLoop
+    from torchstereo.stats.estimators import pooled_covariance
     from torchstereo.stats.moments import mean_difference
 
     train = training_point(point)
@@ -73,5 +74,5 @@ def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
     merged = loop.run()
     absent, present = merged[train.absent_key], merged[train.present_key]
     delta = mean_difference(absent, present)
-    covariance = (absent.scatter + present.scatter) / (absent.n + present.n - 2)
+    covariance = pooled_covariance(absent, present)
     point.observer.fit_readout(delta, covariance, pinv=train.estimator.pinv)

@@ -51,6 +51,12 @@ from .moments import CovarianceAccumulator, mean_difference
 
 __all__ = [
     "ESTIMATORS",
+    "ESTIMATOR_TYPES",
+    "Estimator",
+    "KnownDifference",
+    "Theoretical",
+    "UnknownMeans",
+    "pooled_covariance",
     "InfiniteSNRWarning",
     "RankTruncationWarning",
     "SNRResult",
@@ -61,8 +67,6 @@ __all__ = [
     "with_interval",
     "influence_per_image",
 ]
-
-ESTIMATORS = ("theoretical", "known_difference", "unknown_means")
 
 #: Below this many degrees of freedom per pixel a truncated rank is warned about: the smallest
 #: sample eigenvalues then fall below a fixed cut by chance, in directions of real variance.
@@ -333,7 +337,7 @@ def snr_unknown_means(
             f"got m = {m}, n = {n}"
         )
     delta = mean_difference(absent, present)
-    covariance = absent.scatter.add_(present.scatter).div_(total - 2)
+    covariance = pooled_covariance(absent, present)
     scale = _second_moment(covariance, absent, present)
     form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale)
     r, structural = form.rank, form.rank_structural
@@ -488,3 +492,106 @@ def min_images(estimator: str, rank: int) -> int:
     if isinstance(rank, bool) or not isinstance(rank, int) or rank < 1:
         raise ValueError(f"rank must be an integer >= 1; got {rank!r}")
     return needs[estimator]
+
+
+def pooled_covariance(absent: CovarianceAccumulator, present: CovarianceAccumulator) -> Tensor:
+    """``S = (M_absent + M_present)/(m + n − 2)``: the covariance of two classes pooled about
+    their own means (docs/design.md, Statistics 3), float64 ``(p, p)``."""
+    return absent.scatter.add_(present.scatter).div_(absent.n + present.n - 2)
+
+
+class Estimator:
+    """One Hotelling SNR estimator: the image classes it samples, the images it needs, its
+    estimate with the exact interval, and the covariance it reports.
+
+    A new estimator is one subclass registered in :data:`ESTIMATOR_TYPES`; the engine reads
+    only these members (docs/design.md, Statistics 1–3).
+
+    Args:
+        level: confidence level of the exact interval.
+        pinv: the pseudo-inverse rule (``PinvRule``, a mapping ``{atol, rtol}`` or ``None``).
+    """
+
+    name: str = ""
+    #: The classes whose images are sampled: () for a known K and Δ.
+    classes: tuple[str, ...] = ("absent", "present")
+    #: Whether the estimate needs the known Δ.
+    needs_delta = False
+
+    def __init__(self, *, level: float = 0.95, pinv=None) -> None:
+        self.level = float(level)
+        self.pinv = as_pinv_rule(pinv)
+
+    #: The counting rule of :func:`min_images` that this estimator's estimate follows.
+    images_rule = "unknown_means"
+
+    def min_images(self, p: int) -> int:
+        """Fewest images in the covariance estimate for p pixels (the bound of the rank)."""
+        return min_images(self.images_rule, p)
+
+    def estimate(self, absent, present=None, *, delta=None) -> SNRResult:
+        raise NotImplementedError
+
+    def covariance(self, absent, present=None) -> Tensor:
+        """The covariance estimate ``results.h5`` reports."""
+        return absent.covariance
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(level={self.level}, pinv={self.pinv})"
+
+
+class Theoretical(Estimator):
+    """K and Δ known (Ideal2D_T): ``sqrt(Δᵀ K⁺ Δ)`` (:func:`snr_theoretical`)."""
+
+    name = "theoretical"
+    classes = ()
+    needs_delta = True
+
+    def min_images(self, p: int) -> int:
+        return 0
+
+    def estimate(self, absent=None, present=None, *, delta=None, covariance=None) -> SNRResult:
+        return snr_theoretical(delta, covariance, pinv=self.pinv)
+
+    def covariance(self, absent=None, present=None):
+        raise ValueError("the theoretical estimator is given K; it estimates none")
+
+
+class KnownDifference(Estimator):
+    """Δ known, K from the signal-absent images, or from both classes about the adjusted means
+    when ``pooled`` (:func:`snr_known_difference`)."""
+
+    name = "known_difference"
+    needs_delta = True
+
+    def __init__(self, *, level: float = 0.95, pinv=None, pooled: bool = False) -> None:
+        super().__init__(level=level, pinv=pinv)
+        self.pooled = bool(pooled)
+        self.classes = ("absent", "present") if self.pooled else ("absent",)
+
+    def min_images(self, p: int) -> int:
+        return min_images("known_difference_pooled" if self.pooled else "known_difference", p)
+
+    def estimate(self, absent, present=None, *, delta=None) -> SNRResult:
+        pooled = present if self.pooled else None
+        return snr_known_difference(delta, absent, pooled, level=self.level, pinv=self.pinv)
+
+
+class UnknownMeans(Estimator):
+    """Δ the difference of the class means, K pooled (:func:`snr_unknown_means`)."""
+
+    name = "unknown_means"
+
+    def estimate(self, absent, present=None, *, delta=None) -> SNRResult:
+        return snr_unknown_means(absent, present, level=self.level, pinv=self.pinv)
+
+    def covariance(self, absent, present=None) -> Tensor:
+        return absent.covariance if present is None else pooled_covariance(absent, present)
+
+
+#: The estimators by name: the one registry the configuration and the engine read.
+ESTIMATOR_TYPES: dict[str, type[Estimator]] = {
+    kind.name: kind for kind in (Theoretical, KnownDifference, UnknownMeans)
+}
+#: The estimators' names.
+ESTIMATORS = tuple(ESTIMATOR_TYPES)
