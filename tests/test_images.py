@@ -385,8 +385,7 @@ def test_report_tabulates_and_draws_the_roc_of_given_images(tmp_path):
         rows = list(csv.DictReader(handle))
     assert len(rows) == 2 and {row["split"] for row in rows} == {"holdout"}
     for row in rows:
-        assert float(row["auc_empirical_ci_low"]) < float(row["auc_empirical"])
-        assert float(row["auc_empirical"]) < float(row["auc_empirical_ci_high"])
+        assert float(row["auc_ci_low"]) < float(row["auc"]) < float(row["auc_ci_high"])
 
 
 def test_a_known_signal_given_as_values_is_part_of_the_run_identity(tmp_path):

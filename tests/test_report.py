@@ -115,9 +115,11 @@ def test_summary_names_every_setting_that_differs(results_dir):
         assert (results_dir / row["path"]).is_file()
         assert row["estimator"] and row["seed"] == "0" and row["projection"] == "orthographic"
         low, snr, high = (float(row[k]) for k in ("ci_low", "snr", "ci_high"))
-        assert float(row["auc_ci_low"]) == pytest.approx(norm.cdf(low / 2**0.5))
-        assert float(row["auc_ci_high"]) == pytest.approx(norm.cdf(high / 2**0.5))
-        assert float(row["auc_ci_low"]) <= float(row["auc"]) <= float(row["auc_ci_high"])
+        assert float(row["auc_from_snr_ci_low"]) == pytest.approx(norm.cdf(low / 2**0.5))
+        assert float(row["auc_from_snr_ci_high"]) == pytest.approx(norm.cdf(high / 2**0.5))
+        assert float(row["auc_from_snr"]) == pytest.approx(norm.cdf(snr / 2**0.5))
+        # simulated runs have no test images: no empirical AUC
+        assert row["auc"] == row["auc_ci_low"] == row["snr_test"] == ""
         assert float(row["amplitude_data"]) == pytest.approx(float(row["amplitude"]) * 255 / 32)
     stereo = [r for r in rows if r["observer"] == "Stereo_V"]
     assert {int(r["n_absent"]) for r in stereo} == {int(r["n_images"]) for r in stereo}
@@ -137,3 +139,75 @@ def test_report_merges_folders_into_out(results_dir, tmp_path, capsys):
     capsys.readouterr()
     assert main([str(results_dir / "sweep"), str(results_dir / "t")]) == 2  # where to?
     assert "--out" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def given_dir(tmp_path_factory):
+    """Two runs on the same given images, one on the pixels (with TensorBoard), one on
+    Laguerre–Gauss channels."""
+    import numpy as np
+
+    root = tmp_path_factory.mktemp("given")
+    rng = np.random.default_rng(21)
+    yy, xx = np.mgrid[:6, :6]
+    spot = 0.8 * np.exp(-((yy - 2.5) ** 2 + (xx - 2.5) ** 2) / 4)
+    np.save(root / "a.npy", rng.normal(size=(300, 6, 6)).astype(np.float32))
+    np.save(root / "p.npy", (rng.normal(size=(300, 6, 6)) + spot).astype(np.float32))
+    given = ["experiment=user_images", f"images.absent={root / 'a.npy'}",
+             f"images.present={root / 'p.npy'}", "progress=false", "batch_size=100"]  # fmt: skip
+    run(compose(given), output_dir=root / "runs" / "pixels")
+    run(compose([*given, "channels=laguerre_gauss", "tensorboard=false"]),
+        output_dir=root / "runs" / "lg")  # fmt: skip
+    return root
+
+
+def test_summary_of_given_images_names_each_auc_once(given_dir):
+    from scipy.stats import norm
+
+    from torchstereo.io.results import read_results
+
+    report(given_dir / "runs", given_dir / "report")
+    rows = list(csv.DictReader(open(given_dir / "report" / "summary.csv")))
+    assert len(rows) == 2
+    for row in rows:
+        # no renderer: no cameras, projection, β or amplitude the user never gave
+        assert row["n_cameras"] == row["projection"] == row["beta"] == ""
+        assert row["amplitude"] == row["amplitude_data"] == row["signal_units"] == ""
+        stored = read_results(given_dir / "report" / row["path"], datasets=False)
+        decision = stored["decision"]
+        assert float(row["auc"]) == decision["auc"]  # the empirical AUC of the test images
+        assert float(row["auc_ci_low"]) == decision["ci_low"] < decision["auc"]
+        assert float(row["auc_ci_high"]) == decision["ci_high"] > decision["auc"]
+        assert float(row["snr_test"]) == decision["snr_test"]
+        assert float(row["auc_from_snr_test"]) == pytest.approx(
+            norm.cdf(decision["snr_test"] / 2**0.5), rel=1e-12
+        )
+        snr = float(row["snr"])
+        assert snr == stored["snr"]["snr"] and snr != float(row["snr_test"])
+        assert float(row["auc_from_snr"]) == pytest.approx(norm.cdf(snr / 2**0.5), rel=1e-12)
+        assert "auc" not in stored["snr"] and "snr" not in decision
+
+
+def test_tensorboard_carries_both_aucs_of_given_images(given_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from torchstereo.io.results import read_results
+
+    folder = given_dir / "runs" / "pixels"
+    stored = read_results(folder / "results.h5", datasets=False)
+    events = EventAccumulator(str(folder / "tensorboard"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"decision/auc", "decision/auc_ci_low", "decision/snr_test"} <= tags
+    assert "snr/auc_from_snr" in tags and "snr/auc" not in tags
+    assert events.Scalars("decision/auc")[-1].value == pytest.approx(
+        stored["decision"]["auc"], rel=1e-6
+    )
+    # the hparams metrics (written beside the scalars: run_name=".")
+    assert {"hparam/auc", "hparam/auc_from_snr", "hparam/snr", "hparam/snr_test"} <= tags
+    assert events.Scalars("hparam/auc")[-1].value == pytest.approx(
+        stored["decision"]["auc"], rel=1e-6
+    )
+    assert events.Scalars("hparam/auc_from_snr")[-1].value == pytest.approx(
+        stored["snr"]["auc_from_snr"], rel=1e-6
+    )

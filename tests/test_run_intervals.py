@@ -28,7 +28,7 @@ def test_lumpy_run_reports_the_influence_interval_and_keeps_the_exact_one(tmp_pa
     assert snr["ci_high"] - snr["snr"] == pytest.approx(
         snr["se_ratio"] * (snr["ci_exact_high"] - snr["snr"]), rel=1e-12
     )
-    assert snr["auc_ci_low"] < snr["auc"] < snr["auc_ci_high"]
+    assert snr["auc_from_snr_ci_low"] < snr["auc_from_snr"] < snr["auc_from_snr_ci_high"]
     # every sampled image's influence, for the paired gains
     assert data["influence/absent"].shape == data["influence/present"].shape == (1000,)
     lines = [r.getMessage() for r in caplog.records if "SNR =" in r.getMessage()]

@@ -336,8 +336,8 @@ def test_summarize_decisions_fields_and_attrs():
     assert result.auc == empirical_auc(x, y) and result.interval == "delong"
     assert (result.ci_low, result.ci_high, result.se) == delong_interval(x, y, 0.9)
     assert (result.n_absent, result.n_present, result.level) == (120, 80, 0.9)
-    assert result.snr == decision_snr(x, y)
-    assert result.auc_from_snr == auc_from_snr(result.snr)
+    assert result.snr_test == decision_snr(x, y)
+    assert result.auc_from_snr_test == auc_from_snr(result.snr_test)
     boot = summarize_decisions(x, y, interval="bootstrap", seed=3, n_resamples=500)
     assert boot.interval == "bootstrap-BCa" and math.isnan(boot.se)
     assert (boot.ci_low, boot.ci_high) == bootstrap_auc_interval(x, y, n_resamples=500, seed=3)
@@ -345,8 +345,8 @@ def test_summarize_decisions_fields_and_attrs():
         handle.attrs.update(result.attrs())
         assert dict(handle.attrs) == result.attrs()
     assert set(result.attrs()) == {
-        "auc", "ci_low", "ci_high", "se", "interval", "level", "n_absent", "n_present", "snr",
-        "auc_from_snr",
+        "auc", "ci_low", "ci_high", "se", "interval", "level", "n_absent", "n_present",
+        "snr_test", "auc_from_snr_test",
     }  # fmt: skip
 
 

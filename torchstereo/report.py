@@ -5,9 +5,10 @@ Writes into OUT (default: the one DIR given; several need ``--out``):
 
 - ``summary.csv``: one row per run: the setup (observer, background, renderer, cameras,
   projection, β, a′ on the display scale and in data units, display with its bit depth and
-  crosstalk, channels, estimator, seed), N per class, SNR with its exact interval, AUC with
-  the interval Φ(SNR/√2) maps it to, rank, time; then every configuration key that differs
-  between the runs summarised (:func:`summary_rows`);
+  crosstalk, channels, estimator, seed), N per class, SNR with its interval, ``auc_from_snr``
+  = Φ(SNR/√2) with the interval it maps to, for given images the test images' empirical
+  ``auc`` with its interval and their decision-variable SNR ``snr_test``, rank, time; then
+  every configuration key that differs between the runs summarised (:func:`summary_rows`);
 - ``gain.csv``: Stereo_V gains SNR(β)/SNR(0) − 1 per background and amplitude, with an interval
   that treats the two runs as independent (delta method on the exact intervals' half-widths)
   and, for runs made with ``paired_blocks``, the paired interval from blocks of shared images
@@ -26,6 +27,12 @@ Writes into OUT (default: the one DIR given; several need ``--out``):
 
 The figures are drawn by :mod:`torchstereo.figures`, one function each. A figure is skipped,
 with a line saying so, when no run is of the kind it needs.
+
+Only the attributes and the datasets the tables and figures use are read
+(:data:`REPORT_DATASETS`), each size checked from the file's headers first; a results file that
+is damaged, fails its checksum, declares absurd sizes or lacks ``/snr``, ``/timing`` or an
+attribute the report needs (:data:`REPORT_REQUIRE`) is skipped with one line naming it and
+what is wrong (torchstereo.io.results).
 """
 
 from __future__ import annotations
@@ -83,15 +90,36 @@ class Run:
         return (self.snr["ci_high"] - self.snr["ci_low"]) / (2 * Z95)
 
 
+#: The datasets the tables and figures use (a name ending in ``/``: the whole group); the
+#: others (the covariance, the means, the template) are never read by the report.
+REPORT_DATASETS = (
+    "kprime",
+    "samples/",
+    "convergence/",
+    "influence/",
+    "blocks/",
+    "jackknife/",
+    "decision/t_absent",
+    "decision/t_present",
+)
+
+#: The attributes every run of the report needs, per group (``""``: the file's root).
+REPORT_REQUIRE = {
+    "": ("config", "observer"),
+    "snr": ("snr", "ci_low", "ci_high", "level", "estimator"),
+}
+
+
 def load_runs(roots: Path | list[Path]) -> list[Run]:
     """Every complete results file under ``roots`` (a folder or several; a file found twice is
     read once), sorted by observer, background, a′, β.
 
     The template-training runs of two-stage CHOs (``<run>/train``) are not results; skipped.
+    A file that cannot be used is skipped with one line on stderr naming it and why.
     """
     from omegaconf import OmegaConf
 
-    from torchstereo.io.results import read_results
+    from torchstereo.io.results import ResultsError, read_results
 
     paths = {}
     for root in [roots] if isinstance(roots, Path) else roots:
@@ -100,11 +128,16 @@ def load_runs(roots: Path | list[Path]) -> list[Run]:
     runs = []
     for path in paths.values():
         try:
-            stored = read_results(path)
-        except (OSError, ValueError) as error:
-            print(f"skipping {path}: {error}", file=sys.stderr)
+            stored = read_results(path, datasets=REPORT_DATASETS, require=REPORT_REQUIRE)
+            cfg = OmegaConf.create(stored["attrs"]["config"])
+            if not OmegaConf.is_dict(cfg):
+                raise ValueError("its 'config' attribute is not a configuration")
+        except ResultsError as error:
+            print(f"skipping {path}: {error.reason}", file=sys.stderr)
             continue
-        cfg = OmegaConf.create(stored["attrs"]["config"])
+        except (OSError, ValueError, KeyError) as error:
+            print(f"skipping {path}: {str(error).splitlines()[0]}", file=sys.stderr)
+            continue
         if cfg.get("class_streams") is not None:  # a two-stage CHO's template training run
             continue
         amplitude = float(cfg.signal.get("amplitude", math.nan))  # given images: none
@@ -166,12 +199,14 @@ SUMMARY_FIELDS = (
     "kurtosis_absent",
     "kurtosis_present",
     "level",
+    "auc_from_snr",
+    "auc_from_snr_ci_low",
+    "auc_from_snr_ci_high",
     "auc",
     "auc_ci_low",
     "auc_ci_high",
-    "auc_empirical",
-    "auc_empirical_ci_low",
-    "auc_empirical_ci_high",
+    "snr_test",
+    "auc_from_snr_test",
     "split",
     "snr_biased",
     "snr2_unbiased",
@@ -224,11 +259,17 @@ def summary_rows(runs: list[Run], out: Path) -> list[dict[str, Any]]:
 
     ``amplitude`` is a′ on the paper's 0–1 display scale, ``amplitude_data`` the same amplitude
     in data units (a = a′·255/32; docs/design.md, Units), whatever ``signal_units`` the run's
-    configuration used. The AUC interval is Φ(SNR/√2) at the ends of the SNR interval (the map
-    is increasing). Runs on given images add the test images' empirical AUC (Mann–Whitney)
-    with its interval and the split (``auc_empirical*``, ``split``). ``path`` is relative to
+    configuration used. ``auc_from_snr`` is Φ(SNR/√2) of the training estimate, its interval
+    Φ at the ends of the SNR interval (the map is increasing). Runs on given images add the
+    test images' empirical AUC (Mann–Whitney) ``auc`` with its interval ``auc_ci_low``,
+    ``auc_ci_high``, their decision-variable SNR ``snr_test`` with ``auc_from_snr_test`` =
+    Φ(snr_test/√2), and the split; for simulated runs
+    these are empty. Given images have no renderer: their ``n_cameras``, ``projection`` and
+    ``beta`` are empty unless the configuration sets them (``+render.beta=…``), and the
+    amplitude columns are empty where the signal has no amplitude. ``path`` is relative to
     ``out``.
     """
+    from torchstereo.io.results import flat_decision
     from torchstereo.stats import auc_from_snr
 
     extra = varying_keys(runs)
@@ -236,19 +277,23 @@ def summary_rows(runs: list[Run], out: Path) -> list[dict[str, Any]]:
     for run in runs:
         cfg, flat = run.config, _flat(run.config)
         row = {key: run.snr.get(key) for key in SUMMARY_FIELDS if key in run.snr}
+        row.pop("auc", None)  # only the empirical AUC of test images is named so
         for end in ("low", "high"):
-            if f"auc_ci_{end}" not in row and f"ci_{end}" in row:
-                row[f"auc_ci_{end}"] = float(auc_from_snr(float(row[f"ci_{end}"])))
+            if f"auc_from_snr_ci_{end}" not in row and f"ci_{end}" in row:
+                row[f"auc_from_snr_ci_{end}"] = float(auc_from_snr(float(row[f"ci_{end}"])))
+        given = _given(run)
+        cameras = _setting(run, "n_cameras", 1)
+        amplitude = "amplitude" in cfg.signal or not given
         row.update(
             observer=run.observer,
             background=run.background,
             method=run.method,
-            n_cameras=int(cfg.render.get("n_cameras", 1)),
-            projection=str(cfg.render.get("projection", "orthographic")),
-            beta=run.beta,
-            amplitude=run.amplitude,
-            amplitude_data=float(display_to_data(run.amplitude)),
-            signal_units=str(cfg.signal.get("units", "display")),
+            n_cameras=int(cameras) if cameras != "" else "",
+            projection=str(_setting(run, "projection", "orthographic")),
+            beta=run.beta if not given or "beta" in cfg.render else "",
+            amplitude=run.amplitude if amplitude else "",
+            amplitude_data=float(display_to_data(run.amplitude)) if amplitude else "",
+            signal_units=str(cfg.signal.get("units", "display")) if amplitude else "",
             display=display_label(cfg.display),
             display_bits=_display_parameter(cfg.display, "bits"),
             crosstalk=_display_parameter(cfg.display, "left_to_right"),
@@ -260,12 +305,8 @@ def summary_rows(runs: list[Run], out: Path) -> list[dict[str, Any]]:
             path=os.path.relpath(run.path, out),
         )
         if run.decision:
-            row.update(
-                auc_empirical=run.decision["auc"],
-                auc_empirical_ci_low=run.decision["ci_low"],
-                auc_empirical_ci_high=run.decision["ci_high"],
-                split=run.decision["split"],
-            )
+            row.update(flat_decision(run.decision))
+            row["split"] = run.decision.get("split", "")
         row.update({key: flat.get(key, "") for key in extra})
         rows.append(row)
     return rows
@@ -279,6 +320,17 @@ def write_summary(runs: list[Run], out: Path) -> Path:
         writer.writeheader()
         writer.writerows(rows)
     return path
+
+
+def _given(run: Run) -> bool:
+    """Whether the run is on given images (no renderer: the images are the views)."""
+    return str(run.config.render.get("_target_", "")).endswith(".GivenViews")
+
+
+def _setting(run: Run, key: str, default: Any) -> Any:
+    """``render.<key>`` of a run, ``default`` where unset; for given images only what the
+    configuration sets ("" otherwise: they were not rendered)."""
+    return run.config.render.get(key, "" if _given(run) else default)
 
 
 def _display_ops(display: Any) -> list[Any]:
@@ -543,7 +595,7 @@ def report(roots: str | Path | list[str | Path], out: str | Path | None = None) 
         raise ValueError(f"--out {out} exists and is not a folder")
     runs = load_runs(roots)
     if not runs:
-        raise ValueError(f"no complete results.h5 under {', '.join(map(str, roots))}")
+        raise ValueError(f"no complete, usable results.h5 under {', '.join(map(str, roots))}")
     out.mkdir(parents=True, exist_ok=True)
     from torchstereo.figures import FIGURES
 

@@ -41,7 +41,7 @@ from torchstereo.engine.outputs import (
     swept_keys,
 )
 from torchstereo.io.checkpoint import remove_checkpoints
-from torchstereo.io.results import is_complete, read_results
+from torchstereo.io.results import ResultsError, is_complete, read_results
 
 __all__ = ["RunInterrupted", "RunResult", "default_output_dir", "fingerprint", "run"]
 
@@ -136,17 +136,42 @@ def _summary(out: Path, results: list[RunResult]) -> RunResult:
     return results[0] if len(results) == 1 else sweep_result(out, results)
 
 
+#: The ``/snr`` attributes a read-back needs (its SNR line, :func:`~torchstereo.engine.outputs
+#: .snr_text`), and the root ones.
+READ_BACK = {
+    "": ("fingerprint",),
+    "snr": ("snr", "ci_low", "ci_high", "level", "rank", "p", "estimator"),
+}
+
+
 def _finished(point: GridPoint) -> RunResult | None:
     """The stored result of a finished point, ``None`` if there is none; refuses a folder that
-    holds the result of another configuration."""
+    holds the result of another configuration.
+
+    A finished results.h5 is trusted only when it passes its checksum
+    (docs/design.md, Results file). A file that fails it, lacks ``/snr``, ``/timing`` or an
+    attribute the read-back needs (:data:`READ_BACK`), declares an absurd size, or was written
+    before files carried a checksum, is recomputed, after one warning line naming the file and
+    why."""
     path = point.out / "results.h5"
     if not is_complete(path):
         return None
-    stored = read_results(path, datasets=False)
+    try:
+        stored = read_results(path, datasets=False, require=READ_BACK)
+    except (ResultsError, OSError, KeyError) as error:
+        log.warning("%s; recomputing it", error)
+        return None
     if stored["attrs"].get("fingerprint") != point.fingerprint:
         raise ConfigError(
             f"{point.out} holds a finished run of another configuration or of other input "
             "data; choose another run folder (run(cfg, output_dir=...) in Python, "
             "hydra.run.dir=... on the command line) or set force=true to overwrite it"
         )
+    if "checksum" not in stored["attrs"]:
+        log.warning(
+            "%s: written without a checksum (by an older torchstereo), so it cannot be trusted "
+            "as it is; recomputing it",
+            path,
+        )
+        return None
     return RunResult(path=path, snr=stored["snr"], timing=stored["timing"])

@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import torchstereo
 from torchstereo.config import is_non_semantic, semantic_container
-from torchstereo.io.results import COVARIANCE_MAX_P, write_results
+from torchstereo.io.results import COVARIANCE_MAX_P, RENAMED, flat_decision, write_results
 from torchstereo.io.tensorboard import RunLogger
 
 log = logging.getLogger("torchstereo")
@@ -51,8 +51,14 @@ def sweep_result(out: Path, outputs: list[RunResult]) -> RunResult:
 
 
 def snr_attrs(result) -> dict[str, Any]:
-    """The ``/snr`` attributes; ``gamma`` is stored as NaN where the estimator defines none."""
-    return {"gamma": None, **result.attrs()}
+    """The ``/snr`` attributes; ``gamma`` is stored as NaN where the estimator defines none.
+
+    The estimator's ``auc`` and its interval, Φ(SNR/√2) of the training estimate, are stored
+    as ``auc_from_snr``, ``auc_from_snr_ci_low`` and ``auc_from_snr_ci_high``: ``auc`` names only
+    the empirical AUC of test images (docs/design.md, Results file)."""
+    renamed = RENAMED["snr"]
+    attrs = {"gamma": None, **result.attrs()}
+    return {renamed.get(key, key): value for key, value in attrs.items()}
 
 
 def expand_identical_views(observer, result):
@@ -160,8 +166,14 @@ def write_point(point, result, *, datasets, timing, groups=None) -> Path:
     )
 
 
-def log_tensorboard(logger: RunLogger, point, result, datasets) -> None:
-    """Sample views, Δ, K′ and the hparams of one finished point."""
+def log_tensorboard(logger: RunLogger, point, result, datasets, decision=None) -> None:
+    """Sample views, Δ, K′ and the hparams of one finished point.
+
+    The hparams metrics are the SNR with its intervals and ``auc_from_snr`` (Φ(SNR/√2)) with
+    its interval; for given images also the test images' empirical ``auc`` with its interval
+    and ``snr_test``, also logged as the scalars ``decision/…``. ``decision`` is the
+    ``/decision`` attributes; ``None``: read from the point's results.h5 when the point has
+    test images."""
     for name in ("absent", "present"):
         views = datasets.get(f"samples/{name}")
         if views is not None:
@@ -177,8 +189,26 @@ def log_tensorboard(logger: RunLogger, point, result, datasets) -> None:
         "hparam/ci_high": result.ci_high,
         "hparam/ci_exact_low": result.ci_exact_low,
         "hparam/ci_exact_high": result.ci_exact_high,
+        "hparam/auc_from_snr": result.auc,
+        "hparam/auc_from_snr_ci_low": result.auc_ci_low,
+        "hparam/auc_from_snr_ci_high": result.auc_ci_high,
     }
+    if decision is None and getattr(point.observer.background, "test_streams", None) is not None:
+        decision = stored_decision(point.out / "results.h5")
+    if decision:
+        tested = flat_decision(decision)
+        logger.scalars({f"decision/{key}": value for key, value in tested.items()}, step=0)
+        metrics.update({f"hparam/{key}": value for key, value in tested.items()})
     logger.hparams(hparams(point.cfg), metrics)
+
+
+def stored_decision(path: Path) -> dict[str, Any]:
+    """The ``/decision`` attributes of a results file just written ({} without the group)."""
+    import h5py
+
+    with h5py.File(path, "r") as handle:
+        group = handle.get("decision")
+        return {} if group is None else dict(group.attrs)
 
 
 def hparams(cfg: DictConfig) -> dict[str, Any]:

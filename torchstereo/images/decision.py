@@ -8,6 +8,11 @@ decision variable ``t = wᵀv``. The test images are streamed in batches on the 
 and only the scalars ``t`` come back. From the two samples of t come the empirical AUC (the
 Mann–Whitney statistic) with its interval, the decision-variable SNR and the ROC curve
 (:mod:`torchstereo.stats.roc`); the estimate of the moments gives Φ(SNR/√2) beside them.
+
+Names in ``/decision`` (docs/design.md, Results file): ``auc`` is the empirical AUC of the test
+images, ``ci_low``/``ci_high`` its interval, ``snr_test`` the decision-variable SNR of the test
+images and ``auc_from_snr_test`` = Φ(snr_test/√2); the training estimate keeps ``snr`` and
+``auc_from_snr`` in ``/snr``.
 """
 
 from __future__ import annotations
@@ -45,7 +50,10 @@ def decision_variables(observer, template: torch.Tensor, *, seed: int, batch_siz
 
 
 def decision_group(point, result, *, level: float, interval: str, seed: int) -> dict:
-    """The ``/decision`` group of ``results.h5`` (and ``roc.csv`` in the point's folder)."""
+    """The ``/decision`` group of ``results.h5`` (and ``roc.csv`` in the point's folder): the
+    attributes of :class:`~torchstereo.stats.roc.AUCResult` (``auc``, ``ci_low``, ``ci_high``,
+    ``se``, ``interval``, ``level``, ``n_absent``, ``n_present``, ``snr_test``,
+    ``auc_from_snr_test``), the split, and the test decision variables with their positions."""
     from torchstereo.io.roc import write_roc_csv
     from torchstereo.stats.roc import summarize_decisions
 

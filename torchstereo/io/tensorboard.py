@@ -75,7 +75,9 @@ class RunLogger:
                 self.writer.add_scalar(name, float(value), global_step=step)
 
     def snr(self, result: Any, step: int) -> None:
-        """The running SNR and its interval, at ``step`` = images per class so far."""
+        """The running SNR and its interval, at ``step`` = images per class so far, and
+        ``snr/auc_from_snr`` = Φ(SNR/√2) (the empirical ``auc`` of test images is logged once,
+        as ``decision/auc``, by :func:`torchstereo.engine.outputs.log_tensorboard`)."""
         self.scalars(
             {
                 "snr/snr": result.snr,
@@ -86,7 +88,7 @@ class RunLogger:
                 "snr/se_ratio": result.se_ratio,
                 "snr/snr_biased": result.snr_biased,
                 "snr/rank": result.rank,
-                "snr/auc": result.auc,
+                "snr/auc_from_snr": result.auc,  # Φ(SNR/√2): the estimator's auc field
             },
             step,
         )

@@ -40,7 +40,7 @@ Example:
     >>> import numpy as np
     >>> rng = np.random.default_rng(0)
     >>> r = summarize_decisions(rng.normal(0, 1, 200), rng.normal(1.5, 1, 300))
-    >>> r.interval, r.ci_low < r.auc < r.ci_high, abs(r.auc - r.auc_from_snr) < 0.05
+    >>> r.interval, r.ci_low < r.auc < r.ci_high, abs(r.auc - r.auc_from_snr_test) < 0.05
     ('delong', True, True)
 """
 
@@ -349,9 +349,11 @@ class AUCResult:
     ``se`` DeLong's standard error (NaN for a bootstrap interval and where the fallback bound
     applies), ``interval`` the method that made the interval: ``"delong"`` (logit scale),
     ``"bootstrap-BCa"`` / ``"bootstrap-percentile"`` / ``"bootstrap-basic"``, or
-    ``"pairs-bound"`` (perfect separation or all tied, :func:`delong_interval`). ``snr`` is
-    :func:`decision_snr` and ``auc_from_snr`` = ``Φ(snr/√2)``, the AUC a Gaussian decision
-    variable of that SNR would have.
+    ``"pairs-bound"`` (perfect separation or all tied, :func:`delong_interval`). ``snr_test``
+    is :func:`decision_snr` of these (test) decision variables and ``auc_from_snr_test`` =
+    ``Φ(snr_test/√2)``, the AUC a Gaussian decision variable of that SNR would have. The
+    ``_test`` names keep them apart from the training estimate ``snr`` and its
+    ``auc_from_snr`` in ``/snr`` (docs/design.md, Results file).
     """
 
     auc: float
@@ -362,8 +364,8 @@ class AUCResult:
     level: float
     n_absent: int
     n_present: int
-    snr: float
-    auc_from_snr: float
+    snr_test: float
+    auc_from_snr_test: float
 
     def attrs(self) -> dict:
         """The fields as a dict for HDF5 attributes (all are scalars)."""
@@ -380,7 +382,8 @@ def summarize_decisions(
     n_resamples: int = 2000,
     method: str = "BCa",
 ) -> AUCResult:
-    """Empirical AUC with a DeLong (default) or bootstrap interval, beside ``Φ(SNR/√2)``.
+    """Empirical AUC with a DeLong (default) or bootstrap interval, beside the decision
+    variables' SNR ``snr_test`` and ``Φ(snr_test/√2)`` (:class:`AUCResult`).
 
     ``t_absent`` (m,), ``t_present`` (n,): decision variables, at least 2 per class.
     ``seed``, ``n_resamples`` and ``method`` go to :func:`bootstrap_auc_interval`.
@@ -412,8 +415,8 @@ def summarize_decisions(
         level=level,
         n_absent=int(x.size),
         n_present=int(y.size),
-        snr=snr,
-        auc_from_snr=float(auc_from_snr(snr)),
+        snr_test=snr,
+        auc_from_snr_test=float(auc_from_snr(snr)),
     )
 
 
