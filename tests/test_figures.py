@@ -114,3 +114,103 @@ def test_sweep_ticks_never_overprint_crowded_values():
     assert len(boxes) == len(ticks)
     assert not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])
     plt.close(fig)
+
+
+def _given_run(tmp_path, name, overrides, shift, seed):
+    """A Run on given images with synthetic test decision variables (a binormal pair)."""
+    import numpy as np
+
+    from torchstereo.report import Run
+    from torchstereo.stats.roc import summarize_decisions
+
+    cfg = compose(["experiment=user_images", "images.absent=/data/scan/absent.npy",
+                   "images.present=/data/scan/present.npy", *overrides])  # fmt: skip
+    rng = np.random.default_rng(seed)
+    t_absent, t_present = rng.normal(0, 1, 200), rng.normal(shift, 1, 150)
+    decision = {**summarize_decisions(t_absent, t_present).attrs(), "split": "holdout"}
+    folder = tmp_path / f"experiment=user_images,images.absent=absent.npy,{name}"
+    return Run(path=folder / "results.h5", observer="User_Images", background="UserImages",
+               beta=0.0, amplitude=float("nan"), n_images=300, method="given",
+               snr={"snr": shift, "auc_from_snr": 0.8, "pinv": "structural"}, timing={},
+               config=cfg, data={"decision/t_absent": t_absent, "decision/t_present": t_present},
+               decision=decision)  # fmt: skip
+
+
+def test_roc_labels_name_the_keys_that_differ(tmp_path):
+    from torchstereo.figures import roc_labels
+
+    runs = [
+        _given_run(tmp_path, "a", [], 1.0, 1),
+        _given_run(tmp_path, "b", ["channels=laguerre_gauss"], 1.2, 2),
+        _given_run(tmp_path, "c", ["seed=1"], 1.1, 3),
+    ]
+    labels = roc_labels(runs)
+    # background.seed repeats seed (${seed}); the channels are named as the report names them
+    assert labels == ["pixels, seed=0", "laguerre_gauss × 10, seed=0", "pixels, seed=1"]
+    # configurations that agree are told apart by their folders
+    same = roc_labels([_given_run(tmp_path, n, [], 1.0, i) for i, n in enumerate("xy")])
+    assert len(set(same)) == 2
+    assert all("images.absent=absent.npy," in label.replace("\n", " ") for label in same)
+
+
+def test_roc_figure_keeps_its_legend_inside_the_axes_with_chance_last(tmp_path, monkeypatch):
+    from torchstereo import figures
+
+    plt = _plt()
+    runs = [
+        _given_run(tmp_path, "a", [], 1.0, 1),
+        _given_run(tmp_path, "b", ["channels=laguerre_gauss"], 1.4, 2),
+        _given_run(tmp_path, "c", ["seed=1", "images.test_fraction=0.3"], 1.2, 3),
+    ]
+    kept = {}
+    monkeypatch.setattr(figures, "_save", lambda fig, path, **_: kept.setdefault("fig", fig))
+    figures.plot_roc(runs, tmp_path)
+    fig = kept["fig"]
+    fig.tight_layout()
+    fig.canvas.draw()
+    (ax,) = fig.axes
+    legend = ax.get_legend()
+    texts = [t.get_text() for t in legend.get_texts()]
+    assert texts[-1] == "chance" and len(texts) == 4
+    assert all("AUC " in t and "Φ(SNR/√2) 0.800" in t for t in texts[:-1])
+    assert "images.test_fraction=0.3" in texts[2] and "laguerre_gauss × 10" in texts[1]
+    assert not any("experiment=" in t for t in texts)  # no folder names
+    renderer = fig.canvas.get_renderer()
+    box, frame = legend.get_window_extent(renderer), ax.get_window_extent(renderer)
+    assert frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 <= box.y1 <= frame.y1
+    plt.close(fig)
+
+
+def test_forest_plot_draws_each_pair_with_its_interval(tmp_path):
+    import numpy as np
+
+    from torchstereo.figures import forest_plot
+
+    differences = {
+        ("fbp", "ir"): {"delta": 0.031, "ci_low": 0.012, "ci_high": 0.050, "p_value": 0.0012},
+        ("fbp", "dl"): {"delta": -0.012, "ci_low": -0.041, "ci_high": 0.017, "p_value": 0.41},
+        ("ir", "dl"): {"delta": -0.043, "ci_low": -0.07, "ci_high": -0.016, "p_value": 2e-5},
+    }
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 2.7))
+    assert forest_plot(ax, differences) is ax
+    fig.canvas.draw()
+    ticks = {t.get_text(): t.get_position()[1] for t in ax.get_yticklabels()}
+    assert ticks["fbp − ir"] > ticks["fbp − dl"] > ticks["ir − dl"]  # the first pair on top
+    (bars,) = [c for c in ax.collections if len(c.get_segments()) == 3]
+    ends = sorted((tuple(np.round(s[:, 0], 6)), s[0, 1]) for s in bars.get_segments())
+    assert [e for e, _ in ends] == [(-0.07, -0.016), (-0.041, 0.017), (0.012, 0.05)]
+    numbers = [t.get_text() for t in fig.axes[1].get_yticklabels()]
+    assert "+0.031 [+0.012, +0.050], p = 0.001" in numbers
+    assert "−0.043 [−0.070, −0.016], p < 0.001" in numbers
+    assert ax.get_xlim()[0] < -0.07 and ax.get_xlim()[1] > 0.05  # every interval and zero shown
+    plt.close(fig)
+    path = forest_plot(tmp_path / "forest.png", differences, title="ΔAUC")
+    assert path == tmp_path / "forest.png" and path.stat().st_size > 0
+    with pytest.raises(ValueError, match="at least one pair"):
+        forest_plot(tmp_path / "x.png", {})
+    with pytest.raises(ValueError, match="lacks p_value"):
+        forest_plot(tmp_path / "x.png", {("a", "b"): {"delta": 0, "ci_low": 0, "ci_high": 0}})
+    bad = {("a", "b"): {"delta": 0.2, "ci_low": 0.0, "ci_high": 0.1, "p_value": 0.5}}
+    with pytest.raises(ValueError, match="ci_low <= delta <= ci_high"):
+        forest_plot(tmp_path / "x.png", bad)

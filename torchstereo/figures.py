@@ -594,26 +594,36 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
 
 def plot_roc(runs: list[Run], out: Path) -> Path | None:
     """Empirical ROC curves of the runs on given images (their test images' decision
-    variables); the legend gives the empirical AUC with its interval (DeLong or bootstrap, at
-    the run's level) and Φ(SNR/√2) of the training estimate; one panel per split."""
-    from torchstereo.stats.roc import plot_roc as draw_roc
+    variables), one panel per split. Each legend entry names what tells the run apart from the
+    others of its panel (:func:`roc_labels`), then its empirical AUC with its interval (DeLong
+    or bootstrap, at the run's level) and Φ(SNR/√2) of the training estimate; the legend sits
+    inside the axes, in the lower right (below the chance line, where a curve above chance
+    does not go), with "chance" last."""
     from torchstereo.stats.roc import roc_curve
 
     tested = [run for run in runs if run.decision and "decision/t_absent" in run.data]
     if not tested:
         return None
-    splits = sorted({str(run.decision["split"]) for run in tested})
-    fig, axes = _figure(len(splits), size=5.0)
+    splits = sorted({str(run.decision.get("split", "")) for run in tested})
+    # the legend stays inside the axes, below the curves: the more runs, the larger the axes
+    most = max(sum(str(r.decision.get("split", "")) == s for r in tested) for s in splits)
+    fig, axes = _figure(len(splits), size=5.2 + 0.45 * max(0, most - 2))
     for ax, split in zip(axes[0], splits):
-        members = [run for run in tested if run.decision["split"] == split]
-        for run in members:
+        members = [run for run in tested if str(run.decision.get("split", "")) == split]
+        for run, name in zip(members, roc_labels(members)):
             fpr, tpr, _ = roc_curve(run.data["decision/t_absent"], run.data["decision/t_present"])
             d = run.decision
-            label = (
-                f"{_roc_label(run, members)}: AUC {d['auc']:.3f} "
-                f"[{d['ci_low']:.3f}, {d['ci_high']:.3f}]; Φ(SNR/√2) {run.snr['auc']:.3f}"
-            )
-            draw_roc(ax, fpr, tpr, label=label)
+            text = f"AUC {d['auc']:.3f} [{d['ci_low']:.3f}, {d['ci_high']:.3f}]"
+            if "auc_from_snr" in run.snr:
+                text += f", Φ(SNR/√2) {run.snr['auc_from_snr']:.3f}"
+            ax.plot(fpr, tpr, linewidth=1.3, label=f"{name}\n{text}")
+        ax.plot([0, 1], [0, 1], linestyle="--", color="0.6", linewidth=0.8, label="chance")
+        ax.set_xlim(0.0, 1.0)
+        ax.set_ylim(0.0, 1.0)
+        ax.set_aspect("equal")
+        ax.set_xlabel("false-positive fraction")
+        ax.set_ylabel("true-positive fraction")
+        ax.grid(alpha=0.3)
         first = members[0].decision
         trained = _caption(members).replace(" per class, ", " per class,\n")
         ax.set_title(
@@ -621,20 +631,152 @@ def plot_roc(runs: list[Run], out: Path) -> Path | None:
             f"images\ntrained on {trained}",
             fontsize=9,
         )
-        handles, labels = ax.get_legend_handles_labels()
-        unique = dict(zip(labels, handles))  # one "chance" entry, however many curves
-        ax.legend(unique.values(), unique.keys(), loc="lower right", fontsize=7)
+        levels = sorted({f"{100 * float(r.decision.get('level', 0.95)):g}%" for r in members})
+        methods = sorted({_interval_name(r.decision.get("interval", "delong")) for r in members})
+        ax.legend(
+            loc="lower right",
+            fontsize=7,
+            title=f"empirical AUC, {'/'.join(levels)} {'/'.join(methods)} interval",
+            title_fontsize=7,
+            framealpha=0.9,
+        )
     return _save(fig, out / "roc.png")
 
 
-def _roc_label(run: Run, members: list[Run]) -> str:
-    """What tells the run apart among ``members``: its channels, or its folder."""
-    from torchstereo.report import _channels_label
+def _interval_name(method) -> str:
+    """An AUC interval's method (``/decision`` ``interval``) as a caption names it."""
+    names = {"delong": "DeLong", "pairs-bound": "pairs-bound"}
+    return names.get(str(method), str(method).replace("-", " "))
 
-    names = {_channels_label(other) for other in members}
-    if len(names) == len(members):
-        return _channels_label(run) or "pixels"
-    return run.path.parent.name[:40]
+
+def roc_labels(members: list[Run], width: int = 44) -> list[str]:
+    """What tells each of ``members`` apart: the configuration keys whose values differ
+    between them (the bookkeeping keys left out), as ``key=value``; a run's channels as their
+    label (``laguerre_gauss × 10``, or "pixels"); a path as its file name. Runs whose
+    configurations agree are told apart by their folder. Wrapped at ``width`` characters."""
+    from torchstereo.report import _channels_label, _text
+
+    flats = [_flat(run.config) for run in members]
+    keys = sorted({key for flat in flats for key in flat})
+    differing = [
+        key
+        for key in keys
+        if not is_non_semantic(key)
+        and key.split(".", 1)[0] not in ("sweep", "hydra")
+        and len({_text(flat.get(key)) for flat in flats}) > 1
+    ]
+    # a key that only repeats another one's values (background.seed = ${seed}): the shorter
+    # name is kept
+    columns: dict[tuple, str] = {}
+    for key in sorted(differing, key=lambda k: (len(k), k)):
+        columns.setdefault(tuple(_text(flat.get(key)) for flat in flats), key)
+    differing = sorted(columns.values())
+    channels = any(key.split(".", 1)[0] == "channels" for key in differing)
+    labels = []
+    for run, flat in zip(members, flats):
+        parts = [_channels_label(run) or "pixels"] if channels else []
+        for key in differing:
+            if key.split(".", 1)[0] != "channels":
+                parts.append(f"{key}={_short_value(flat.get(key))}")
+        labels.append(", ".join(parts))
+    if len(set(labels)) < len(labels):  # same configuration: the folders tell them apart
+        labels = [
+            ", ".join(filter(None, (label, _folder(run)))) for label, run in zip(labels, members)
+        ]
+    return [_wrap(label, width) for label in labels]
+
+
+def _folder(run: Run) -> str:
+    """A run's folder name, its overrides separated so that it wraps between them."""
+    return run.path.parent.name.replace(",", ", ")
+
+
+def _wrap(text: str, width: int) -> str:
+    """``text`` in lines of at most ``width`` characters where it has spaces; words are never
+    cut (a file name stays whole)."""
+    return (
+        "\n".join(textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False))
+        or text
+    )
+
+
+def _short_value(value) -> str:
+    """A configuration value for a label: a path as its file name, nothing as "none"."""
+    if value is None:
+        return "none"
+    text = str(value)
+    if "/" in text and not text.startswith("<"):
+        return Path(text).name or text
+    return text
+
+
+def forest_plot(target, differences: dict, *, level: float = 0.95, title: str | None = None):
+    """ΔAUC of paired comparisons, one row per pair, with its interval and p-value.
+
+    ``target`` is a matplotlib ``Axes`` to draw on, or a path: the figure is then written
+    there as a PNG and the path returned (the axes otherwise). ``differences`` maps a pair
+    ``(a, b)`` of modality names to a dict with ``delta`` (AUC(a) − AUC(b)), ``ci_low``,
+    ``ci_high`` (its interval at ``level``) and ``p_value`` (of ΔAUC = 0), as the paired
+    comparison returns them. Each row shows the estimate and its interval against the dashed
+    line of no difference, with the numbers on the right: ``0.031 [0.012, 0.050], p = 0.002``.
+    The first pair is on top.
+    """
+    if not differences:
+        raise ValueError("differences must hold at least one pair (a, b)")
+    rows = []
+    for pair, values in differences.items():
+        if not (isinstance(pair, tuple) and len(pair) == 2):
+            raise ValueError(f"differences keys must be pairs (a, b) of names; got {pair!r}")
+        missing = [k for k in ("delta", "ci_low", "ci_high", "p_value") if k not in values]
+        if missing:
+            raise ValueError(f"differences[{pair!r}] lacks {', '.join(missing)}")
+        delta, low, high, p = (float(values[k]) for k in ("delta", "ci_low", "ci_high", "p_value"))
+        if not all(np.isfinite([delta, low, high])) or not low <= delta <= high:
+            raise ValueError(
+                f"differences[{pair!r}] needs finite ci_low <= delta <= ci_high; got "
+                f"{low!r}, {delta!r}, {high!r}"
+            )
+        rows.append((f"{pair[0]} − {pair[1]}", delta, low, high, p))
+    path = None
+    if hasattr(target, "plot"):
+        ax = target
+    else:
+        path = Path(target)
+        fig, axes = _figure(1, size=1.0)
+        fig.set_size_inches(6.4, 1.5 + 0.4 * len(rows))
+        ax = axes[0, 0]
+    y = np.arange(len(rows))[::-1]
+    deltas = np.array([r[1] for r in rows])
+    bars = np.array([[r[1] - r[2] for r in rows], [r[3] - r[1] for r in rows]])
+    ax.errorbar(deltas, y, xerr=bars, fmt="s", color="C0", markersize=5, capsize=3)
+    ax.axvline(0.0, color="0.4", linestyle="--", linewidth=0.8)
+    ax.set_yticks(y, [r[0] for r in rows], fontsize=8)
+    ax.set_ylim(-0.6, len(rows) - 0.4)
+    lows, highs = min(0.0, min(r[2] for r in rows)), max(0.0, max(r[3] for r in rows))
+    margin = 0.08 * ((highs - lows) or 0.1)
+    ax.set_xlim(lows - margin, highs + margin)
+    ax.set_xlabel(f"ΔAUC (paired, {100 * level:g}% interval)")
+    ax.grid(axis="x", alpha=0.3)
+    numbers = ax.twinx()
+    numbers.set_ylim(ax.get_ylim())
+    texts = [f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}], {_p_text(p)}".replace("-", "−")
+             for _, d, lo, hi, p in rows]  # fmt: skip
+    numbers.set_yticks(y, texts, fontsize=8)
+    numbers.tick_params(axis="y", length=0)
+    numbers.text(1.02, 1.0, f"ΔAUC [{100 * level:g}% interval], p", transform=ax.transAxes,
+                 fontsize=8, va="bottom", ha="left")  # fmt: skip
+    if title:
+        ax.set_title(title, fontsize=9)
+    if path is None:
+        return ax
+    return _save(ax.figure, path)
+
+
+def _p_text(p: float) -> str:
+    """A p-value as a reader expects it: ``p = 0.012``, ``p < 0.001``."""
+    if not np.isfinite(p):
+        return "p = n/a"
+    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
 
 
 def _linear_ticks(values: list[float], gap: float = 0.08) -> list[float]:
