@@ -57,7 +57,7 @@ def replicate(seed: int, correlated: bool, split: str):
         "auc": r.auc,
         "auc_covered": r.decision["ci_low"] < auc_template < r.decision["ci_high"],
         "auc_width": r.decision["ci_high"] - r.decision["ci_low"],
-        "phi_in_auc_ci": r.decision["ci_low"] < r.snr["auc"] < r.decision["ci_high"],
+        "phi_in_auc_ci": r.decision["ci_low"] < r.snr["auc_from_snr"] < r.decision["ci_high"],
     }
 
 
