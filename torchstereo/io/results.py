@@ -143,8 +143,16 @@ def _value_bytes(value: Any) -> bytes:
 
 
 def _content_digest(array: np.ndarray) -> str:
+    """The ``sha256`` of a dataset's values (type, shape, little-endian bytes), hashed from the
+    array's own memory: no copy of a large covariance."""
     hasher = hashlib.sha256()
-    _field(hasher, _value_bytes(array))
+    array = np.asarray(array)
+    if array.dtype.kind in "OSU" or array.dtype.fields is not None:
+        _field(hasher, _value_bytes(array))
+        return hasher.hexdigest()
+    array = np.ascontiguousarray(array, dtype=array.dtype.newbyteorder("<"))
+    _field(hasher, repr((array.dtype.str, array.shape)).encode())
+    hasher.update(memoryview(array.reshape(-1)).cast("B"))
     return hasher.hexdigest()
 
 
