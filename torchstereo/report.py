@@ -263,11 +263,10 @@ def summary_rows(runs: list[Run], out: Path) -> list[dict[str, Any]]:
     Φ at the ends of the SNR interval (the map is increasing). Runs on given images add the
     test images' empirical AUC (Mann–Whitney) ``auc`` with its interval ``auc_ci_low``,
     ``auc_ci_high``, their decision-variable SNR ``snr_test`` with ``auc_from_snr_test`` =
-    Φ(snr_test/√2), and the split; for simulated runs
-    these are empty. Given images have no renderer: their ``n_cameras``, ``projection`` and
-    ``beta`` are empty unless the configuration sets them (``+render.beta=…``), and the
-    amplitude columns are empty where the signal has no amplitude. ``path`` is relative to
-    ``out``.
+    Φ(snr_test/√2), and the split; for simulated runs, which have no test images, these are
+    empty. Given images have no renderer: their ``n_cameras``, ``projection`` and ``beta`` are
+    empty unless their configuration sets them, and the amplitude columns are empty where the
+    signal has no amplitude. ``path`` is relative to ``out``.
     """
     from torchstereo.io.results import flat_decision
     from torchstereo.stats import auc_from_snr
