@@ -137,3 +137,10 @@ def test_repeated_splits_report_each_split_and_the_corrected_interval():
     frame = r.to_frame()
     assert list(frame["split_index"]) == list(range(6))
     np.testing.assert_allclose(frame["auc"], aucs)
+
+
+def test_forest_plot_of_a_comparison(tmp_path):
+    rng = np.random.default_rng(16)
+    c = compare(modalities(rng, 120, 3, (0.5, 0.3), (1.0, 1.0)))
+    path = c.forest_plot(tmp_path / "forest.png")
+    assert path.stat().st_size > 1000

@@ -55,6 +55,14 @@ class CompareResult:
             description="torchstereo model observer: test decision variables per modality",
         )  # fmt: skip
 
+    def forest_plot(self, target, *, title: str | None = None):
+        """The ΔAUC of every pair as a forest plot (:func:`torchstereo.figures.forest_plot`):
+        ``target`` an Axes, or a path where the PNG is written."""
+        from torchstereo.figures import forest_plot
+
+        level = next(iter(self.auc_difference.values()))["level"]
+        return forest_plot(target, self.auc_difference, level=level, title=title)
+
     def to_frame(self):
         """A pandas DataFrame, one row per modality (pandas is an optional dependency:
         ``pip install 'torchstereo[tables]'``)."""

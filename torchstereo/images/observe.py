@@ -36,9 +36,10 @@ class ObserveResult:
     """What :func:`observe` measured on one split of the images.
 
     ``snr`` holds the Hotelling estimate on the training images (the ``/snr`` attributes:
-    ``snr``, ``ci_low``, ``ci_high``, Φ(SNR/√2) and its interval, ``rank``, …);
-    ``decision`` the test images' empirical AUC (Mann–Whitney) with its interval, the
-    decision-variable SNR of the test images and its Φ(SNR/√2), the split and the counts;
+    ``snr``, ``ci_low``, ``ci_high``, ``auc_from_snr`` = Φ(SNR/√2) and its interval, ``rank``,
+    …); ``decision`` the test images' empirical ``auc`` (Mann–Whitney) with ``ci_low``,
+    ``ci_high``, the decision-variable SNR of the test images ``snr_test`` and its
+    ``auc_from_snr_test``, the split and the counts (:attr:`auc` is ``decision["auc"]``);
     ``t_absent`` and ``t_present`` the decision variables of the test images; ``roc`` the
     empirical curve ``(fpr, tpr, threshold)``; ``template`` the Hotelling template over the data
     vector (pixels or channel outputs); ``template_image`` the template in image space, item
