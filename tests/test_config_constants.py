@@ -13,7 +13,7 @@ from torchstereo.config import (
     PLATISA_TWO_STAGE_DESIGNS,
     compose,
 )
-from torchstereo.report import CHO_LABELS
+from torchstereo.runs import CHO_LABELS
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 

@@ -8,7 +8,7 @@ moments and Hotelling SNR estimators with exact intervals, and intervals valid f
 images (``torchstereo.stats``).
 """
 
-__version__ = "0.1.0"
+from torchstereo.version import __version__ as __version__
 
 
 def __getattr__(name: str):

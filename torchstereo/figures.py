@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from torchstereo.config import PLATISA_DESIGNS, PLATISA_TWO_STAGE_DESIGNS, is_non_semantic
-from torchstereo.report import CHO_LABELS, Run, _cho_design, _flat
+from torchstereo.runs import CHO_LABELS, Run, cho_design, flat_config
 from torchstereo.volumes import display_to_data
 
 
@@ -424,7 +424,7 @@ def plot_parameter_sweeps(runs: list[Run], out: Path) -> list[Path]:
     by its background: e.g. user volumes read from a file beside the same background
     generated). The paper's own figures are made above.
     """
-    flats = [_flat(run.config) for run in runs]
+    flats = [flat_config(run.config) for run in runs]
     groups: dict[tuple, list[tuple[Run, dict]]] = {}
     for run, flat in zip(runs, flats):
         fixed = tuple(
@@ -523,7 +523,7 @@ def cho_design_series(runs: list[Run]) -> dict[str, dict[str, list[tuple[Run, st
     """
     panels: dict[str, dict[str, list[tuple[Run, str]]]] = {}
     for run in runs:
-        design = _cho_design(run)
+        design = cho_design(run)
         if design is None:
             continue
         display = str(run.config.display.get("_target_", "")).rsplit(".", 1)[-1]
@@ -562,7 +562,7 @@ def plot_cho_training(runs: list[Run], out: Path) -> Path | None:
     per class used to fit their slice templates, one line per design and background."""
     lines: dict[str, list[Run]] = {}
     for run in runs:
-        design = _cho_design(run)
+        design = cho_design(run)
         if design in PLATISA_TWO_STAGE_DESIGNS and run.config.estimator.name != "theoretical":
             label = f"{CHO_LABELS[design]}, {run.background}"
             lines.setdefault(label, []).append(run)
@@ -654,27 +654,27 @@ def roc_labels(members: list[Run], width: int = 44) -> list[str]:
     between them (the bookkeeping keys left out), as ``key=value``; a run's channels as their
     label (``laguerre_gauss × 10``, or "pixels"); a path as its file name. Runs whose
     configurations agree are told apart by their folder. Wrapped at ``width`` characters."""
-    from torchstereo.report import _channels_label, _text
+    from torchstereo.runs import channels_label, text
 
-    flats = [_flat(run.config) for run in members]
+    flats = [flat_config(run.config) for run in members]
     keys = sorted({key for flat in flats for key in flat})
     differing = [
         key
         for key in keys
         if not is_non_semantic(key)
         and key.split(".", 1)[0] not in ("sweep", "hydra")
-        and len({_text(flat.get(key)) for flat in flats}) > 1
+        and len({text(flat.get(key)) for flat in flats}) > 1
     ]
     # a key that only repeats another one's values (background.seed = ${seed}): the shorter
     # name is kept
     columns: dict[tuple, str] = {}
     for key in sorted(differing, key=lambda k: (len(k), k)):
-        columns.setdefault(tuple(_text(flat.get(key)) for flat in flats), key)
+        columns.setdefault(tuple(text(flat.get(key)) for flat in flats), key)
     differing = sorted(columns.values())
     channels = any(key.split(".", 1)[0] == "channels" for key in differing)
     labels = []
     for run, flat in zip(members, flats):
-        parts = [_channels_label(run) or "pixels"] if channels else []
+        parts = [channels_label(run) or "pixels"] if channels else []
         for key in differing:
             if key.split(".", 1)[0] != "channels":
                 parts.append(f"{key}={_short_value(flat.get(key))}")

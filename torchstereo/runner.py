@@ -29,7 +29,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from torchstereo.config import ConfigError, instantiate_node
-from torchstereo.engine.grid import GridPoint, build_points
+from torchstereo.engine.grid import build_points
 from torchstereo.engine.lock import RunFolderLock, launches_ranks
 from torchstereo.engine.outputs import (
     RunResult,
@@ -40,6 +40,7 @@ from torchstereo.engine.outputs import (
     sweep_result,
     swept_keys,
 )
+from torchstereo.engine.points import GridPoint
 from torchstereo.io.checkpoint import remove_checkpoints
 from torchstereo.io.results import ResultsError, is_complete, read_results
 

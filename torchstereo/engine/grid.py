@@ -2,46 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from torchstereo.config import ConfigError, EstimatorSpec, instantiate_node
+from torchstereo.config import ConfigError, instantiate_node
 from torchstereo.engine import checks
 from torchstereo.engine.memory import check_memory_budget
+from torchstereo.engine.points import GridPoint
 from torchstereo.observer import Observer
-
-
-@dataclass
-class GridPoint:
-    """One point of a run: its own config, Observer and estimator, and its results folder."""
-
-    name: str
-    cfg: DictConfig
-    observer: Observer
-    estimator: EstimatorSpec
-    out: Path
-
-    @property
-    def fingerprint(self) -> str:
-        """What decides this point's numbers: its config and the data its background reads."""
-        from torchstereo.engine.outputs import fingerprint
-
-        return fingerprint(self.cfg, self.observer.content_fingerprint)
-
-    @property
-    def beta(self) -> float:
-        return float(self.cfg.render.get("beta", 0.0))
-
-    @property
-    def absent_key(self) -> str:
-        """Signal-absent moments depend on S only: shared by every amplitude of one β."""
-        return f"absent/beta={self.beta:g}"
-
-    @property
-    def present_key(self) -> str:
-        return f"present/{self.name or 'run'}"
 
 
 def sweep_configs(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
@@ -125,13 +94,3 @@ def build_points(
         training_point(points[0])  # checked now, built again (cheaply) by the rank that trains
     check_memory_budget(cfg, points)  # every buffer of every point together
     return points
-
-
-def stream_sizes(points: list[GridPoint]) -> dict[str, int]:
-    """Length of the vectors of each accumulated class stream of the run."""
-    sizes = {}
-    for point in points:
-        sizes.setdefault(point.absent_key, point.observer.p_accumulated)
-        if "present" in point.estimator.classes:
-            sizes[point.present_key] = point.observer.p_accumulated
-    return sizes

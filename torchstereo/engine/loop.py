@@ -21,8 +21,8 @@ import torch
 from omegaconf import DictConfig
 
 from torchstereo.engine.estimate import estimate
-from torchstereo.engine.grid import GridPoint, stream_sizes
 from torchstereo.engine.outputs import fingerprint
+from torchstereo.engine.points import GridPoint, stream_sizes
 from torchstereo.engine.schedule import Schedule, block_end_steps, evaluation_steps
 from torchstereo.engine.state import StreamState
 from torchstereo.io.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint

@@ -65,7 +65,7 @@ def plan_bytes(points: list) -> int:
 def covariance_bytes(cfg: DictConfig, points: list) -> int:
     """The float64 moments of every class stream, doubled with paired blocks, plus the
     estimate's working set for the largest of them."""
-    from torchstereo.engine.grid import stream_sizes
+    from torchstereo.engine.points import stream_sizes
 
     sizes = stream_sizes(points).values()
     blocks = 2 if cfg.get("paired_blocks") or cfg.get("jackknife_blocks") else 1
@@ -79,7 +79,7 @@ def readout_sample_bytes(cfg: DictConfig, points: list) -> int:
     """The readout vectors of the first ``estimator.interval_sample`` images of every class
     stream (torchstereo.engine.estimate.sample_rows), counted as float64 (the widest readout)."""
     from torchstereo.engine.estimate import sample_rows
-    from torchstereo.engine.grid import stream_sizes
+    from torchstereo.engine.points import stream_sizes
 
     return 8 * sample_rows(points, cfg.n_images) * sum(stream_sizes(points).values())
 

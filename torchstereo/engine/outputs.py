@@ -12,10 +12,10 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-import torchstereo
 from torchstereo.config import is_non_semantic, semantic_container
 from torchstereo.io.results import COVARIANCE_MAX_P, RENAMED, flat_decision, write_results
 from torchstereo.io.tensorboard import RunLogger
+from torchstereo.version import __version__
 
 log = logging.getLogger("torchstereo")
 
@@ -119,7 +119,7 @@ def provenance(observer) -> dict[str, str]:
     import torch
 
     commit = ""
-    checkout = Path(torchstereo.__file__).resolve().parent.parent
+    checkout = Path(__file__).resolve().parent.parent.parent  # torchstereo/engine/outputs.py
     if (checkout / ".git").exists():
         try:
             commit = subprocess.run(
@@ -147,7 +147,7 @@ def write_point(point, result, *, datasets, timing, groups=None) -> Path:
     """``results.h5`` of one point (written atomically), with its provenance."""
     root = {
         "config": OmegaConf.to_yaml(point.cfg, resolve=True),
-        "torchstereo_version": torchstereo.__version__,
+        "torchstereo_version": __version__,
         "observer": point.observer.name,
         "seed": int(point.cfg.seed),
         "fingerprint": point.fingerprint,

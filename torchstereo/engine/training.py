@@ -35,7 +35,7 @@ def training_config(cfg: DictConfig) -> DictConfig:
 def training_point(point: Any):
     """The GridPoint of ``point``'s training pass, checked like a run."""
     from torchstereo.engine import checks
-    from torchstereo.engine.grid import GridPoint
+    from torchstereo.engine.points import GridPoint
 
     cfg = training_config(point.cfg)
     observer = point.observer.training_observer()

@@ -10,8 +10,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchstereo.engine import outputs
 from torchstereo.engine.estimate import estimate, sample_rows
-from torchstereo.engine.grid import GridPoint
 from torchstereo.engine.loop import DeferredInterrupt, StepsInterrupted, StreamingLoop
+from torchstereo.engine.points import GridPoint
 from torchstereo.io.tensorboard import RunLogger
 
 

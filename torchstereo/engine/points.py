@@ -1,0 +1,58 @@
+"""A point of a run: its config, its Observer and estimator, and its results folder.
+
+The engine's modules share these two pieces; they live apart from the grid that builds the
+points (:mod:`torchstereo.engine.grid`), so that nothing the grid imports imports it back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from torchstereo.config import EstimatorSpec
+from torchstereo.observer import Observer
+
+__all__ = ["GridPoint", "stream_sizes"]
+
+
+@dataclass
+class GridPoint:
+    """One point of a run: its own config, Observer and estimator, and its results folder."""
+
+    name: str
+    cfg: DictConfig
+    observer: Observer
+    estimator: EstimatorSpec
+    out: Path
+
+    @property
+    def fingerprint(self) -> str:
+        """What decides this point's numbers: its config and the data its background reads."""
+        from torchstereo.engine.outputs import fingerprint
+
+        return fingerprint(self.cfg, self.observer.content_fingerprint)
+
+    @property
+    def beta(self) -> float:
+        return float(self.cfg.render.get("beta", 0.0))
+
+    @property
+    def absent_key(self) -> str:
+        """Signal-absent moments depend on S only: shared by every amplitude of one β."""
+        return f"absent/beta={self.beta:g}"
+
+    @property
+    def present_key(self) -> str:
+        return f"present/{self.name or 'run'}"
+
+
+def stream_sizes(points: list[GridPoint]) -> dict[str, int]:
+    """Length of the vectors of each accumulated class stream of the run."""
+    sizes = {}
+    for point in points:
+        sizes.setdefault(point.absent_key, point.observer.p_accumulated)
+        if "present" in point.estimator.classes:
+            sizes[point.present_key] = point.observer.p_accumulated
+    return sizes
