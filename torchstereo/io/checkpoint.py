@@ -10,21 +10,33 @@ A checkpoint can neither lie nor run code:
 - the file is ``torch.save`` of plain data only (nested dicts, lists and tuples of ints, floats,
   strings, booleans, ``None`` and CPU tensors), read back with ``torch.load(weights_only=True)``,
   which refuses anything else, so a planted pickle is never executed;
-- ``checksum`` is the SHA-256 of the version, fingerprint and state (every tensor's dtype, shape
-  and bytes, every key and value; :func:`state_checksum`), verified on load, so a flipped bit in
-  a stored tensor is caught.
+- ``checksum`` is a keyed hash, HMAC-SHA-256, of the version, fingerprint and state (every
+  tensor's dtype, shape and bytes, every key and value; :func:`state_checksum`), verified on
+  load, so a flipped bit in a stored tensor is caught, and so is a forged file: a plain hash
+  can be recomputed by anyone who edits the state, the keyed one only with the key.
+
+The key (:func:`checkpoint_key`) is 32 random bytes of this user, in
+``$XDG_CACHE_HOME/torchstereo/checkpoint.key`` (``~/.cache`` when unset), created on first use
+with mode 0600. A checkpoint written under another key (another user or machine, a copied or
+forged file) does not verify, so it restarts the run instead of resuming it. Where the key
+cannot be kept (a read-only cache folder, a key file that is not this user's private regular
+file) one warning says so and the process uses a key of its own: its checkpoints resume only in
+the same process, never stale.
 
 A checkpoint that cannot be read or fails its checksum (flipped bytes, truncated, empty, garbage,
-a pickle, an older format) is reported in one warning naming the file, and
+a pickle, an older format, another key) is reported in one warning naming the file, and
 :func:`load_checkpoint` returns ``None``: the run restarts from zero, never from bad state.
 """
 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import io
 import logging
 import os
+import secrets
+import stat
 import struct
 import warnings
 from pathlib import Path
@@ -34,7 +46,10 @@ import torch
 
 from torchstereo.io._atomic import atomic_write, temporary_names
 
-CHECKPOINT_VERSION = 2
+CHECKPOINT_VERSION = 3
+#: The key file's name in the user's cache folder (module docstring).
+KEY_NAME = "checkpoint.key"
+KEY_BYTES = 32
 
 log = logging.getLogger("torchstereo")
 
@@ -110,9 +125,92 @@ def _digest(value: Any, h: Any) -> None:
         raise TypeError(f"cannot checksum a {type(value).__name__}")
 
 
+def key_path() -> Path:
+    """Where this user's checkpoint key is kept: ``$XDG_CACHE_HOME/torchstereo/checkpoint.key``,
+    ``~/.cache/torchstereo/checkpoint.key`` when ``XDG_CACHE_HOME`` is unset."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "torchstereo" / KEY_NAME
+
+
+_keys: dict[Path, bytes] = {}  # key file → its key, read once per process
+
+
+def checkpoint_key() -> bytes:
+    """This user's checkpoint key (module docstring): read from :func:`key_path`, or created
+    there on first use (mode 0600, written whole before it appears under its name)."""
+    path = key_path()
+    key = _keys.get(path)
+    if key is None:
+        try:
+            key = _read_key(path)
+            if key is None:
+                key = _create_key(path)
+        except (OSError, ValueError) as err:
+            reason = err.strerror if isinstance(err, OSError) and err.strerror else err
+            log.warning(
+                "cannot keep the checkpoint key %s (%s); this process signs its checkpoints "
+                "with a key of its own, so a later run restarts instead of resuming",
+                path, reason,
+            )  # fmt: skip
+            key = secrets.token_bytes(KEY_BYTES)
+        _keys[path] = key
+    return key
+
+
+def _read_key(path: Path) -> bytes | None:
+    """The key in ``path``, ``None`` when there is none; ``ValueError`` when the file is not
+    this user's private regular file of :data:`KEY_BYTES` bytes (never followed as a link)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except FileNotFoundError:
+        return None
+    except OSError as err:
+        if os.path.islink(path):
+            raise ValueError("it is a symbolic link") from err
+        raise
+    with os.fdopen(fd, "rb") as handle:
+        info = os.fstat(handle.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError("it is not a regular file")
+        if hasattr(os, "geteuid") and info.st_uid != os.geteuid():
+            raise ValueError("it belongs to another user")
+        if info.st_mode & 0o077:
+            raise ValueError(f"others may read it (mode {stat.filemode(info.st_mode)})")
+        key = handle.read(KEY_BYTES + 1)
+    if len(key) != KEY_BYTES:
+        raise ValueError(f"it holds {len(key)} bytes, not {KEY_BYTES}")
+    return key
+
+
+def _create_key(path: Path) -> bytes:
+    """A new key in ``path``: written to a private temporary file, then linked under its name,
+    so that two processes creating it at once agree on one key (the loser reads the winner's)."""
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    key = secrets.token_bytes(KEY_BYTES)
+    partial = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(
+        partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600
+    )
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(key)
+            handle.flush()
+            os.fsync(handle.fileno())
+        try:
+            os.link(partial, path)
+        except FileExistsError:
+            key = _read_key(path)
+            if key is None:
+                raise
+    finally:
+        os.unlink(partial)
+    return key
+
+
 def state_checksum(version: int, fingerprint: str, state: Any) -> str:
-    """SHA-256 (hex) of a checkpoint's version, fingerprint and state."""
-    h = hashlib.sha256(b"torchstereo-checkpoint\0")
+    """HMAC-SHA-256 (hex) of a checkpoint's version, fingerprint and state under this user's
+    :func:`checkpoint_key`."""
+    h = hmac.new(checkpoint_key(), b"torchstereo-checkpoint\0", hashlib.sha256)
     _digest({"version": version, "fingerprint": fingerprint, "state": state}, h)
     return h.hexdigest()
 
@@ -166,8 +264,12 @@ def read_verified(path: str | os.PathLike) -> dict[str, Any]:
         expected = state_checksum(payload["version"], payload["fingerprint"], payload["state"])
     except TypeError as err:
         raise DamagedCheckpoint(f"unexpected content ({err})") from err
-    if payload.get("checksum") != expected:
-        raise DamagedCheckpoint("its checksum does not match its content (the file was altered)")
+    checksum = payload.get("checksum")
+    if not isinstance(checksum, str) or not hmac.compare_digest(checksum, expected):
+        raise DamagedCheckpoint(
+            "its keyed checksum does not verify: the file was altered, or written under "
+            f"another key (another user or machine; this user's key is {key_path()})"
+        )
     return payload
 
 

@@ -18,10 +18,12 @@ one. Most build in milliseconds; a large perspective or oblique rig takes about 
   the source of the modules that compute plans (``rig.py``, ``plan.py``, ``traversal.py``). A
   plan computed by other code is never read back as this code's.
 - **Trust.** A file is a checksummed checkpoint (:mod:`torchstereo.io.checkpoint`: plain data,
-  ``weights_only`` load, SHA-256 of the content) written atomically; it must also hold the full
-  key and a consistent plan. A file that fails any check is reported in one warning and
-  rebuilt; a cache that cannot be written (read-only, full disk) is reported once and the run
-  goes on without it. A cached plan is equal, tensor for tensor, to the one the build gives.
+  ``weights_only`` load, HMAC-SHA-256 of the content under this user's checkpoint key) written
+  atomically; it must also hold the full key and a consistent plan. A file that fails any check
+  (a forged or altered file, one written by another user into a shared cache folder) is
+  reported in one warning and rebuilt; a cache that cannot be written (read-only, full disk)
+  is reported once and the run goes on without it. A cached plan is equal, tensor for tensor,
+  to the one the build gives.
 """
 
 from __future__ import annotations
