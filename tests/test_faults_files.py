@@ -8,13 +8,17 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 import stat
 from pathlib import Path
 
+import h5py
+import numpy as np
 import pytest
 import torch
 
 from torchstereo import compose, run
+from torchstereo.config import ConfigError
 from torchstereo.engine.schedule import Schedule
 from torchstereo.io import checkpoint, load_checkpoint, save_checkpoint
 from torchstereo.io.checkpoint import CHECKPOINT_VERSION, checkpoint_path, key_path
@@ -42,10 +46,13 @@ class _Stop(Exception):
     """Ends a run in the middle, as a kill would (the last checkpoint stays behind)."""
 
 
+_INDICES = Schedule.indices
+
+
 def _steps(monkeypatch, stop_at: int | None = None, at_step=None) -> list[int]:
     """Record the steps a run processes (stop it at ``stop_at``; call ``at_step(step)``)."""
     seen: list[int] = []
-    original = Schedule.indices
+    original = _INDICES  # not an earlier patch of the same test
 
     def indices(self, step, rank):
         if step == stop_at:
@@ -202,3 +209,192 @@ def test_a_forged_cached_plan_is_rebuilt(tmp_path, monkeypatch, caplog):
     assert torch.equal(again.length, good.length)
     (line,) = _warnings(caplog, str(path))
     assert "does not verify" in line
+
+
+# ==========================================================================================
+# HDF5 files that read other files (torchstereo.volumes.from_file, torchstereo.images.stacks)
+# ==========================================================================================
+
+
+def _volumes(seed: int = 0, n: int = 8) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(n, 2, 3, 3)).astype(np.float32)
+
+
+def _foreign_files(tmp_path) -> dict[str, tuple[Path, str, str]]:
+    """HDF5 files whose dataset reads another file: (file, dataset, reason in the message)."""
+    source = tmp_path / "source.h5"
+    with h5py.File(source, "w") as f:
+        f["vol"] = _volumes()
+    out = {}
+    layout = h5py.VirtualLayout(shape=(8, 2, 3, 3), dtype="f4")
+    layout[:] = h5py.VirtualSource(str(source), "vol", shape=(8, 2, 3, 3))
+    with h5py.File(tmp_path / "virtual.h5", "w") as f:
+        f.create_virtual_dataset("vol", layout)
+    out["virtual"] = (tmp_path / "virtual.h5", "vol", "virtual dataset")
+    text = tmp_path / "passwd.txt"  # any file of the host, read as voxels
+    text.write_bytes(b"root:x:0:0:root:/root:/bin/bash\n" * 5)
+    with h5py.File(tmp_path / "external.h5", "w") as f:
+        f.create_dataset("vol", shape=(4, 2, 2, 2), dtype="u1", external=[(str(text), 0, 32)])
+    out["external storage"] = (tmp_path / "external.h5", "vol", "external storage")
+    with h5py.File(tmp_path / "link.h5", "w") as f:
+        f["vol"] = h5py.ExternalLink(str(source), "/vol")
+    out["external link"] = (tmp_path / "link.h5", "vol", "external link")
+    with h5py.File(tmp_path / "root_link.h5", "w") as f:  # the only member of the root
+        f["vol"] = h5py.ExternalLink(str(source), "/vol")
+    out["external link, no dataset named"] = (tmp_path / "root_link.h5", None, "external link")
+    with h5py.File(tmp_path / "group_link.h5", "w") as f:  # a group on the way
+        f["data"] = h5py.ExternalLink(str(source), "/")
+    out["external group"] = (tmp_path / "group_link.h5", "data/vol", "external link")
+    return out
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["virtual", "external storage", "external link", "external link, no dataset named",
+     "external group"],
+)  # fmt: skip
+def test_an_hdf5_dataset_that_reads_other_files_is_refused(tmp_path, case):
+    from torchstereo.images.stacks import ImageStack
+    from torchstereo.volumes.from_file import FileVolumes
+
+    path, dataset, reason = _foreign_files(tmp_path)[case]
+    before = {p: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
+    with pytest.raises(ValueError, match=f"reads other files \\({reason}\\); copy the data") as e:
+        FileVolumes(path=path, dataset=dataset)
+    _one_line(e, path)
+    with pytest.raises(ValueError, match=f"reads other files \\({reason}\\)") as e:
+        ImageStack(path, dataset=dataset, layout="views")
+    _one_line(e, path)
+    assert {p: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()} == before
+
+
+def test_the_same_data_copied_into_the_file_is_read(tmp_path):
+    from torchstereo.volumes.from_file import FileVolumes
+
+    with h5py.File(tmp_path / "copy.h5", "w") as f:
+        f["vol"] = _volumes()
+    volumes = FileVolumes(path=tmp_path / "copy.h5", dataset="vol", streams=1)
+    np.testing.assert_array_equal(volumes.sample(range(8)).numpy(), _volumes())
+
+
+# ==========================================================================================
+# Files edited during a run, or in a gap a sampled fingerprint does not read
+# ==========================================================================================
+
+VOLUME_RUN = ["experiment=user_volumes", "size=8", "n_images=200", "batch_size=50",
+              "checkpoint_every=1", "progress=false", "tensorboard=false", "log_every=0",
+              "background.standardize=false"]  # fmt: skip
+
+
+def _edit_in_place(path: Path, offset: int) -> None:
+    """Change one byte of ``path`` at ``offset`` in place and set its modification time back."""
+    info = path.stat()
+    with open(path, "r+b") as handle:
+        handle.seek(offset)
+        byte = handle.read(1)
+        handle.seek(offset)
+        handle.write(bytes([byte[0] ^ 0x40]))
+    os.utime(path, ns=(info.st_atime_ns, info.st_mtime_ns))
+
+
+def _volume_file(tmp_path) -> Path:
+    path = tmp_path / "volumes.npy"
+    np.save(path, np.random.default_rng(5).normal(size=(400, 8, 8, 8)).astype(np.float32))
+    return path
+
+
+def test_a_volume_file_edited_during_a_run_is_refused_and_nothing_is_written(tmp_path, monkeypatch):
+    path = _volume_file(tmp_path)
+    overrides = [*VOLUME_RUN, f"background.path={path}"]
+    whole = run(compose(overrides), output_dir=tmp_path / "whole")["snr"]
+    original = path.read_bytes()
+    edit_at = path.stat().st_size - 4 * 512 * 100 + 1  # volume 300: read after step 1
+
+    def edit(step):
+        if step == 2:
+            _edit_in_place(path, edit_at)
+
+    seen = _steps(monkeypatch, at_step=edit)
+    with pytest.raises(ConfigError, match="changed during the run") as e:
+        run(compose(overrides), output_dir=tmp_path / "cut")
+    _one_line(e, path)
+    assert seen == [0, 1, 2]  # stopped at the first checkpoint after the edit
+    assert not (tmp_path / "cut" / "results.h5").exists()
+    saved = torch.load(checkpoint_path(tmp_path / "cut", 0), weights_only=True)
+    assert saved["state"]["next_step"] == 2  # the checkpoint before the edit is the last one
+    path.write_bytes(original)  # the file as it was: the rerun resumes to the same number
+    seen = _steps(monkeypatch)
+    assert run(compose(overrides), output_dir=tmp_path / "cut")["snr"] == whole
+    assert seen == [2, 3]
+
+
+def test_given_images_edited_during_a_run_are_refused(tmp_path, monkeypatch):
+    from torchstereo.images.observe import observe
+
+    rng = np.random.default_rng(6)
+    absent = rng.normal(size=(200, 6, 6)).astype(np.float32)
+    np.save(tmp_path / "a.npy", absent)
+    np.save(tmp_path / "p.npy", absent[::-1] + 0.3)
+    edits = []
+
+    def edit(step):
+        if not edits:
+            edits.append(step)
+            _edit_in_place(tmp_path / "p.npy", (tmp_path / "p.npy").stat().st_size - 7)
+
+    _steps(monkeypatch, at_step=edit)
+    with pytest.raises(ConfigError, match=r"p\.npy changed during the run") as e:
+        observe(tmp_path / "a.npy", tmp_path / "p.npy", batch_size=20,
+                output_dir=tmp_path / "run")  # fmt: skip
+    _one_line(e, tmp_path / "p.npy")
+    assert edits and not (tmp_path / "run" / "results.h5").exists()
+
+
+def test_a_touched_but_unchanged_file_is_not_refused(tmp_path):
+    from torchstereo.volumes.from_file import FileVolumes
+
+    path = _volume_file(tmp_path)
+    volumes = FileVolumes(path=path)
+    first = volumes.content_fingerprint
+    os.utime(path)  # a new time stamp, the same bytes
+    volumes.verify_unchanged()
+    assert volumes.content_fingerprint == first
+
+
+def _gap(size: int) -> int:
+    """An offset of a file of ``size`` bytes that the sampled fingerprint does not read: half
+    way between two of its blocks."""
+    from torchstereo.io import files
+
+    last = size - files.BLOCK_BYTES
+    spacing = last / (files.SAMPLED_BLOCKS + 1)
+    return round(10.5 * spacing)
+
+
+def test_an_edit_between_the_sampled_blocks_of_a_large_file_changes_its_fingerprint(
+    tmp_path, monkeypatch
+):
+    """A file above FULL_HASH_BYTES (made small here) was fingerprinted by sampled blocks and its
+    modification time: an edit between the blocks, with the time set back, read back stale."""
+    from torchstereo.io import files
+    from torchstereo.volumes.from_file import FileVolumes
+
+    monkeypatch.setattr(files, "FULL_HASH_BYTES", 4096)
+    monkeypatch.setattr(files, "BLOCK_BYTES", 16)
+    path = _volume_file(tmp_path)
+    overrides = [*VOLUME_RUN, f"background.path={path}"]
+    run(compose(overrides), output_dir=tmp_path / "run")
+    first = FileVolumes(path=path).content_fingerprint
+    assert (
+        first
+        == hashlib.sha256(
+            b"torchstereo-file\0full"
+            + path.stat().st_size.to_bytes(8, "little")
+            + path.read_bytes()
+        ).hexdigest()
+    )  # the whole file
+    _edit_in_place(path, _gap(path.stat().st_size))
+    assert FileVolumes(path=path).content_fingerprint != first
+    with pytest.raises(ConfigError, match="holds a finished run of another configuration or of "
+                       "other input data"):  # fmt: skip
+        run(compose(overrides), output_dir=tmp_path / "run")  # not the stale result

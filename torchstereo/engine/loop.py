@@ -348,6 +348,7 @@ class StreamingLoop:
                 )
 
     def _save(self, next_step: int) -> None:
+        verify_inputs(self.points)  # never a checkpoint of moments from an edited file
         self.state.timing["total_s"] = self.elapsed()
         self.state.next_step = next_step
         save_checkpoint(self.checkpoint, self.state.state_dict(), fingerprint=self.key)
@@ -375,6 +376,17 @@ class StepsInterrupted(Exception):
     Not a ``KeyboardInterrupt`` on purpose: a spawned rank that ends with one exits as if it
     had succeeded (``torch.multiprocessing`` treats it as the parent's doing), and the parent
     would then wait for a result forever; this exception reaches the parent instead."""
+
+
+def verify_inputs(points: list[GridPoint]) -> None:
+    """Refuse, in one ``ConfigError``, input files edited since the run took their fingerprint
+    (the backgrounds' ``verify_unchanged``: stored volumes, given images), so that no result or
+    checkpoint mixes two versions of the data under the first one's fingerprint."""
+    backgrounds = {id(p.observer.background): p.observer.background for p in points}
+    for background in backgrounds.values():
+        check = getattr(background, "verify_unchanged", None)
+        if check is not None:
+            check()
 
 
 class DeferredInterrupt:

@@ -11,7 +11,12 @@ from omegaconf import DictConfig, OmegaConf
 from torchstereo.engine import outputs
 from torchstereo.engine.estimate import estimate, sample_rows
 from torchstereo.engine.grid import GridPoint
-from torchstereo.engine.loop import DeferredInterrupt, StepsInterrupted, StreamingLoop
+from torchstereo.engine.loop import (
+    DeferredInterrupt,
+    StepsInterrupted,
+    StreamingLoop,
+    verify_inputs,
+)
 from torchstereo.io.tensorboard import RunLogger
 
 
@@ -138,6 +143,7 @@ def finish_point(
     if jackknife is not None:
         groups["jackknife"] = jackknife.state.block_record[point.name]
         timing["jackknife_s"] = jackknife.state.timing["total_s"]
+    verify_inputs([point])  # the inputs read are those the fingerprint names, or nothing is written
     path = outputs.write_point(point, result, datasets=datasets, timing=timing, groups=groups)
     if single:
         outputs.log_tensorboard(loop.logger, point, result, datasets)

@@ -25,8 +25,19 @@ Images are read as float32, the type of every rendered image; moments are accumu
 float64. Nothing is loaded whole: :meth:`ImageStack.read` returns the items asked for, and
 :meth:`ImageStack.scan` passes over the stack in blocks of about :attr:`CHUNK_BYTES`.
 Checks before any work (each one ``ValueError`` line naming the source): complex or
-non-numeric data, a layout that does not match the shape, fewer than two items, NaN or Inf
-(the first bad item named by its position) and a class whose items are all identical.
+non-numeric data (in every TIFF page and every file of a folder, not just the first), a
+layout that does not match the shape, fewer than two items, NaN or Inf (the first bad item
+named by its position) and a class whose items are all identical. From the headers, before
+anything is decoded: TIFF pages of different shapes, an item too large for the memory budget
+(:func:`torchstereo.volumes.from_file.refuse_oversized`), a PNG beyond Pillow's
+decompression-bomb limit. A tensor in bfloat16 (or float8) is read as float32, which holds
+each of its values exactly; a sparse tensor is made dense (when that fits the memory budget);
+a meta tensor, which holds no values, is refused. A folder or pattern reads regular files
+only: a folder, FIFO or device named ``*.png`` is skipped with one warning, never opened.
+
+The files read are hashed whole during the scan (``torchstereo.volumes.from_file.InputFiles``):
+:attr:`ImageStack.fingerprint` covers every byte, and :meth:`ImageStack.verify_unchanged`
+refuses files edited since.
 """
 
 from __future__ import annotations
@@ -82,14 +93,11 @@ class _ArraySource:
     """An in-memory array or tensor: items along axis 0."""
 
     kind = "array"
+    inputs = None  # no file to hash or check again
 
     def __init__(self, array) -> None:
         if isinstance(array, torch.Tensor):
-            if array.is_complex():
-                raise ValueError(
-                    f"images are complex ({array.dtype}): store the magnitude or the real part"
-                )
-            array = array.detach().cpu().numpy()
+            array = _tensor_values(array)
         self._array = np.asarray(array)
         self.raw_shape = tuple(self._array.shape)
         self.dtypes = {self._array.dtype}
@@ -107,6 +115,36 @@ class _ArraySource:
         return digest.hexdigest()
 
 
+def _tensor_values(tensor: torch.Tensor) -> np.ndarray:
+    """The values of a torch tensor as a NumPy array: a meta tensor refused (it holds none), a
+    sparse one made dense, bfloat16 and float8 as float32 (each value exactly), complex refused.
+    """
+    from torchstereo.volumes.from_file import refuse_oversized
+
+    if tensor.is_complex():
+        raise ValueError(
+            f"images are complex ({tensor.dtype}): store the magnitude or the real part"
+        )
+    if tensor.device.type == "meta":
+        raise ValueError(
+            f"images are a meta tensor {tuple(tensor.shape)}: it holds no values; give the "
+            "tensor with its data"
+        )
+    tensor = tensor.detach()
+    if tensor.layout != torch.strided:  # sparse COO, CSR, CSC, BSR or BSC
+        dense = f"the dense {tuple(tensor.shape)} {tensor.dtype} stack"
+        refuse_oversized(f"images ({tensor.layout})", dense, tensor.numel() * tensor.element_size())
+        tensor = tensor.to_dense()
+    tensor = tensor.cpu()
+    if tensor.is_floating_point() and tensor.dtype not in (torch.float16, torch.float32,
+                                                           torch.float64):  # fmt: skip
+        tensor = tensor.to(torch.float32)  # bfloat16, float8: fewer bits, each value exact
+    try:
+        return tensor.numpy()
+    except TypeError as err:
+        raise ValueError(f"images of type {tensor.dtype} cannot be read ({err})") from None
+
+
 class _FileSource:
     """A NumPy, HDF5 or NIfTI file (the volume reader of :mod:`torchstereo.volumes.from_file`
     with the items' number of axes)."""
@@ -120,14 +158,13 @@ class _FileSource:
         self._source = _Source(path, dataset, item_ndim=item_ndim)
         self.raw_shape = (self._source.n, *self._source.volume_shape)
         self.dtypes = self._source.dtypes
+        self.inputs = self._source.inputs
 
     def read(self, positions: np.ndarray) -> np.ndarray:
         return self._source.read(positions)
 
     def fingerprint(self) -> str:
-        from torchstereo.io.files import file_fingerprint
-
-        return file_fingerprint(self.path)
+        return self.inputs.digest(self.path)
 
 
 class _TiffSource:
@@ -136,27 +173,62 @@ class _TiffSource:
     kind = "tiff"
 
     def __init__(self, path: Path) -> None:
-        tifffile = _optional("tifffile", path)
+        from torchstereo.volumes.from_file import InputFiles
+
         self.path = path
-        with tifffile.TiffFile(path) as tif:
-            pages = tif.pages
-            first = pages[0]
-            self.raw_shape = (len(pages), *first.shape)
-            self.dtypes = {np.dtype(first.dtype)}
+        shape, dtypes, count = _tiff_pages(path)
+        self.raw_shape = (count, *shape)
+        self.dtypes = dtypes
+        self.inputs = InputFiles([path])
 
     def read(self, positions: np.ndarray) -> np.ndarray:
         tifffile = _optional("tifffile", self.path)
         order = np.unique(positions)
-        block = tifffile.imread(self.path, key=[int(i) for i in order])
-        block = np.asarray(block).reshape(len(order), *self.raw_shape[1:])
+        with tifffile.TiffFile(self.path) as tif:  # page by page: each checked as it is read
+            pages = [_page_values(tif.pages[int(i)], self.path, int(i)) for i in order]
+        block = np.stack(pages).reshape(len(order), *self.raw_shape[1:])
         with np.errstate(over="ignore"):
             block = block.astype(np.float32)
         return block[np.searchsorted(order, positions)]
 
     def fingerprint(self) -> str:
-        from torchstereo.io.files import file_fingerprint
+        return self.inputs.digest(self.path)
 
-        return file_fingerprint(self.path)
+
+def _tiff_pages(path: Path) -> tuple[tuple[int, ...], set, int]:
+    """``(page shape, page types, page count)`` of a TIFF file from its page headers, nothing
+    decoded; one ValueError for pages of different shapes, a complex or non-numeric page, or a
+    page too large for the memory budget (the first such page named)."""
+    from torchstereo.volumes.from_file import refuse_dtypes, refuse_item_size
+
+    tifffile = _optional("tifffile", path)
+    with tifffile.TiffFile(path) as tif:
+        pages = list(tif.pages)
+        if not pages:
+            raise ValueError(f"{path}: the TIFF file holds no page")
+        shape = tuple(int(s) for s in pages[0].shape)
+        dtypes = set()
+        for number, page in enumerate(pages):
+            if tuple(int(s) for s in page.shape) != shape:
+                raise ValueError(
+                    f"{path}: page {number} has shape {tuple(page.shape)}, page 0 {shape}: "
+                    "every page must have one shape"
+                )
+            dtype = np.dtype(page.dtype) if page.dtype is not None else np.dtype(object)
+            refuse_dtypes([dtype], f"{path}: page {number}", "images")
+            dtypes.add(dtype)
+    refuse_item_size(str(path), shape, "one page")
+    return shape, dtypes, len(pages)
+
+
+def _page_values(page, path: Path, number: int) -> np.ndarray:
+    """The decoded values of one TIFF page, refused when complex (the file may have changed
+    since its header was read)."""
+    from torchstereo.volumes.from_file import refuse_dtypes
+
+    values = np.asarray(page.asarray())
+    refuse_dtypes([values.dtype], f"{path}: page {number}", "images")
+    return values
 
 
 class _FolderSource:
@@ -165,18 +237,31 @@ class _FolderSource:
     kind = "folder"
 
     def __init__(self, files: list[Path], where: str) -> None:
+        from torchstereo.volumes.from_file import InputFiles
+
         self.files = files
         self.path = Path(where)
+        self.inputs = InputFiles(files)
         first = self._load(files[0])
         self.raw_shape = (len(files), *first.shape)
         self.dtypes = {first.dtype}
 
     def _load(self, file: Path) -> np.ndarray:
+        """One file's image, its size weighed from its header before it is decoded and its
+        type checked (every file, not only the first)."""
+        from torchstereo.volumes.from_file import refuse_dtypes, refuse_item_size
+
         if file.suffix.lower() in _TIFF_SUFFIXES:
-            image = _optional("tifffile", file).imread(file)
+            shape, _, count = _tiff_pages(file)
+            tifffile = _optional("tifffile", file)
+            with tifffile.TiffFile(file) as tif:
+                pages = [_page_values(tif.pages[i], file, i) for i in range(count)]
+            image = pages[0] if count == 1 else np.stack(pages)
         else:
-            image = _optional("imageio", file).v3.imread(file)
-        image = np.asarray(image)
+            _png_header(file)
+            image = np.asarray(_optional("imageio", file).v3.imread(file))
+            refuse_item_size(str(file), image.shape, "the image")
+        refuse_dtypes([image.dtype], str(file), "images")
         if image.ndim == 3 and image.shape[-1] in (3, 4) and file.suffix.lower() == ".png":
             raise ValueError(
                 f"{file}: a colour image ({image.shape[-1]} channels); an observer reads "
@@ -198,12 +283,33 @@ class _FolderSource:
             return np.stack(items).astype(np.float32)
 
     def fingerprint(self) -> str:
-        from torchstereo.io.files import file_fingerprint
-
         digest = hashlib.sha256()
         for file in self.files:
-            digest.update(f"{file.name}:{file_fingerprint(file)};".encode())
+            digest.update(f"{file.name}:{self.inputs.digest(file)};".encode())
         return digest.hexdigest()
+
+
+def _png_header(file: Path) -> None:
+    """Weigh a PNG from its header (Pillow reads only the header on open): one ValueError
+    beyond the memory budget or beyond Pillow's decompression-bomb limit, before decoding."""
+    from torchstereo.volumes.from_file import refuse_item_size
+
+    try:
+        from PIL import Image
+    except ImportError:  # imageio reads it some other way: weighed after decoding
+        return
+    try:
+        with Image.open(file) as image:
+            width, height = image.size
+            bands = len(image.getbands())
+    except Image.DecompressionBombError as err:
+        raise ValueError(
+            f"{file}: Pillow refuses it as a possible decompression bomb ({err}); if the image "
+            "is genuine, raise PIL.Image.MAX_IMAGE_PIXELS before reading it"
+        ) from None
+    except OSError as err:
+        raise ValueError(f"{file}: not a readable PNG image ({err})") from None
+    refuse_item_size(str(file), (height, width) + ((bands,) if bands > 1 else ()), "the image")
 
 
 def _optional(module: str, path) -> object:
@@ -233,9 +339,20 @@ def _open(source, dataset: str | None, layout: str | None, where: str):
     elif not path.exists() and glob.has_magic(str(source)):
         pattern = str(source)
     if pattern is not None:
-        files = sorted(
+        from torchstereo.volumes.from_file import regular_file
+
+        named = sorted(
             Path(f) for f in glob.glob(pattern) if Path(f).suffix.lower() in _IMAGE_SUFFIXES
         )
+        files = [f for f in named if regular_file(f)]
+        if len(files) < len(named):
+            others = [f.name for f in named if not regular_file(f)]
+            logging.getLogger("torchstereo").warning(
+                "%s: skipping %d entr%s that %s not a regular file (a folder, FIFO or device "
+                "is never opened as an image): %s",
+                where, len(others), "y" if len(others) == 1 else "ies",
+                "is" if len(others) == 1 else "are", ", ".join(others[:5]),
+            )  # fmt: skip
         if not files:
             raise ValueError(f"{where}: no PNG or TIFF files in {source}")
         if not path.is_dir():
@@ -244,7 +361,7 @@ def _open(source, dataset: str | None, layout: str | None, where: str):
                 where, str(source), len(files), files[0], files[-1],
             )  # fmt: skip
         return _FolderSource(files, str(source))
-    if not path.is_file():
+    if not path.is_file():  # (a FIFO or a device is not a file: never opened)
         raise ValueError(f"{where}: {str(path)!r} is not a file, a folder or a glob pattern")
     if path.suffix.lower() in _TIFF_SUFFIXES:
         return _TiffSource(path)
@@ -345,7 +462,12 @@ class ImageStack:
         count, mean, m2 = 0, 0.0, 0.0
         first: np.ndarray | None = None
         varies = False
-        for _, block in self.chunks():
+        inputs = self._reader.inputs
+        if inputs is not None:
+            inputs.begin()  # the files hashed whole in step with the pass (fingerprint)
+        for positions, block in self.chunks():
+            if inputs is not None:
+                inputs.advance((positions[-1] + 1) / self.n)
             if first is None:
                 first = block[0].copy()
             varies = varies or bool((block != first).any())
@@ -357,6 +479,8 @@ class ImageStack:
             mean += delta * x.size / total
             m2 += m2_b + delta * delta * count * x.size / total
             count = total
+        if inputs is not None:
+            inputs.end()
         if not varies:
             raise ValueError(
                 f"{self.where}: all {self.n} images are identical: their covariance is zero, "
@@ -367,10 +491,17 @@ class ImageStack:
 
     @property
     def fingerprint(self) -> str:
-        """SHA-256 of the stack's content (file bytes, or the array's values)."""
+        """SHA-256 of the stack's content (the whole files' bytes, or the array's values)."""
         if self._fingerprint is None:
             self._fingerprint = self._reader.fingerprint()
         return self._fingerprint
+
+    def verify_unchanged(self) -> None:
+        """Refuse (``ConfigError``, one line naming the file) a file of the stack edited since
+        its fingerprint was taken; an array is held as given and not checked again."""
+        if self._reader.inputs is not None:
+            self.fingerprint  # noqa: B018 - taken now if it was not yet
+            self._reader.inputs.verify_unchanged()
 
     def __repr__(self) -> str:
         shape = self.item_shape

@@ -177,6 +177,11 @@ class UserImages(Background):
             self._content_fingerprint = hashlib.sha256(text.encode()).hexdigest()
         return self._content_fingerprint
 
+    def verify_unchanged(self) -> None:
+        """Refuse (one line) an image file edited since the run took its fingerprint."""
+        for stack in self.stacks:
+            stack.verify_unchanged()
+
     def _config(self) -> dict:
         return {
             "absent": self.stacks[0].where,

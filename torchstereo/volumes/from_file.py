@@ -33,15 +33,29 @@ Checks, before any work. The constructor reads the file once (whether or not it 
 it refuses complex or non-numeric data, NaN or Inf (naming the first such volume by its file
 position) and constant data (zero variance over all stored volumes), each in one ``ValueError``
 naming the file, and keeps the grand mean and standard deviation for ``standardize``. A volume
-read later is checked again (the file may have changed). :attr:`FileVolumes.content_fingerprint`
-hashes the file's content (:func:`torchstereo.io.files.file_fingerprint`), so that a run's
-identity can cover the data and not just their path.
+read later is checked again (the file may have changed). The same pass hashes the whole file
+(SHA-256, :class:`InputFiles`): :attr:`FileVolumes.content_fingerprint` is that digest, so a
+run's identity covers every byte of the data and not just their path, and
+:meth:`FileVolumes.verify_unchanged` refuses, before a result or checkpoint is written, a file
+edited since (docs/design.md, What a run trusts and what it refuses).
+
+What a file may not do, each refused in one ``ValueError`` naming it: read other files (an HDF5
+virtual dataset, external storage or external link), hide a pickle or a non-array member in an
+``.npz``, or declare in its header more data than the memory can hold (an ``.npz`` member is
+read whole; one item of any file is read and scanned in float64): sizes are taken from the
+headers and weighed against the memory budget of a run
+(:func:`torchstereo.engine.memory.default_budget`) before anything is allocated.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-from collections.abc import Sequence
+import os
+import stat
+import struct
+import zipfile
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +102,313 @@ def refuse_non_finite(
     raise ValueError(f"{where} {int(positions[first])} {position}holds {what}{beyond}; {rule}")
 
 
+#: Bytes of memory one stored value takes while an item is read and scanned: the stored value
+#: (at most 8), its float32 copy, the float64 copy of the scan and its squared deviations.
+SCAN_BYTES_PER_VALUE = 8 + 4 + 8 + 16
+
+
+def refuse_oversized(where: str, what: str, nbytes: float) -> None:
+    """One ValueError when reading ``what`` of ``where`` needs more than the memory budget of a
+    run (:func:`torchstereo.engine.memory.default_budget`); sizes come from headers, so this
+    runs before anything is allocated."""
+    from torchstereo.engine.memory import default_budget
+
+    budget = default_budget()
+    if nbytes > budget:
+        raise ValueError(
+            f"{where}: {what} needs {nbytes / 1e9:.3g} GB of memory to read, more than the "
+            f"{budget / 1e9:.3g} GB a run may use (80% of this machine's memory); crop or bin "
+            "the data, or store fewer or smaller items"
+        )
+
+
+def refuse_item_size(where: str, item_shape: Sequence[int], what: str = "one item") -> None:
+    """:func:`refuse_oversized` for one item of ``item_shape`` read and scanned."""
+    values = math.prod(int(s) for s in item_shape)
+    refuse_oversized(where, f"{what} {tuple(int(s) for s in item_shape)}",
+                     values * SCAN_BYTES_PER_VALUE)  # fmt: skip
+
+
+def regular_file(path: Path) -> bool:
+    """``path`` is a regular file (a link to one counts): never a folder, FIFO or device, which
+    opening could block on or read without end."""
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except OSError:
+        return False
+
+
+# ------------------------------------------------------------------ whole-file digests
+_READ_BYTES = 8 * 2**20
+_digests: dict[tuple, str] = {}  # a file's os.stat identity → SHA-256 of the whole file
+
+
+def _identity(info: os.stat_result) -> tuple:
+    """What changes whenever a file is written: a rewrite changes ``st_ctime_ns`` even when the
+    modification time is set back."""
+    return (info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns, info.st_ctime_ns)
+
+
+class _WholeHash:
+    """SHA-256 of one file read front to back, in steps, in the format of
+    :func:`torchstereo.io.files.file_fingerprint` for a file it hashes whole (so a file of at
+    most its ``FULL_HASH_BYTES`` has the same fingerprint either way)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            self.handle = open(path, "rb")  # noqa: SIM115 - closed by finish()
+            info = os.fstat(self.handle.fileno())
+        except OSError as err:
+            raise ValueError(f"{path}: cannot be read ({err.strerror or err})") from err
+        self.identity, self.size, self.done = _identity(info), info.st_size, 0
+        self.hash = hashlib.sha256(b"torchstereo-file\0full" + struct.pack("<Q", self.size))
+
+    def read(self, nbytes: int) -> int:
+        """Hash up to ``nbytes`` more bytes; returns how many were read (0 at the end)."""
+        try:
+            chunk = self.handle.read(max(0, min(nbytes, _READ_BYTES)))
+        except OSError as err:
+            self.handle.close()
+            raise ValueError(f"{self.path}: cannot be read ({err.strerror or err})") from err
+        self.hash.update(chunk)
+        self.done += len(chunk)
+        return len(chunk)
+
+    def finish(self) -> tuple[tuple, str]:
+        while self.read(_READ_BYTES):
+            pass
+        self.handle.close()
+        return self.identity, self.hash.hexdigest()
+
+
+class InputFiles:
+    """The files a source reads, each hashed whole once and checked unchanged later.
+
+    A pass over the data hashes the files in step with it (:meth:`begin`, :meth:`advance` with
+    the fraction of the data read so far, :meth:`end`): the bytes are read while the pass
+    reads them, so the digest costs no second pass over the disk. :meth:`digest` gives a file's
+    digest (hashing it then if no pass did); :meth:`verify_unchanged` compares each file with
+    the state it was hashed in: an unchanged ``os.stat`` (device, inode, size, modification and
+    change times) is the same file, otherwise the file is hashed again and a different digest
+    is refused in one :class:`~torchstereo.config.ConfigError`.
+    """
+
+    def __init__(self, paths: Iterable[Path]) -> None:
+        self.paths = [Path(p) for p in paths]
+        self.hashed: dict[Path, tuple[tuple, str]] = {}
+        self._pass: list[_WholeHash | Path] | None = None
+        self._total = 0
+
+    def _known(self, path: Path) -> tuple[tuple, str] | None:
+        try:
+            identity = _identity(os.stat(path))
+        except OSError:
+            return None
+        digest = _digests.get(identity)
+        return None if digest is None else (identity, digest)
+
+    def begin(self) -> None:
+        """Start hashing, alongside a pass over the data, the files not hashed yet."""
+        todo = []
+        for path in self.paths:
+            known = self.hashed.get(path) or self._known(path)
+            if known is not None:
+                self.hashed[path] = known
+            else:
+                todo.append(path)
+        self._pass = todo
+        self._total = sum(_size(p) for p in todo)
+        self._read = 0
+
+    def advance(self, fraction: float) -> None:
+        """Hash the files of the pass up to ``fraction`` of their bytes."""
+        if not self._pass:
+            return
+        target = fraction * self._total
+        while self._pass and self._read < target:
+            current = self._pass[0]
+            if isinstance(current, Path):
+                current = self._pass[0] = _WholeHash(current)
+            got = current.read(int(math.ceil(target - self._read)))
+            self._read += got
+            if got == 0 or current.done >= current.size:
+                self._store(current)
+                self._pass.pop(0)
+
+    def end(self) -> None:
+        """Hash what the pass left."""
+        while self._pass:
+            current = self._pass.pop(0)
+            self._store(current if isinstance(current, _WholeHash) else _WholeHash(current))
+        self._pass = None
+
+    def _store(self, whole: _WholeHash) -> None:
+        identity, digest = whole.finish()
+        self.hashed[whole.path] = (identity, digest)
+        _digests[identity] = digest
+
+    def digest(self, path: Path) -> str:
+        """SHA-256 (hex) of the whole file ``path``, as it was when first hashed."""
+        path = Path(path)
+        if path not in self.hashed:
+            self.hashed[path] = self._known(path) or _WholeHash(path).finish()
+            _digests[self.hashed[path][0]] = self.hashed[path][1]
+        return self.hashed[path][1]
+
+    def verify_unchanged(self) -> None:
+        """Refuse (``ConfigError``, one line) a hashed file whose content changed since."""
+        from torchstereo.config import ConfigError
+
+        for path, (identity, digest) in list(self.hashed.items()):
+            try:
+                now = _identity(os.stat(path))
+            except OSError as err:
+                raise ConfigError(
+                    f"{path} can no longer be read ({err.strerror or err}) since the run began; "
+                    "nothing was written"
+                ) from None
+            if now == identity:
+                continue
+            fresh = _WholeHash(path)
+            identity, fresh_digest = fresh.finish()
+            if fresh_digest != digest:
+                raise ConfigError(
+                    f"{path} changed during the run: its content differs from the one the run "
+                    "started with, so the result would mix both; nothing was written. Rerun "
+                    "once the file is final"
+                )
+            self.hashed[path] = (identity, digest)  # touched, not changed
+            _digests[identity] = digest
+
+
+def _size(path: Path) -> int:
+    try:
+        return os.stat(path).st_size
+    except OSError:
+        return 0
+
+
+# ------------------------------------------------------------------ HDF5 and npz headers
+def _refuse_foreign_hdf5(f, name: str, where: Path) -> None:
+    """One ValueError when the HDF5 object ``name`` of the open file ``f`` (or a group on its
+    path, or for a group any member) reads another file: an external link, a virtual dataset
+    or external raw storage (each could read any file of the host, unfingerprinted)."""
+    import h5py
+
+    def refuse(what: str, kind: str) -> None:
+        raise ValueError(
+            f"{where}: {what} reads other files ({kind}); copy the data into the file (for "
+            "example with h5py: f.create_dataset(name, data=dataset[()])) and give that file"
+        )
+
+    parts = [p for p in name.split("/") if p]
+    for depth in range(1, len(parts) + 1):  # each group on the way, before it is followed
+        path = "/" + "/".join(parts[:depth])
+        link = f.get(path, getlink=True)
+        if link is None:
+            return  # not there: the caller says so
+        if isinstance(link, h5py.ExternalLink):
+            refuse(
+                f"{path!r} is an external link to {link.filename}:{link.path} and", "external link"
+            )
+    node = f.get(name) if parts else f
+    if node is None:
+        return
+    nodes = []
+    if isinstance(node, h5py.Group):
+        for key in node:
+            link = node.get(key, getlink=True)
+            if isinstance(link, h5py.ExternalLink):
+                refuse(
+                    f"member {key!r} of {node.name!r} is an external link to "
+                    f"{link.filename}:{link.path} and",
+                    "external link",
+                )
+            member = node.get(key)
+            if isinstance(member, h5py.Dataset):
+                nodes.append(member)
+    else:
+        nodes.append(node)
+    for item in [node, *nodes]:
+        if item.file.filename != f.filename:  # a soft link on to an external one
+            refuse(f"{item.name!r} is reached through a link to {item.file.filename} and",
+                   "external link")  # fmt: skip
+    for dataset in nodes:
+        if dataset.is_virtual:
+            refuse(f"dataset {dataset.name!r} is a virtual dataset and", "virtual dataset")
+        if dataset.external:
+            files = ", ".join(sorted({str(e[0]) for e in dataset.external}))
+            refuse(f"dataset {dataset.name!r} is stored in {files} and", "external storage")
+
+
+def _npy_header(handle, version: tuple[int, int]):
+    """``(shape, fortran_order, dtype)`` of the ``.npy`` header after its magic string."""
+    from numpy.lib import format as npy
+
+    if version == (1, 0):
+        return npy.read_array_header_1_0(handle)
+    if version == (2, 0):
+        return npy.read_array_header_2_0(handle)
+    try:  # version 3 (UTF-8 field names): the reader numpy itself uses
+        from numpy.lib._format_impl import _read_array_header
+    except ImportError:  # older numpy
+        from numpy.lib.format import _read_array_header
+    return _read_array_header(handle, version)
+
+
+def _read_npz(path: Path, dataset: str | None) -> np.ndarray:
+    """The array ``dataset`` (or the only one) of the ``.npz`` file ``path``, read once its
+    header (shape and type, from the zip member) shows it is a plain array that fits the
+    memory budget."""
+    from numpy.lib import format as npy
+
+    try:
+        archive = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as err:
+        raise ValueError(f"{path}: not a readable .npz file ({err})") from None
+    with archive:
+        members = archive.namelist()
+        arrays = [m[:-4] for m in members if m.endswith(".npy")]
+        if dataset is None:
+            if len(members) != 1:
+                raise ValueError(
+                    f"{path}: name the array with dataset= (arrays in the file: {arrays})"
+                )
+            member = members[0]
+        elif f"{dataset}.npy" in members:
+            member = f"{dataset}.npy"
+        elif dataset in members:
+            member = dataset
+        else:
+            raise ValueError(f"{path}: name the array with dataset= (arrays in the file: {arrays})")
+        name = member[:-4] if member.endswith(".npy") else member
+        info = archive.getinfo(member)
+        try:
+            with archive.open(member) as handle:
+                version = npy.read_magic(handle)
+                shape, _, dtype = _npy_header(handle, version)
+        except (ValueError, EOFError, OSError, zipfile.BadZipFile) as err:
+            raise ValueError(
+                f"{path}: member {member!r} is not a NumPy array (.npy) ({err}); an .npz "
+                "holds only arrays"
+            ) from None
+        if dtype.hasobject:
+            raise ValueError(
+                f"{path}: array {name!r} holds Python objects ({dtype}), which would need a "
+                "pickle to read; store numbers"
+            )
+        nbytes = math.prod(shape) * dtype.itemsize
+        refuse_oversized(str(path), f"array {name!r} {tuple(shape)} {dtype} (read whole, "
+                         f"{info.compress_size / 1e6:.3g} MB compressed)", nbytes)  # fmt: skip
+        try:
+            with archive.open(member) as handle:
+                array = npy.read_array(handle, allow_pickle=False)
+        except (ValueError, EOFError, OSError, zipfile.BadZipFile) as err:
+            raise ValueError(f"{path}: array {name!r} cannot be read ({err})") from None
+    return array
+
+
 def _suffix(path: Path) -> str:
     name = path.name.lower()
     return ".nii.gz" if name.endswith(".nii.gz") else path.suffix.lower()
@@ -112,14 +433,7 @@ class _Source:
             self.dtypes = {arr.dtype}
         elif suffix == ".npz":
             self.kind = "npz"
-            with np.load(path, allow_pickle=False) as npz:
-                names = list(npz.files)
-                key = dataset if dataset is not None else (names[0] if len(names) == 1 else None)
-                if key is None or key not in names:
-                    raise ValueError(
-                        f"{path}: name the array with dataset= (arrays in the file: {names})"
-                    )
-                self._array = npz[key]
+            self._array = _read_npz(path, dataset)
             self.raw_shape = tuple(self._array.shape)
             self.dtypes = {self._array.dtype}
         elif suffix in _HDF5_SUFFIXES:
@@ -151,11 +465,14 @@ class _Source:
         self.n = 1 if self.single else self.raw_shape[0]
         self.volume_shape = tuple(self.raw_shape[-self.item_ndim :])
         refuse_dtypes(self.dtypes, str(path), what)
+        refuse_item_size(str(path), self.volume_shape, "one item")
+        self.inputs = InputFiles([path])
 
     def _init_hdf5(self) -> None:
         import h5py
 
         with h5py.File(self.path, "r") as f:
+            _refuse_foreign_hdf5(f, self.dataset or "/", self.path)
             node = f if self.dataset is None else f.get(self.dataset)
             if node is None:
                 raise ValueError(f"{self.path}: no dataset or group {self.dataset!r} in the file")
@@ -367,14 +684,19 @@ class FileVolumes(Background):
 
     @property
     def content_fingerprint(self) -> str:
-        """SHA-256 (hex) of the file's content (:func:`torchstereo.io.files.file_fingerprint`),
-        computed on first use: include it in a run's identity so that other data under the same
-        path never count as the same run."""
+        """SHA-256 (hex) of the whole file, taken by the scan's pass over it (in the format of
+        :func:`torchstereo.io.files.file_fingerprint`'s full hash, whatever the file's size): a
+        run's identity covers every byte, so other data under the same path, or an edit
+        anywhere in the file, never count as the same run."""
         if self._content_fingerprint is None:
-            from torchstereo.io.files import file_fingerprint
-
-            self._content_fingerprint = file_fingerprint(self.path)
+            self._content_fingerprint = self._source.inputs.digest(self.path)
         return self._content_fingerprint
+
+    def verify_unchanged(self) -> None:
+        """Refuse (``ConfigError``, one line naming the file) a file edited since its
+        fingerprint was taken: called before a result or a checkpoint is written."""
+        self.content_fingerprint  # noqa: B018 - taken now if it was not yet
+        self._source.inputs.verify_unchanged()
 
     def _check_finite(self, block: np.ndarray, positions: np.ndarray) -> None:
         """Refuse volumes holding NaN or ±Inf, naming the first one's file position."""
@@ -410,7 +732,10 @@ class FileVolumes(Background):
             return cached
         count, mean, m2 = 0, 0.0, 0.0
         low, high = math.inf, -math.inf
+        inputs = self._source.inputs
+        inputs.begin()  # the whole file hashed in step with the pass (content_fingerprint)
         for positions, block in self._chunks():
+            inputs.advance((positions[-1] + 1) / self.n_volumes)
             self._check_finite(block, positions)
             low, high = min(low, float(block.min())), max(high, float(block.max()))
             x = block.astype(np.float64).ravel()
@@ -422,6 +747,7 @@ class FileVolumes(Background):
             mean += delta * n_b / total
             m2 += m2_b + delta * delta * count * n_b / total
             count = total
+        inputs.end()
         if low == high:  # exact, where m2 may keep round-off
             raise ValueError(
                 f"{self.path}: the stored data are constant (every voxel of the {self.n_volumes} "
