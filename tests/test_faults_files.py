@@ -398,3 +398,233 @@ def test_an_edit_between_the_sampled_blocks_of_a_large_file_changes_its_fingerpr
     with pytest.raises(ConfigError, match="holds a finished run of another configuration or of "
                        "other input data"):  # fmt: skip
         run(compose(overrides), output_dir=tmp_path / "run")  # not the stale result
+
+
+# ==========================================================================================
+# Complex pages, tensors numpy cannot hold, sizes from headers, odd members and entries
+# ==========================================================================================
+
+
+def _tiff(path: Path, pages: list[np.ndarray], **kwargs) -> Path:
+    import tifffile
+
+    for number, page in enumerate(pages):
+        tifffile.imwrite(path, page, append=number > 0, **kwargs)
+    return path
+
+
+def test_a_complex_tiff_page_after_real_ones_is_refused(tmp_path):
+    from torchstereo.images.stacks import ImageStack
+
+    rng = np.random.default_rng(7)
+    pages = [rng.normal(size=(6, 6)).astype(np.complex64) for _ in range(4)]
+    pages = [p.real.copy() if i != 2 else p + 1j for i, p in enumerate(pages)]
+    path = _tiff(tmp_path / "stack.tif", pages)
+    with pytest.raises(ValueError, match=r"page 2: the images are complex \(complex64\)") as e:
+        ImageStack(path)
+    _one_line(e, path)
+
+
+def test_a_complex_file_later_in_a_folder_is_refused_when_read(tmp_path):
+    from torchstereo.images.stacks import ImageStack
+
+    rng = np.random.default_rng(8)
+    for number in range(5):
+        image = rng.normal(size=(6, 6)).astype(np.float32)
+        image = image + 1j * image if number == 3 else image
+        _tiff(tmp_path / f"img{number}.tif", [image])
+    stack = ImageStack(tmp_path)  # the first file is real
+    with pytest.raises(ValueError, match=r"img3\.tif: page 0: the images are complex") as e:
+        stack.scan()
+    _one_line(e, tmp_path / "img3.tif")
+
+
+def test_bfloat16_images_give_the_numbers_of_their_float32_values(tmp_path):
+    from torchstereo.images.observe import observe
+
+    generator = torch.Generator().manual_seed(9)
+    absent = torch.randn(300, 6, 6, generator=generator).bfloat16()
+    present = (torch.randn(300, 6, 6, generator=generator) + 0.3).bfloat16()
+    as_bf16 = observe(absent, present)
+    exact = observe(absent.float().numpy(), present.float().numpy())  # every bf16 is a float32
+    assert as_bf16.snr["snr"] == exact.snr["snr"] and as_bf16.auc == exact.auc
+
+
+@pytest.mark.parametrize("layout", ["coo", "csr"])
+@pytest.mark.filterwarnings("ignore:Sparse CSR tensor support is in beta")
+def test_a_sparse_tensor_is_read_as_its_dense_values(layout):
+    from torchstereo.images.stacks import ImageStack
+
+    dense = torch.zeros(5, 6, 6)
+    dense[torch.arange(5), torch.arange(5), 2] = torch.arange(1.0, 6.0)
+    sparse = dense.to_sparse() if layout == "coo" else dense.to_sparse_csr()  # (5, 6, 6)
+    stack = ImageStack(sparse)
+    np.testing.assert_array_equal(stack.read(range(5)).reshape(5, 6, 6), dense.numpy())
+
+
+def test_a_meta_tensor_is_refused_in_one_line():
+    from torchstereo.images.observe import observe
+
+    meta = torch.empty(50, 6, 6, device="meta")
+    with pytest.raises(ConfigError, match=r"meta tensor \(50, 6, 6\): it holds no values") as e:
+        observe(meta, torch.zeros(50, 6, 6))
+    assert "\n" not in str(e.value)
+
+
+def _small_budget(monkeypatch, nbytes: float) -> None:
+    from torchstereo.engine import memory
+
+    monkeypatch.setattr(memory, "default_budget", lambda: float(nbytes))
+
+
+def _peak_bytes(call) -> int:
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        call()
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return peak
+
+
+def test_an_npz_larger_inside_than_the_memory_is_refused_from_its_header(tmp_path, monkeypatch):
+    """64 MB of zeros compress to about 64 kB; the header says so before anything is read."""
+    from torchstereo.images.stacks import ImageStack
+    from torchstereo.volumes.from_file import FileVolumes
+
+    path = tmp_path / "bomb.npz"
+    np.savez_compressed(path, images=np.zeros((4, 2048, 2048), np.float32))
+    assert path.stat().st_size < 2**20
+    _small_budget(monkeypatch, 32e6)
+    for make in (lambda: ImageStack(path), lambda: FileVolumes(path=path)):
+        caught = []
+
+        def attempt(make=make, caught=caught):
+            with pytest.raises(ValueError, match=r"array 'images' \(4, 2048, 2048\) float32 "
+                               r"\(read whole.*needs 0\.0671 GB") as e:  # fmt: skip
+                make()
+            caught.append(e)
+
+        assert _peak_bytes(attempt) < 2**20  # refused before the 64 MB are allocated
+        _one_line(caught[0], path)
+    np.savez_compressed(tmp_path / "small.npz", images=np.zeros((4, 64, 64), np.float32) + 1)
+    assert ImageStack(tmp_path / "small.npz").n == 4  # the control: the same budget reads it
+
+
+def test_a_tiff_page_larger_than_the_memory_is_refused_from_its_header(tmp_path, monkeypatch):
+    from torchstereo.images.stacks import ImageStack
+
+    path = _tiff(tmp_path / "bomb.tif", [np.zeros((2048, 2048), np.uint8)] * 2,
+                 compression="zlib")  # fmt: skip
+    assert path.stat().st_size < 2**20
+    _small_budget(monkeypatch, 32e6)
+    caught = []
+
+    def attempt():
+        with pytest.raises(ValueError, match=r"one page \(2048, 2048\) needs 0\.151 GB") as e:
+            ImageStack(path)
+        caught.append(e)
+
+    assert _peak_bytes(attempt) < 2**20  # not one page decoded
+    _one_line(caught[0], path)
+
+
+def test_a_tiff_of_pages_of_different_shapes_is_refused_in_one_line(tmp_path):
+    from torchstereo.images.stacks import ImageStack
+
+    pages = [np.ones((5, 6), np.float32), np.ones((5, 6), np.float32), np.ones((7, 8), np.float32)]
+    path = _tiff(tmp_path / "mixed.tif", pages)
+    with pytest.raises(ValueError, match=r"page 2 has shape \(7, 8\), page 0 \(5, 6\)") as e:
+        ImageStack(path)
+    _one_line(e, path)
+    folder = tmp_path / "views"  # a folder of view sets: one file's pages differ
+    folder.mkdir()
+    _tiff(folder / "a.tif", pages[:2])
+    _tiff(folder / "b.tif", pages)
+    with pytest.raises(ValueError, match=r"b\.tif: page 2 has shape \(7, 8\)") as e:
+        ImageStack(folder, layout="views").scan()
+    _one_line(e, folder / "b.tif")
+
+
+def test_an_npz_member_that_is_not_an_array_is_refused_in_one_line(tmp_path):
+    import zipfile
+
+    from torchstereo.images.stacks import ImageStack
+    from torchstereo.volumes.from_file import FileVolumes
+
+    path = tmp_path / "notes.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("notes.txt", "not an array\n")
+    for make in (lambda: ImageStack(path), lambda: FileVolumes(path=path),
+                 lambda: ImageStack(path, dataset="notes.txt")):  # fmt: skip
+        with pytest.raises(ValueError, match=r"member 'notes\.txt' is not a NumPy array") as e:
+            make()
+        _one_line(e, path)
+    path.write_bytes(b"PK\x03\x04 not a zip file")
+    with pytest.raises(ValueError, match=r"not a readable \.npz file") as e:
+        FileVolumes(path=path)
+    _one_line(e, path)
+
+
+def _png(path: Path, values: np.ndarray) -> None:
+    import imageio
+
+    imageio.v3.imwrite(path, values)
+
+
+def test_entries_of_a_folder_that_are_not_files_are_skipped_with_a_warning(tmp_path, caplog):
+    """A folder named c.png and a FIFO named d.png: neither opened (a FIFO blocks forever)."""
+    import threading
+
+    from torchstereo.images.stacks import ImageStack
+
+    rng = np.random.default_rng(10)
+    images = rng.integers(0, 255, size=(4, 5, 5), dtype=np.uint8)
+    for name, image in zip("abef", images):
+        _png(tmp_path / f"{name}.png", image)
+    (tmp_path / "c.png").mkdir()
+    os.mkfifo(tmp_path / "d.png")
+    found = {}
+
+    def read():
+        with caplog.at_level(logging.WARNING, logger="torchstereo"):
+            stack = ImageStack(tmp_path)
+            found["values"] = stack.read(range(stack.n))
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(timeout=60)
+    if reader.is_alive():  # blocked on the FIFO: let it go before failing
+        fd = os.open(tmp_path / "d.png", os.O_WRONLY | os.O_NONBLOCK)
+        os.close(fd)
+        pytest.fail("reading the folder opened the FIFO d.png")
+    np.testing.assert_array_equal(found["values"].reshape(4, 5, 5), images)
+    (line,) = _warnings(caplog, str(tmp_path))
+    assert "skipping 2 entries that are not a regular file" in line and "c.png, d.png" in line
+
+
+def test_a_png_beyond_the_decompression_bomb_limit_is_one_line(tmp_path, monkeypatch):
+    from PIL import Image
+
+    from torchstereo.images.stacks import ImageStack
+
+    for name in "ab":
+        _png(tmp_path / f"{name}.png", np.zeros((64, 64), np.uint8))
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 1000)  # 4096 pixels: twice over, an error
+    with pytest.raises(ValueError, match=r"a\.png: Pillow refuses it as a possible "
+                       "decompression bomb") as e:  # fmt: skip
+        ImageStack(tmp_path)
+    _one_line(e, tmp_path / "a.png")
+
+
+def test_a_png_larger_than_the_memory_is_refused_from_its_header(tmp_path, monkeypatch):
+    from torchstereo.images.stacks import ImageStack
+
+    for name in "ab":
+        _png(tmp_path / f"{name}.png", np.zeros((1024, 1024), np.uint8))
+    _small_budget(monkeypatch, 8e6)
+    with pytest.raises(ValueError, match=r"a\.png: the image \(1024, 1024\) needs 0\.0377 GB") as e:
+        ImageStack(tmp_path)
+    _one_line(e, tmp_path / "a.png")
