@@ -13,10 +13,10 @@ and the channel designs and the region of interest treat them differently).
 
 Sources: a NumPy array or a torch tensor (held as given), or a path:
 
-- ``.npy`` (memory-mapped), ``.npz`` (``dataset`` names the array), HDF5 ``.h5``/``.hdf5``/
-  ``.hdf`` (``dataset`` names a dataset, or a group of one dataset per item), NIfTI
-  ``.nii``/``.nii.gz`` (``nibabel``; a 3-D file is a stack of images along k, a 4-D one of
-  volumes along t, axes reversed to ``(z, y, x)`` without reorientation);
+- ``.npy`` (memory-mapped), ``.npz`` (``dataset`` names the array; read whole), HDF5
+  ``.h5``/``.hdf5``/``.hdf`` (``dataset`` names a dataset, or a group of one dataset per
+  item), NIfTI ``.nii``/``.nii.gz`` (``nibabel``; a 3-D file is a stack of images along k, a
+  4-D one of volumes along t, axes reversed to ``(z, y, x)`` without reorientation);
 - ``.tif``/``.tiff``: a multi-page TIFF, one page per image (``tifffile``);
 - a folder, or a glob pattern, of PNG or TIFF files: one item per file, in name order
   (``imageio``; a multi-page TIFF file is one view set or volume).
@@ -465,20 +465,25 @@ class ImageStack:
         inputs = self._reader.inputs
         if inputs is not None:
             inputs.begin()  # the files hashed whole in step with the pass (fingerprint)
-        for positions, block in self.chunks():
+        try:
+            for positions, block in self.chunks():
+                if inputs is not None:
+                    inputs.advance((positions[-1] + 1) / self.n)
+                if first is None:
+                    first = block[0].copy()
+                varies = varies or bool((block != first).any())
+                x = block.astype(np.float64).ravel()
+                mean_b = float(x.mean())
+                m2_b = float(np.square(x - mean_b).sum())
+                total = count + x.size
+                delta = mean_b - mean
+                mean += delta * x.size / total
+                m2 += m2_b + delta * delta * count * x.size / total
+                count = total
+        except BaseException:
             if inputs is not None:
-                inputs.advance((positions[-1] + 1) / self.n)
-            if first is None:
-                first = block[0].copy()
-            varies = varies or bool((block != first).any())
-            x = block.astype(np.float64).ravel()
-            mean_b = float(x.mean())
-            m2_b = float(np.square(x - mean_b).sum())
-            total = count + x.size
-            delta = mean_b - mean
-            mean += delta * x.size / total
-            m2 += m2_b + delta * delta * count * x.size / total
-            count = total
+                inputs.abort()
+            raise
         if inputs is not None:
             inputs.end()
         if not varies:

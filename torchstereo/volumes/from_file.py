@@ -243,6 +243,13 @@ class InputFiles:
             self._store(current if isinstance(current, _WholeHash) else _WholeHash(current))
         self._pass = None
 
+    def abort(self) -> None:
+        """Drop a pass that stopped early (its files are hashed whole when next asked for)."""
+        for current in self._pass or ():
+            if isinstance(current, _WholeHash):
+                current.handle.close()
+        self._pass = None
+
     def _store(self, whole: _WholeHash) -> None:
         identity, digest = whole.finish()
         self.hashed[whole.path] = (identity, digest)
@@ -262,16 +269,18 @@ class InputFiles:
 
         for path, (identity, digest) in list(self.hashed.items()):
             try:
-                now = _identity(os.stat(path))
-            except OSError as err:
+                info = os.stat(path)
+                if not stat.S_ISREG(info.st_mode):  # never opened: a FIFO would block
+                    raise OSError(0, "it is no longer a regular file")
+                if _identity(info) == identity:
+                    continue
+                identity, fresh_digest = _WholeHash(path).finish()
+            except (OSError, ValueError) as err:
+                reason = err.strerror if isinstance(err, OSError) and err.strerror else err
                 raise ConfigError(
-                    f"{path} can no longer be read ({err.strerror or err}) since the run began; "
-                    "nothing was written"
+                    f"{path} can no longer be read since the run began ({reason}); nothing "
+                    "was written"
                 ) from None
-            if now == identity:
-                continue
-            fresh = _WholeHash(path)
-            identity, fresh_digest = fresh.finish()
             if fresh_digest != digest:
                 raise ConfigError(
                     f"{path} changed during the run: its content differs from the one the run "
@@ -734,19 +743,23 @@ class FileVolumes(Background):
         low, high = math.inf, -math.inf
         inputs = self._source.inputs
         inputs.begin()  # the whole file hashed in step with the pass (content_fingerprint)
-        for positions, block in self._chunks():
-            inputs.advance((positions[-1] + 1) / self.n_volumes)
-            self._check_finite(block, positions)
-            low, high = min(low, float(block.min())), max(high, float(block.max()))
-            x = block.astype(np.float64).ravel()
-            n_b = x.size
-            mean_b = float(x.mean())
-            m2_b = float(np.square(x - mean_b).sum())
-            total = count + n_b
-            delta = mean_b - mean
-            mean += delta * n_b / total
-            m2 += m2_b + delta * delta * count * n_b / total
-            count = total
+        try:
+            for positions, block in self._chunks():
+                inputs.advance((positions[-1] + 1) / self.n_volumes)
+                self._check_finite(block, positions)
+                low, high = min(low, float(block.min())), max(high, float(block.max()))
+                x = block.astype(np.float64).ravel()
+                n_b = x.size
+                mean_b = float(x.mean())
+                m2_b = float(np.square(x - mean_b).sum())
+                total = count + n_b
+                delta = mean_b - mean
+                mean += delta * n_b / total
+                m2 += m2_b + delta * delta * count * n_b / total
+                count = total
+        except BaseException:
+            inputs.abort()
+            raise
         inputs.end()
         if low == high:  # exact, where m2 may keep round-off
             raise ValueError(
