@@ -278,6 +278,7 @@ def _in_memory(
     """The observer on the images in memory (:class:`~torchstereo.experiment.Experiment`);
     ``paired``: keep the per-image influence values that pair it with another modality."""
     from torchstereo.engine.grid import build_points
+    from torchstereo.engine.loop import verify_inputs
     from torchstereo.engine.outputs import expand_identical_views, snr_attrs
     from torchstereo.experiment import Experiment, plain_attrs
     from torchstereo.images.decision import decision_attrs
@@ -291,6 +292,7 @@ def _in_memory(
     background = point.observer.background
     decision = plain_attrs(decision_attrs(decided["summary"], background))
     influence = experiment.influence(result, moments) if paired else None
+    verify_inputs([point])  # files edited while they were read give no number
     reported = expand_identical_views(point.observer, result)
     t_absent, t_present = decided["t_absent"], decided["t_present"]
     return ObserveResult(
