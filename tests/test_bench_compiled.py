@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from torchstereo.bench import _compiled, render, speed_vs_error
+from torchstereo.random import volume_generators
 from torchstereo.render import Renderer, Rig
 from torchstereo.volumes import ClusteredLumpy
-from torchstereo.volumes.random import volume_generators
 
 
 def _refuse_to_compile(*args, **kwargs):

@@ -472,9 +472,9 @@ def test_a_meta_tensor_is_refused_in_one_line():
 
 
 def _small_budget(monkeypatch, nbytes: float) -> None:
-    from torchstereo.engine import memory
+    from torchstereo import resources
 
-    monkeypatch.setattr(memory, "default_budget", lambda: float(nbytes))
+    monkeypatch.setattr(resources, "default_budget", lambda: float(nbytes))
 
 
 def _peak_bytes(call) -> int:

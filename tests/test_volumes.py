@@ -11,6 +11,7 @@ import torch
 from _moments import empirical_cov, flat
 from scipy.stats import norm
 
+from torchstereo.random import _state_template, volume_keys
 from torchstereo.volumes import (
     Background,
     ClusteredLumpy,
@@ -23,7 +24,6 @@ from torchstereo.volumes import (
     volume_generator,
 )
 from torchstereo.volumes.clustered import blobs_reference, random_rotations
-from torchstereo.volumes.random import _state_template, volume_keys
 from torchstereo.volumes.white_noise import RNGS
 
 # ---------------------------------------------------------------- random streams

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from torchstereo.bench import speed_vs_error
+from torchstereo.random import volume_generators
 from torchstereo.volumes import ClusteredLumpy
 from torchstereo.volumes.clustered import TAIL_SLAB
-from torchstereo.volumes.random import volume_generators
 
 
 def reference(texture: ClusteredLumpy, positions, rotations) -> torch.Tensor:

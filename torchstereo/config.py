@@ -19,6 +19,7 @@ from typing import Any
 import torch
 
 from torchstereo.channels.platisa import DESIGNS, TWO_STAGE_DESIGNS
+from torchstereo.errors import ConfigError
 from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
 
 #: The package the Hydra configs install as (``conf/`` of the checkout, see pyproject.toml).
@@ -155,10 +156,6 @@ def _register_resolvers() -> None:
 
 
 _register_resolvers()
-
-
-class ConfigError(ValueError):
-    """A configuration that cannot run, explained in one message."""
 
 
 def compose(overrides: Sequence[str] = ()):
@@ -685,16 +682,6 @@ class PlatisaSpec:
             return cho.final_stage(torch.tensor(self.templates, dtype=torch.float64))
         except ValueError as error:
             raise ConfigError(f"channels.templates: {error}") from error
-
-    def stage1(self) -> dict[str, Any]:
-        """The config node of the first stage (the same 2D LG channels on every slice)."""
-        return {
-            "_target_": "torchstereo.config.ChannelSpec",
-            "kind": "laguerre_gauss",
-            "n_channels": int(self.n_channels),
-            "width": float(self.width),
-            "internal_noise_std": 0.0,
-        }
 
     def internal_noise(self, outputs: int):
         """Internal noise on the ``outputs`` final-stage outputs, or ``None`` without it."""

@@ -107,8 +107,6 @@ def load_runs(roots: Path | list[Path]) -> list[Run]:
         except (OSError, ValueError, KeyError) as error:
             print(f"skipping {path}: {str(error).splitlines()[0]}", file=sys.stderr)
             continue
-        if cfg.get("class_streams") is not None:  # a two-stage CHO's template training run
-            continue
         amplitude = float(cfg.signal.get("amplitude", math.nan))  # given images: none
         if cfg.signal.get("units", "display") == "data":
             amplitude = float(data_to_display(amplitude))

@@ -40,11 +40,11 @@ import time
 import torch
 
 from torchstereo.bench._common import fmt, interleaved_medians, markdown
+from torchstereo.random import volume_generators
 from torchstereo.volumes import ClusteredLumpy
 from torchstereo.volumes._grid import axis_centres
 from torchstereo.volumes._parallel import volume_threads
 from torchstereo.volumes.clustered import TAIL_SLAB, blob_sum_at
-from torchstereo.volumes.random import volume_generators
 
 #: Volumes compared with the reference (each costs seconds of float64 at 32³); ``--quick``: 2.
 CHECK_VOLUMES = 4

@@ -8,12 +8,12 @@ machine's physical memory), or when its covariance matrices alone exceed
 from __future__ import annotations
 
 import math
-import os
 
 from omegaconf import DictConfig
 
 from torchstereo.config import ConfigError
 from torchstereo.io.results import COVARIANCE_MAX_P
+from torchstereo.resources import default_budget
 from torchstereo.stats import CovarianceAccumulator
 
 #: p × p float64 matrices the estimator and the results need at once beside the accumulators:
@@ -96,14 +96,6 @@ def analytic_items(observer) -> dict[str, int]:
         items["A (pixels × voxels read) and A K_b"] = 2 * 8 * rows * voxels
         items["pixel covariance A K_b Aᵀ, T and U"] = 3 * 8 * rows * rows
     return items
-
-
-def default_budget() -> float:
-    """80% of the physical memory (bytes), or ∞ where the platform does not tell."""
-    try:
-        return 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return math.inf
 
 
 def check_memory_budget(cfg: DictConfig, points: list) -> None:

@@ -72,9 +72,6 @@ class SingleProcess:
     def all_reduce(self, data: Any, group: Any = None, reduce_op: str = "mean") -> Any:
         return data
 
-    def broadcast(self, obj: Any, src: int = 0) -> Any:
-        return obj
-
     def __repr__(self) -> str:
         return f"SingleProcess(device={self.device})"
 

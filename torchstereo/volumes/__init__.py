@@ -15,15 +15,15 @@ in data units on a ``(D, H, W)`` = ``(z, y, x)`` voxel grid centred on the origi
 
 Every background has ``shape``, ``sample(indices, seed, *, stream=0, device=None)``,
 ``mean_value()``, ``covariance(voxels)`` and ``has_analytic_covariance``; the lumpy ones also
-``mean(voxels)`` (their exact per-voxel ensemble mean). See :mod:`torchstereo.volumes.random`
+``mean(voxels)`` (their exact per-voxel ensemble mean). See :mod:`torchstereo.random`
 for the per-volume random streams.
 """
 
+from torchstereo.random import volume_generator, volume_generators
 from torchstereo.volumes.base import Background
 from torchstereo.volumes.clustered import ClusteredLumpy
 from torchstereo.volumes.from_file import FileVolumes, save_volumes
 from torchstereo.volumes.lumpy import Lumpy
-from torchstereo.volumes.random import volume_generator, volume_generators
 from torchstereo.volumes.signals import Gaussian2D, Gaussian3D, GivenSignal
 from torchstereo.volumes.units import DATA_PER_DISPLAY, data_to_display, display_to_data
 from torchstereo.volumes.white_noise import WhiteNoise

@@ -7,9 +7,9 @@ from collections.abc import Sequence
 
 import torch
 
+from torchstereo.random import volume_generators
 from torchstereo.volumes._checks import as_indices, as_uint64, as_voxels
 from torchstereo.volumes._parallel import volume_threads
-from torchstereo.volumes.random import volume_generators
 
 __all__ = ["Background"]
 
@@ -23,7 +23,7 @@ class Background(abc.ABC):
     the indices and streams it can serve). :meth:`sample` checks the arguments common to every
     background and prepares ``out`` first, so neither hook repeats those checks.
     ``sample(indices, seed, stream=s)`` returns volume ``i`` as a function of
-    ``(seed, s, i)`` only; see :mod:`torchstereo.volumes.random` for how the streams are built
+    ``(seed, s, i)`` only; see :mod:`torchstereo.random` for how the streams are built
     and why the signal-absent (stream 0) and signal-present (stream 1) classes are independent.
     On the CPU a call splits its volumes between ``torch.get_num_threads()`` threads, with
     PyTorch's intra-op threads set to 1 for its duration (:mod:`torchstereo.volumes._parallel`).

@@ -44,7 +44,7 @@ virtual dataset, external storage or external link), hide a pickle or a non-arra
 ``.npz``, or declare in its header more data than the memory can hold (an ``.npz`` member is
 read whole; one item of any file is read and scanned in float64): sizes are taken from the
 headers and weighed against the memory budget of a run
-(:func:`torchstereo.engine.memory.default_budget`) before anything is allocated.
+(:func:`torchstereo.resources.default_budget`) before anything is allocated.
 """
 
 from __future__ import annotations
@@ -109,9 +109,9 @@ SCAN_BYTES_PER_VALUE = 8 + 4 + 8 + 16
 
 def refuse_oversized(where: str, what: str, nbytes: float) -> None:
     """One ValueError when reading ``what`` of ``where`` needs more than the memory budget of a
-    run (:func:`torchstereo.engine.memory.default_budget`); sizes come from headers, so this
+    run (:func:`torchstereo.resources.default_budget`); sizes come from headers, so this
     runs before anything is allocated."""
-    from torchstereo.engine.memory import default_budget
+    from torchstereo.resources import default_budget
 
     budget = default_budget()
     if nbytes > budget:
@@ -265,7 +265,7 @@ class InputFiles:
 
     def verify_unchanged(self) -> None:
         """Refuse (``ConfigError``, one line) a hashed file whose content changed since."""
-        from torchstereo.config import ConfigError
+        from torchstereo.errors import ConfigError
 
         for path, (identity, digest) in list(self.hashed.items()):
             try:

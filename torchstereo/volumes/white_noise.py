@@ -6,11 +6,10 @@ from collections.abc import Sequence
 
 import torch
 
-from torchstereo.random import philox_normal_
+from torchstereo.random import philox_normal_, volume_keys
 from torchstereo.volumes._checks import as_real, as_size
 from torchstereo.volumes._parallel import parallel_chunks
 from torchstereo.volumes.base import Background
-from torchstereo.volumes.random import volume_keys
 
 __all__ = ["RNGS", "WhiteNoise"]
 
