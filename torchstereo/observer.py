@@ -303,14 +303,37 @@ class Observer(nn.Module):
             outputs = self.internal_noise(outputs, indices=indices, seed=seed, stream=stream)
         return outputs
 
+    def vectors(
+        self, volumes: Tensor, indices, seed: int, cls: str, *, out: Tensor | None = None,
+        hook=None,
+    ) -> Tensor:  # fmt: skip
+        """The chain after sampling: S (with the signal), T and the region of interest, then
+        the readout, for ``volumes`` (the images ``indices`` of class ``cls``): the
+        ``(B, p_accumulated)`` vectors the moments see. Every pass (the run's, template
+        training, test scoring, :meth:`forward`) goes through here.
+
+        ``out``: a buffer for ``volumes + s`` (:meth:`render`). ``hook(stage, tensor)``, if
+        given, is called after ``"render"``, ``"display"`` and ``"readout"`` with that stage's
+        output (the loop times the stages and keeps sample images with it).
+        """
+        views = self.render(volumes, cls, out=out)
+        if hook is not None:
+            hook("render", views)
+        shown = self.show(views, indices, seed, cls)
+        if hook is not None:
+            hook("display", shown)
+        vectors = self.readout(shown, indices, seed, cls)
+        if hook is not None:
+            hook("readout", vectors)
+        return vectors
+
     def forward(self, indices, *, seed: int, cls: str = "absent") -> Tensor:
         """The data vectors of images ``indices`` of class ``cls``: ``(B, p_accumulated)``."""
         if cls not in self.class_streams:
             raise ValueError(f"cls must be one of {tuple(self.class_streams)}, got {cls!r}")
         if self.needs_training:
             raise ValueError(f"{self.name}: fit the two-stage readout first (fit_readout)")
-        views = self.render(self.sample(indices, seed, cls), cls)
-        return self.readout(self.show(views, indices, seed, cls), indices, seed, cls)
+        return self.vectors(self.sample(indices, seed, cls), indices, seed, cls)
 
     # ------------------------------------------------------------------ analytic moments
     def delta(self) -> Tensor:

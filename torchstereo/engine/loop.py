@@ -42,6 +42,8 @@ class StreamingLoop:
             ``paired_blocks``, ``report_at``/``log_every``, ``samples_to_save``).
         out: the run folder; checkpoints go to ``out/checkpoints/<tag>rank<r>.pt``.
         tag: distinguishes the checkpoints of a training or jackknife pass from the run's.
+        keep_final: checkpoint the finished pass (a training pass, whose moments the main pass
+            follows).
         logger: running estimates go there (rank 0 of a single point only).
         evaluate: estimate at ``report_at``/``log_every`` (single points, no paired blocks).
         leave_out_of: the merged totals of a finished pass: then this is a jackknife pass over
@@ -59,6 +61,7 @@ class StreamingLoop:
         out: Path,
         *,
         tag: str = "",
+        keep_final: bool = False,
         logger: RunLogger | None = None,
         evaluate: bool = True,
         leave_out_of: dict[str, Any] | None = None,
@@ -86,7 +89,7 @@ class StreamingLoop:
             sample_rows=sample_rows,
         )
         self.leave_out_of = leave_out_of
-        self.tag = tag
+        self.keep_final = bool(keep_final)
         self.checkpoint = checkpoint_path(out, self.rank, tag)
         self.key = f"{fingerprint(cfg, points[0].observer.content_fingerprint)}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
@@ -103,28 +106,23 @@ class StreamingLoop:
 
     # ------------------------------------------------------------------ one batch
     def process(self, indices: torch.Tensor) -> None:
-        """Both classes of one batch of indices, for every point."""
+        """Both classes of one batch of indices, for every point: the volumes are sampled
+        once per class and go through each point's chain (:meth:`Observer.vectors`)."""
         first = self.points[0].observer
-        every = indices
-        indices = self._of_class(every, "absent")
-        t0 = time.perf_counter()
-        volumes = first.sample(indices, self.cfg.seed, "absent", out=self.buffer[: len(indices)])
-        t0 = self._tick("generate_s", t0)
-        for point in self._one_point_per_angle() if len(indices) else ():
-            views = point.observer.render(volumes, "absent")
-            t0 = self._tick("render_s", t0)
-            self._accumulate(point.absent_key, point, views, indices, "absent")
+        for cls in self.classes:
+            batch = self._of_class(indices, cls)
+            if not len(batch):
+                continue
             t0 = time.perf_counter()
-        indices = self._of_class(every, "present")
-        if "present" not in self.classes or not len(indices):
-            return
-        volumes = first.sample(indices, self.cfg.seed, "present", out=self.buffer[: len(indices)])
-        t0 = self._tick("generate_s", t0)
-        for point in self.points:
-            views = point.observer.render(volumes, "present", out=self._signal_buffer(volumes))
-            t0 = self._tick("render_s", t0)
-            self._accumulate(point.present_key, point, views, indices, "present")
-            t0 = time.perf_counter()
+            volumes = first.sample(batch, self.cfg.seed, cls, out=self.buffer[: len(batch)])
+            self._tick("generate_s", t0)
+            if cls == "absent":  # the signal-absent views depend on S only: one per angle
+                for point in self._one_point_per_angle():
+                    self._accumulate(point.absent_key, point, volumes, batch, cls)
+            else:
+                for point in self.points:
+                    out = self._signal_buffer(volumes)
+                    self._accumulate(point.present_key, point, volumes, batch, cls, out=out)
 
     def _of_class(self, indices: torch.Tensor, cls: str) -> torch.Tensor:
         """The batch's indices that class ``cls`` holds (a class of given images may hold
@@ -146,17 +144,22 @@ class StreamingLoop:
             unique.setdefault(point.absent_key, point)
         return list(unique.values())
 
-    def _accumulate(self, key: str, point: GridPoint, views, indices, cls: str) -> None:
-        t0 = time.perf_counter()
+    def _accumulate(self, key: str, point: GridPoint, volumes, indices, cls: str, out=None):
+        """One point's vectors of the batch into its moments, its readout sample and, for the
+        first batch, its sample images; the stages timed through the chain's hook."""
+        clock = {"since": time.perf_counter()}
+        timers = {"render": "render_s", "display": "display_s", "readout": "accumulate_s"}
+
+        def hook(stage: str, tensor: torch.Tensor) -> None:
+            clock["since"] = self._tick(timers[stage], clock["since"])
+            if stage == "display" and indices[0] == 0 and key not in self.state.samples:
+                self.state.samples[key] = tensor[: self.cfg.samples_to_save].detach().clone()
+
         observer, seed = point.observer, self.cfg.seed
-        shown = observer.show(views, indices, seed, cls)
-        t0 = self._tick("display_s", t0)
-        if indices[0] == 0 and key not in self.state.samples:
-            self.state.samples[key] = shown[: self.cfg.samples_to_save].detach().clone()
-        vectors = observer.readout(shown, indices, seed, cls)
+        vectors = observer.vectors(volumes, indices, seed, cls, out=out, hook=hook)
         self.state.current[key].update(vectors)
         self.state.keep_readout(key, indices, vectors)
-        self._tick("accumulate_s", t0)
+        self._tick("accumulate_s", clock["since"])
 
     def _tick(self, name: str, since: float) -> float:
         now = time.perf_counter()
@@ -188,7 +191,7 @@ class StreamingLoop:
         merged = self.merged()
         self.readout_sample = self._merged_readout_sample()
         self.state.timing["total_s"] = self.elapsed()
-        if self.tag == "train-" or self.cfg.get("keep_checkpoints") or self.fabric.world_size > 1:
+        if self.keep_final or self.cfg.get("keep_checkpoints") or self.fabric.world_size > 1:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
             # only from checkpoints of one step; one process saves only if its finish fails
             self.save_final()

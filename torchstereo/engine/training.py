@@ -70,7 +70,9 @@ def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
     train.observer.to(fabric.device)
     if fabric.global_rank == 0:
         log.info("fitting the slice templates on %d images per class", train.cfg.n_images)
-    loop = StreamingLoop(fabric, [train], train.cfg, out, tag="train-", evaluate=False)
+    loop = StreamingLoop(
+        fabric, [train], train.cfg, out, tag="train-", keep_final=True, evaluate=False
+    )
     merged = loop.run()
     absent, present = merged[train.absent_key], merged[train.present_key]
     delta = mean_difference(absent, present)
