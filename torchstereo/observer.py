@@ -548,11 +548,10 @@ def render_batch(renderer: nn.Module, volumes: Tensor) -> Tensor:
     with one intra-op thread, as the backgrounds sample their volumes
     (:func:`torchstereo.volumes._parallel.parallel_chunks`); the images are the same bit for
     bit. The plan renderer's gathers are memory-bound and meet at an OpenMP barrier after every
-    operator: on 2 cores one intra-op thread rendered MIP at 47.6k views/s against 43.7k with
-    two, and with another process busy on one core the two-thread gather collapsed to under 1k
-    views/s, while one thread kept 43k. Two single-threaded halves of the batch rendered
-    36k–47k views/s against 30k–33k for one thread. Other devices, and volumes that need
-    gradients, render in one call.
+    operator, so single-threaded halves of a batch render faster than one call with two threads,
+    and far faster on a machine where another process keeps a core busy (docs/RESULTS.md,
+    "Measurements behind the code's choices"). Other devices, and volumes that need gradients,
+    render in one call.
     """
     if volumes.device.type != "cpu" or (volumes.requires_grad and torch.is_grad_enabled()):
         return renderer(volumes)

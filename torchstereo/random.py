@@ -294,8 +294,8 @@ PHILOX_KEY_STEPS = (0x9E3779B9, 0xBB67AE85)
 PHILOX_ROUNDS = 10
 _WORD = 0xFFFFFFFF
 #: Philox words of a chunk of :func:`philox_normal_` off the CPU (int64 temporaries of about
-#: 256 MiB each) and on it, where chunks of 8 MiB temporaries ran 1.85× faster than 256 MiB
-#: (899 against 485 volumes of 32³ per second on 2 cores).
+#: 256 MiB each) and on it, where chunks of 8 MiB temporaries ran faster (docs/RESULTS.md,
+#: "Measurements behind the code's choices").
 _PHILOX_CHUNK_WORDS = 1 << 25
 _PHILOX_CPU_CHUNK_WORDS = 1 << 20
 

@@ -4,8 +4,8 @@ importing Lightning.
 With one rank every collective of the engine is the identity (the moments' merge, the stop and
 resume agreements short-circuit on ``world_size == 1``), so a single-process run needs Fabric
 only for its device choice and ``launch``. Importing ``lightning_fabric`` pulls in
-``torch._dynamo`` and cost 1.2 s of a 4.6 s command-line run at 1,026 images per class on the
-2-core development machine (import of torch, scipy and h5py alone: 1.4 s). :func:`make_fabric`
+``torch._dynamo``, a large part of a short run's start (docs/RESULTS.md, "Measurements behind
+the code's choices"). :func:`make_fabric`
 (the ``fabric=default`` config) therefore returns a :class:`SingleProcess` for one device and
 one node, and a ``lightning_fabric.Fabric`` for anything else (several processes or GPUs,
 several nodes, a strategy or precision named explicitly).

@@ -938,8 +938,8 @@ class Renderer(nn.Module):
         x-neighbours beside them (``pairwise``), then each ray's taps gathered (``gather``) and
         reduced (``reduce``, Eq. 14), and the rays transposed back into image rows
         (``untranspose``). Every view of ``work`` is made here once, so that a step is one
-        kernel call: at 32³ the kernels' 64 µs for a chunk of two volumes had cost about 22 µs
-        more when the views, buffer look-ups and cache key were made per chunk.
+        kernel call: made per chunk, the views, buffer look-ups and cache key cost a third of
+        the kernels' time at 32³ (docs/RESULTS.md, "Measurements behind the code's choices").
         """
         b, d, h, w = x.shape
         hp, wp = self.rig.image_shape

@@ -9,7 +9,7 @@ Woo (Eurographics 1987). Two implementations:
   consecutive crossings lies in one voxel (the one containing its midpoint). This visits the
   same voxels in the same order as the stepping algorithm, without a loop. Only the planes
   between the segment's end coordinates (with a margin) are tried: the same times as trying
-  them all, found 2.9–4.3× faster for the rays of 128³ oblique and perspective rigs.
+  them all, and faster (docs/RESULTS.md, "Measurements behind the code's choices").
 - :func:`traverse_reference`, one ray at a time in plain Python, the stepping algorithm itself;
   slow and obviously correct, for tests.
 

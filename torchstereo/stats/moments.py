@@ -137,9 +137,8 @@ def merge_moments(a: Moments, b: Moments) -> Moments:
 def _panel_width(p: int) -> int:
     """About p/10 in multiples of 64, within [192, 512]. Each panel's diagonal block is computed
     whole, ``b·p·w`` wasted FLOPs against ``b·p²`` useful ones, so narrower panels waste less
-    while wider GEMMs run faster. Measured on a 2-core CPU (update of 4,096 rows, medians of
-    five): p = 2048 took 148 ms at width 192 against 158 ms at 512; p = 8192 (500 rows) 249 ms
-    at 512 against 270 ms at 192."""
+    while wider GEMMs run faster; the bounds were measured (docs/RESULTS.md, "Measurements
+    behind the code's choices")."""
     return min(_PANEL_MAX, max(_PANEL_MIN, (p // 10) // 64 * 64))
 
 
