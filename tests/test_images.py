@@ -347,11 +347,11 @@ def test_a_stack_larger_than_its_blocks_is_never_read_whole(tmp_path, monkeypatc
     monkeypatch.setattr(ImageStack, "CHUNK_BYTES", 2**20)
     tracemalloc.start()
     stack = ImageStack(tmp_path / "big.npy")
-    mean, _ = stack.scan()
+    mean = stack.scan()
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert mean == pytest.approx(float(values.astype(np.float64).mean()), abs=1e-12)
-    assert peak < 4 * 2**20 * 3  # a few 1-MB blocks (float32 and its float64 copy), not 8 MB
+    assert peak < 4 * 2**20 * 3  # a few 1-MB blocks, not 8 MB
 
 
 def test_command_line_known_signal(tmp_path):

@@ -82,12 +82,10 @@ class Channelizer(nn.Module):
             images = torch.from_numpy(images)
         b, v, h, w = check_images(images)
         self._check_shape(v, h, w)
-        x = images.to(torch.float64)
-        u = self.channels.to(x.device)
-        if self.per_view:  # one GEMM: (B·views, H·W) @ (H·W, n)
-            flat = x.reshape(b * v, h * w) @ u.reshape(self.n_channels, h * w).T
-            return flat.reshape(b, v * self.n_channels)
-        return x.reshape(b, v * h * w) @ u.reshape(self.n_channels, v * h * w).T
+        u = self.channels.to(images.device).reshape(self.n_channels, -1)
+        if self.per_view:  # (B·views, H·W) @ (H·W, n)
+            return _project(images.reshape(b * v, h * w), u).reshape(b, v * self.n_channels)
+        return _project(images.reshape(b, v * h * w), u)
 
     def matrix(self, image_shape: Sequence[int]) -> Tensor:
         """Dense float64 channel matrix ``U [views·H·W, n_outputs]`` with ``v = Uᵀ vec(L)``."""
@@ -131,3 +129,18 @@ class Channelizer(nn.Module):
     def extra_repr(self) -> str:
         layout = "per_view" if self.per_view else "whole_stack"
         return f"channels={tuple(self.channels.shape)}, layout={layout}"
+
+
+#: Rows of images converted to float64 at a time by :func:`_project`.
+PROJECT_ROWS = 64
+
+
+def _project(rows: Tensor, channels: Tensor) -> Tensor:
+    """``rows @ channelsᵀ`` in float64, ``(R, n)``: the rows converted to float64 a block of
+    :data:`PROJECT_ROWS` at a time, so that the float64 copy stays small (in the CPU's cache)
+    instead of doubling the batch in memory."""
+    out = torch.empty((rows.shape[0], channels.shape[0]), dtype=torch.float64, device=rows.device)
+    for start in range(0, rows.shape[0], PROJECT_ROWS):
+        block = rows[start : start + PROJECT_ROWS].to(torch.float64)
+        out[start : start + PROJECT_ROWS] = torch.nn.functional.linear(block, channels)
+    return out

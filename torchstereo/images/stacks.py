@@ -295,14 +295,10 @@ class _FolderSource:
         return digest.hexdigest()
 
 
-def _moments(block: np.ndarray) -> tuple[int, float, float]:
-    """Count, mean and sum of squared deviations of ``block``'s values, summed in float64
-    (the deviations from the float64 mean are formed in the block's own type)."""
-    flat = block.reshape(-1)
-    mean = float(flat.sum(dtype=np.float64)) / flat.size
-    with np.errstate(invalid="ignore", over="ignore"):  # NaN/Inf: refused by the caller
-        deviation = flat - flat.dtype.type(mean) if flat.dtype.kind == "f" else flat - mean
-        return flat.size, mean, float(np.square(deviation).sum(dtype=np.float64))
+def _sum(block: np.ndarray) -> float:
+    """The sum of ``block``'s values in float64 (no float64 copy of the block): finite exactly
+    when every value is, since float32 values cannot overflow a float64 sum."""
+    return float(block.reshape(-1).sum(dtype=np.float64))
 
 
 def _png_header(file: Path) -> None:
@@ -441,7 +437,7 @@ class ImageStack:
             )
         self.shape3 = (1, *self.item_shape) if self.layout == "images" else self.item_shape
         self._fingerprint: str | None = None
-        self._grand: tuple[float, float] | None = None
+        self._grand: float | None = None
         self._scanned = False
 
     @property
@@ -481,13 +477,12 @@ class ImageStack:
             positions = np.arange(start, min(start + step, self.n))
             yield positions, self.read(positions)
 
-    def scan(self) -> tuple[float, float]:
+    def scan(self) -> float:
         """One pass before any work: refuse NaN/Inf (first bad image named) and a stack whose
-        images are all identical; return the grand mean and standard deviation (float64,
-        merged piece by piece)."""
+        images are all identical; return the grand mean (float64)."""
         if self._grand is not None:
             return self._grand
-        count, mean, m2 = 0, 0.0, 0.0
+        total = 0.0
         first: np.ndarray | None = None
         varies = False
         inputs = self._reader.inputs
@@ -499,16 +494,11 @@ class ImageStack:
                     inputs.advance((positions[-1] + 1) / self.n)
                 if first is None:
                     first = block[0].copy()
-                # a NaN or Inf makes the sums non-finite: only then is each image looked at
-                size, block_mean, block_m2 = _moments(block)
-                if not (math.isfinite(block_mean) and math.isfinite(block_m2)):
+                block_sum = _sum(block)  # a NaN or Inf makes it non-finite: only then is each
+                if not math.isfinite(block_sum):  # image looked at
                     self._check_finite(block, positions)
+                total += block_sum
                 varies = varies or bool((block[-1] != first).any()) or bool((block != first).any())
-                total = count + size
-                delta = block_mean - mean
-                mean += delta * size / total
-                m2 += block_m2 + delta * delta * count * size / total
-                count = total
         except BaseException:
             if inputs is not None:
                 inputs.abort()
@@ -520,7 +510,7 @@ class ImageStack:
                 f"{self.where}: all {self.n} images are identical: their covariance is zero, "
                 "so nothing can be estimated from them"
             )
-        self._grand = (mean, math.sqrt(m2 / max(count - 1, 1)))
+        self._grand = total / (self.n * self.numel)
         self._scanned = True
         return self._grand
 

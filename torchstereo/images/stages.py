@@ -147,7 +147,7 @@ class UserImages(Background):
         self.streams = len(TRAIN_STREAMS) + len(TEST_STREAMS)
         self.dtype = _serving_dtype(self.stacks, self.test_stacks)
         self._content_fingerprint: str | None = None
-        self._grand: tuple[float, float] | None = None
+        self._grand: float | None = None
         self._set_split()
         self.scan()  # every image checked once, before any work
 
@@ -246,16 +246,13 @@ class UserImages(Background):
     def scan(self) -> None:
         """The one pass over every stack before any work (:meth:`ImageStack.scan`)."""
         stacks = (*self.stacks, *(self.test_stacks or ()))
-        moments = [stack.scan() + (stack.n * stack.numel,) for stack in stacks]
-        grand = moments[0]
-        for other in moments[1:]:
-            grand = (*_pooled(grand, other), grand[2] + other[2])
-        self._grand = grand[:2]
+        sums = [stack.scan() * stack.n * stack.numel for stack in stacks]
+        self._grand = sum(sums) / sum(stack.n * stack.numel for stack in stacks)
 
     def mean_value(self) -> float:
         if self._grand is None:
             self.scan()
-        return self._grand[0]
+        return self._grand
 
     @property
     def content_fingerprint(self) -> str:
@@ -294,14 +291,6 @@ def _serving_dtype(stacks, test_stacks) -> torch.dtype:
             if (dtype.kind == "f" and dtype.itemsize > 4) or wide_int:
                 return torch.float64
     return torch.float32
-
-
-def _pooled(a: tuple[float, float, int], b: tuple[float, float, int]) -> tuple[float, float]:
-    (mean_a, std_a, n_a), (mean_b, std_b, n_b) = a, b
-    n = n_a + n_b
-    mean = (n_a * mean_a + n_b * mean_b) / n
-    m2 = (n_a - 1) * std_a**2 + (n_b - 1) * std_b**2 + (mean_a - mean_b) ** 2 * n_a * n_b / n
-    return mean, math.sqrt(m2 / (n - 1))
 
 
 class GivenViews(nn.Module):
