@@ -248,3 +248,19 @@ def test_each_lesion_of_a_truth_mask_is_measured_where_it_is():
     assert results[1].snr["snr"] == single.snr["snr"]
     with pytest.raises(ValueError, match="holds no lesion"):
         observe_locations(absent, present, np.zeros(shape, dtype=int), roi=6)
+
+
+def test_the_run_folder_keeps_the_channel_matrix_and_the_image_space_template(tmp_path):
+    from torchstereo.io.results import read_results
+
+    rng = np.random.default_rng(11)
+    absent, present = classes(rng, 300, 300, (10, 10))
+    lg = {"kind": "laguerre_gauss", "n_channels": 4, "width": 3.0}
+    r = observe(absent, present, channels=lg, output_dir=tmp_path / "run")
+    stored = read_results(r.path)
+    u, image = stored["channel_matrix"], stored["template_image"]
+    assert u.shape == (100, 4) and image.shape == (1, 10, 10)
+    np.testing.assert_allclose(image.reshape(-1), u @ stored["template"], rtol=1e-12)
+    np.testing.assert_allclose(image[0], r.template_image, rtol=1e-12)
+    memory = observe(absent, present, channels=lg)
+    np.testing.assert_allclose(memory.channel_matrix, u, rtol=0, atol=0)

@@ -335,6 +335,27 @@ class Observer(nn.Module):
             raise ValueError(f"{self.name}: fit the two-stage readout first (fit_readout)")
         return self.vectors(self.sample(indices, seed, cls), indices, seed, cls)
 
+    # ------------------------------------------------------------------ image space
+    def channel_matrix(self) -> Tensor | None:
+        """The readout's channel matrix U, dense float64 ``(views·H·W, p)`` on the CPU (the
+        vectors are ``Uᵀ vec(L)``), or ``None`` for the pixels or a readout without one."""
+        matrix = getattr(self.channels, "matrix", None)
+        if self.channels is None or matrix is None:
+            return None
+        u = matrix((self.views, *self.image_shape))
+        return (u.to_dense() if u.is_sparse else u).double().cpu()
+
+    def template_image(self, template) -> Tensor | None:
+        """A template over the data vector in image space, ``(views, H, W)`` float64: ``U w``
+        through the channels, or w itself over the pixels; ``None`` where the readout has no
+        channel matrix."""
+        w = torch.as_tensor(template, dtype=torch.float64).reshape(-1).cpu()
+        shape = (self.views, *self.image_shape)
+        if self.channels is None:
+            return w.reshape(shape)
+        u = self.channel_matrix()
+        return None if u is None else (u @ w).reshape(shape)
+
     # ------------------------------------------------------------------ analytic moments
     def delta(self) -> Tensor:
         """Δ = U T S s (docs/design.md, Statistics 1–2), float64 ``(p,)``; computed once."""

@@ -102,6 +102,27 @@ def sampled_datasets(point, absent, present, result, samples: dict) -> dict[str,
             out[f"samples/{name}"] = views
     if observer.slice_templates is not None:
         out["slice_templates"] = observer.slice_templates
+    out.update(image_space(observer, result.template))
+    return out
+
+
+#: Largest channel matrix (values) that results.h5 keeps, as for the covariance.
+CHANNEL_MATRIX_MAX = COVARIANCE_MAX_P**2
+
+
+def image_space(observer, template) -> dict[str, Any]:
+    """``template_image`` (the template in image space, U w or w, ``(views, H, W)``) and,
+    with channels, ``channel_matrix`` U, for results.h5 (U only up to
+    :data:`CHANNEL_MATRIX_MAX` values)."""
+    out: dict[str, Any] = {}
+    u = observer.channel_matrix()
+    if observer.channels is not None and u is None:
+        return out
+    if u is not None and u.numel() > CHANNEL_MATRIX_MAX:
+        return out
+    out["template_image"] = observer.template_image(template)
+    if u is not None:
+        out["channel_matrix"] = u
     return out
 
 

@@ -334,22 +334,16 @@ def _in_folder(cfg, stages: dict, out: Path) -> ObserveResult:
 
 
 def _image_space(observer, template) -> dict[str, Any]:
-    """The channel matrix U and the template in image space (U w, or w itself), item shaped."""
-    import torch
-
-    views, (height, width) = observer.views, observer.image_shape
-    w = torch.as_tensor(np.asarray(template), dtype=torch.float64).reshape(-1)
-    shape = (views, height, width)
-    layout = getattr(observer.background, "layout", None)
-    item = (height, width) if layout == "images" and views == 1 else shape
-    if observer.channels is None:
-        return {"template_image": w.reshape(item).numpy(), "channel_matrix": None}
-    matrix = getattr(observer.channels, "matrix", None)
-    if matrix is None:
-        return {"template_image": None, "channel_matrix": None}
-    u = matrix(shape)
-    u = (u.to_dense() if u.is_sparse else u).double().cpu()
-    return {"template_image": (u @ w).reshape(item).numpy(), "channel_matrix": u.numpy()}
+    """The channel matrix U and the template in image space (U w, or w itself), item shaped
+    (an image ``(H, W)`` for a stack of 2D images)."""
+    image = observer.template_image(np.asarray(template))
+    u = observer.channel_matrix()
+    if image is not None and getattr(observer.background, "layout", None) == "images":
+        image = image[0]
+    return {
+        "template_image": None if image is None else image.numpy(),
+        "channel_matrix": None if u is None else u.numpy(),
+    }
 
 
 def _split_positions(background) -> dict[str, np.ndarray]:

@@ -13,6 +13,8 @@ Layout::
                              kurtosis_absent, kurtosis_present, interval_sample
                              (docs/design.md, Statistics 9)
     /mean_absent, /mean_present, /signal (Δ), /template (K⁺Δ), /covariance (p ≤ 4096), /kprime
+    /template_image   the template in image space (U w, or w), (views, H, W)
+    /channel_matrix   with channels: U (views·H·W, p), the vectors being Uᵀ vec(L)
     /samples/absent, /samples/present     a few rendered images, (n, views, H, W)
     /timing           attrs: seconds per stage, images per second
     /convergence      optional: SNR and interval at increasing image counts
