@@ -51,13 +51,14 @@ def numpy_lg_cho(train, test, channels):
         {"split": "resubstitution"},
         {"auc_interval": "bootstrap"},
         {"signal": "spot"},
+        {"dtype": np.float64},
     ],
-    ids=["pixels", "channels", "resubstitution", "bootstrap", "known-signal"],
+    ids=["pixels", "channels", "resubstitution", "bootstrap", "known-signal", "float64"],
 )
 def test_in_memory_gives_the_numbers_of_the_run_folder(tmp_path, keys):
     rng = np.random.default_rng(1)
-    absent, present = classes(rng, 320, 260, (6, 6))
     keys = dict(keys)
+    absent, present = classes(rng, 320, 260, (6, 6), dtype=keys.pop("dtype", np.float32))
     if keys.get("signal") == "spot":
         keys["signal"] = spot((6, 6), 0.4)
     memory = observe(absent, present, **keys)

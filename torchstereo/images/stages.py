@@ -230,7 +230,13 @@ class UserImages(Background):
         a copy where they are a view of the user's array."""
         device = torch.device("cpu") if device is None else torch.device(device)
         if out is not None and out.dtype == self.dtype:
-            return super()._output(batch, out.device, out)
+            expected = (batch, *self.shape)
+            if tuple(out.shape) != expected or not out.is_contiguous():
+                raise ValueError(
+                    f"out must be a contiguous {self.dtype} tensor of shape {expected}, got "
+                    f"{tuple(out.shape)}"
+                )
+            return out
         if device.type == "cpu" and batch:
             return None
         return torch.empty((batch, *self.shape), dtype=self.dtype, device=device)
