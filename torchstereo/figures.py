@@ -651,8 +651,9 @@ def _interval_name(method) -> str:
 
 def roc_labels(members: list[Run], width: int = 44) -> list[str]:
     """What tells each of ``members`` apart: the configuration keys whose values differ
-    between them (the bookkeeping keys left out), as ``key=value``; a run's channels as their
-    label (``laguerre_gauss × 10``, or "pixels"); a path as its file name. Runs whose
+    between them (the bookkeeping keys left out), as ``key=value``; the observer by its name
+    first; a run's channels as their label (``laguerre_gauss × 10``, or "pixels"); a path as
+    its file name. Runs whose
     configurations agree are told apart by their folder. Wrapped at ``width`` characters."""
     from torchstereo.runs import channels_label, text
 
@@ -672,11 +673,14 @@ def roc_labels(members: list[Run], width: int = 44) -> list[str]:
         columns.setdefault(tuple(text(flat.get(key)) for flat in flats), key)
     differing = sorted(columns.values())
     channels = any(key.split(".", 1)[0] == "channels" for key in differing)
+    named = "observer.name" in differing  # (the observer first, by its name)
     labels = []
     for run, flat in zip(members, flats):
-        parts = [channels_label(run) or "pixels"] if channels else []
+        parts = [str(flat.get("observer.name"))] if named else []
+        if channels:
+            parts.append(channels_label(run) or "pixels")
         for key in differing:
-            if key.split(".", 1)[0] != "channels":
+            if key.split(".", 1)[0] != "channels" and key != "observer.name":
                 parts.append(f"{key}={_short_value(flat.get(key))}")
         labels.append(", ".join(parts))
     if len(set(labels)) < len(labels):  # same configuration: the folders tell them apart

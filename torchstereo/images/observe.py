@@ -531,8 +531,8 @@ def _config(options: dict, **images) -> Any:
     with open_dict(cfg):
         if options["observer"] != "hotelling":  # (a readout of its own: in the fingerprint)
             cfg.observer.name = options["observer"].upper()
-            cfg.images.observer = options["observer"]
-            cfg.images.eye_filter = dict(options["eye_filter"] or {})
+            if options["eye_filter"]:
+                cfg.observer.eye_filter = dict(options["eye_filter"])
         cfg.images.absent = _describe(images["absent"])
         cfg.images.present = _describe(images["present"])
         test = images["test"]
