@@ -32,6 +32,7 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
     "seed": (None, "", "integer ≥ 0"),
     "batch_size": (None, "volumes", "integer ≥ 1"),
     "roi": (None, "pixels or voxels", "null, or integers ≥ 1 within the views"),
+    "roi_center": (None, "pixels", "null, or [row, col] that keeps the roi inside the views"),
     "max_covariance_gb": (None, "GB (10⁹ bytes)", "number > 0"),
     "max_memory_gb": (None, "GB (10⁹ bytes)", "null or number > 0"),
     "samples_to_save": (None, "images per class", "integer ≥ 0"),
@@ -114,7 +115,22 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
     "background.split": (
         "which images train the template and which test it (images.split)",
         "",
-        "holdout | resubstitution",
+        "null (given with test images, else holdout) | holdout | resubstitution | given",
+    ),
+    "background.test_absent": (
+        "the signal-absent test images of a given split (images.test_absent)",
+        "",
+        "null, or a path like images.absent (with test_present)",
+    ),
+    "background.test_present": (
+        "the signal-present test images of a given split (images.test_present)",
+        "",
+        "null, or a path like images.present (with test_absent)",
+    ),
+    "background.split_index": (
+        "which seeded holdout split (repeated splits; images.split_index)",
+        "",
+        "integer ≥ 0",
     ),
     "background.test_fraction": (
         "fraction of each class held out for testing (images.test_fraction)",

@@ -177,7 +177,7 @@ class StreamingLoop:
             for step in range(self.state.next_step, self.schedule.n_steps):
                 self._step(step)
                 if progress is not None:
-                    progress.update(self._images(self.schedule.images_after(step)) - progress.n)
+                    progress.update(self.images(self.schedule.images_after(step)) - progress.n)
                 if self._stop_requested(interrupt, step):
                     self._save(step + 1)
                     if self.rank == 0:
@@ -201,9 +201,11 @@ class StreamingLoop:
         """Checkpoint every image of the pass (a rerun then recomputes none of them)."""
         self._save(self.schedule.n_steps)
 
-    def _images(self, per_class: int) -> int:
-        """Images of both classes (every throughput counts them so): ``per_class`` × classes."""
-        return per_class * len(self.classes)
+    def images(self, per_class: int) -> int:
+        """Images of both classes after ``per_class`` per class (every throughput counts them
+        so): ``per_class`` for each class, or all a smaller class of given images holds."""
+        sizes = (self.class_sizes.get(cls) for cls in self.classes)
+        return sum(per_class if size is None else min(per_class, size) for size in sizes)
 
     def _announce_estimates(self) -> None:
         """One line when the images are streamed and the silent part (merge, estimates,
@@ -211,7 +213,7 @@ class StreamingLoop:
         if self.rank != 0:
             return
         loop_s = self.elapsed()
-        images = self._images(self.schedule.n_images)
+        images = self.images(self.schedule.n_images)
         what = "jackknife pass" if self.leave_out_of is not None else self.points[0].observer.name
         log.info(
             "%s: %s images streamed in %.1f s (loop only: %s images/s); estimating %d point%s",
@@ -314,7 +316,7 @@ class StreamingLoop:
         default the pass's so far)."""
         self.logger.snr(result, n_images)
         wall_s = self.elapsed() if wall_s is None else wall_s
-        rate = self._images(n_images) / max(wall_s, 1e-12)
+        rate = self.images(n_images) / max(wall_s, 1e-12)
         self.logger.scalars({"throughput/images_per_s": rate}, n_images)
         if keep:
             values = (n_images, result.snr, result.ci_low, result.ci_high)
@@ -385,8 +387,8 @@ class StreamingLoop:
         if self.leave_out_of is not None:
             first = f"{first} jackknife"
         return tqdm(  # counts images of both classes, as the log and TensorBoard do
-            total=self._images(self.schedule.n_images),
-            initial=self._images(self.schedule.images_after(start - 1)) if start else 0,
+            total=self.images(self.schedule.n_images),
+            initial=self.images(self.schedule.images_after(start - 1)) if start else 0,
             unit="img",
             desc=first if len(self.points) == 1 else f"{first} × {len(self.points)}",
         )

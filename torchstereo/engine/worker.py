@@ -120,7 +120,7 @@ def finish_point(
     result = estimate(point, absent, present, final=True, samples=readout)
     influence = influence_group(result, absent, present, readout)  # in the accumulated space
     loop_seconds = state.timing["total_s"]
-    images = cfg.n_images * len(loop.classes)  # both classes, each image once in a sweep
+    images = loop.images(cfg.n_images)  # both classes, each image once in a sweep
     timing = dict(state.timing, estimate_s=time.perf_counter() - start)
     timing["wall_s"] = loop.elapsed()
     timing["images_per_s"] = images / max(timing["wall_s"], 1e-12)
