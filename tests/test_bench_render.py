@@ -1,4 +1,5 @@
-"""``python -m torchstereo.bench render --stages``: the steps it times are the renderer's own."""
+"""``python -m torchstereo.bench render --stages``: the steps it times (the renderer's profiling
+hook, Renderer.profile_steps) are the renderer's own."""
 
 from __future__ import annotations
 
@@ -15,12 +16,13 @@ def test_table_steps_in_order_make_the_renderers_images(taps, method):
     rig = Rig(n_cameras=2, beta=30.0, size=9)
     renderer = Renderer(rig=rig, method=method, mip_taps=taps, chunk_bytes=60_000)
     volumes = torch.randn(3, 9, 9, 9, generator=torch.Generator().manual_seed(1))
-    steps, images = render._table_steps(renderer, volumes)
+    steps, images = renderer.profile_steps(volumes)
     assert list(steps)[0] == "transpose" and list(steps)[-1] == "untranspose"
     assert ("pairwise" in steps) == (taps == "slabs")
     for step in steps.values():
         step()
-    assert torch.equal(images.view(3, 2, 9, 9), renderer(volumes))
+    assert torch.equal(images, renderer(volumes))
+    assert renderer.table.pairs == (taps == "slabs")
 
 
 def test_stages_option_prints_every_step_per_volume(capsys):

@@ -79,7 +79,8 @@ def compiled_mip(renderer: Renderer, formulation: str) -> Callable[[Tensor], Ten
     hp, wp = renderer.rig.image_shape
     if hp != h:
         raise ValueError(f"the fused kernels read whole image rows: H′ must equal H ({hp} ≠ {h})")
-    rows = renderer._table_index  # (rays, taps): rows k·W + i of the (z, x) table
+    table = renderer.table
+    rows = table.index  # (rays, taps): rows k·W + i of the (z, x) table
     n_rays, taps = rows.shape
     views = n_rays // wp
     if formulation == "direct":
@@ -95,7 +96,7 @@ def compiled_mip(renderer: Renderer, formulation: str) -> Callable[[Tensor], Ten
             return kernel(xb.reshape(xb.shape[0], -1), index)
 
     else:
-        transpose, untranspose = renderer._rows_transpose, renderer._table_untranspose
+        transpose, untranspose = table.rows_transpose, table.untranspose
 
         def table_max(table: Tensor, rows: Tensor) -> Tensor:
             return table[:, rows].amax(2)  # (c, rays, H′)
@@ -112,7 +113,7 @@ def compiled_mip(renderer: Renderer, formulation: str) -> Callable[[Tensor], Ten
 
     def render(volumes: Tensor) -> Tensor:
         batch = volumes.shape[0]
-        step = renderer._chunk(batch, volumes.device)
+        step = renderer.chunk_size(batch, volumes.device)
         out = volumes.new_empty(batch, views, hp, wp)
         for first in range(0, batch, step):
             out[first : first + step] = chunk(volumes[first : first + step])

@@ -193,40 +193,29 @@ def main(argv: list[str]) -> None:
 
 
 def _table_stages(args, rig: Rig, volumes: torch.Tensor) -> dict:
-    """Microseconds per volume of each step of :meth:`Renderer._table_steps`, per taps."""
+    """Microseconds per volume of each step of the table path (the renderer's profiling hook
+    :meth:`Renderer.profile_steps`), per taps."""
     result = {}
     for taps in ("voxels", "slabs"):
         r = Renderer(rig=rig, method="mip", mip_taps=taps).to(volumes.device)
-        if r.path not in ("rows_voxels", "rows_slabs"):
+        if r.table is None:
             print(f"exact MIP, mip_taps={taps}: path {r.path}, no table steps")
             continue
-        c = r._chunk(volumes.shape[0], volumes.device)
+        c = r.chunk_size(volumes.shape[0], volumes.device)
         micro = {
             name: 1e6 * median_seconds(step, repeats=max(args.repeats, 20)) / c
-            for name, step in _table_steps(r, volumes[:c])[0].items()
+            for name, step in r.profile_steps(volumes[:c])[0].items()
         }
         whole = 1e6 * median_seconds(lambda r=r: r(volumes), repeats=args.repeats)
         micro["whole call"] = whole / volumes.shape[0]
         parts = ", ".join(f"{name} {us:.1f}" for name, us in micro.items())
-        n_taps = r._table_index.shape[1]
+        n_taps = r.table.index.shape[1]
         print(
             f"exact MIP, mip_taps={taps} ({n_taps} taps per ray, chunks of {c}), µs per volume: "
             f"{parts}"
         )
         result[taps] = micro
     return result
-
-
-def _table_steps(r: Renderer, xb: torch.Tensor) -> tuple[dict, torch.Tensor]:
-    """The steps of :meth:`Renderer._table_steps` on the chunk ``xb``, one callable each, and
-    the buffer the last one writes the images into (``(c·views, H′·W′)``)."""
-    c = xb.shape[0]
-    hp, wp = r.rig.image_shape
-    images = xb.new_empty(c, r._n_unique, hp, wp)
-    steps = r._table_steps(xb, images, c, r._table_workspace(c, xb))
-    return {name: (lambda run=run: run(0)) for name, run in steps.items()}, images.view(
-        c * r._n_unique, hp * wp
-    )
 
 
 def _compiled_mip(args, rig: Rig, volumes: torch.Tensor, check: torch.Tensor, call) -> dict:

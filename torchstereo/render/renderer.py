@@ -68,6 +68,7 @@ import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import partial
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -296,6 +297,20 @@ def coalesce_rows(index: Tensor, weight: Tensor) -> tuple[Tensor, Tensor]:
     out_index[r, pos] = c
     out_weight[r, pos] = v
     return out_index, out_weight
+
+
+class TableLayout(NamedTuple):
+    """The row table of a MIP/MinIP renderer (:attr:`Renderer.table`): ``index`` the taps of
+    each ray into the (z, x) rows ``(rays, taps)``; ``rows_transpose`` the gather that makes
+    the rows from a volume's z-planes; ``untranspose`` the one that puts the rays back into
+    image rows; ``pairs`` whether slabs of x-neighbour pairs follow the voxel rows; ``views``
+    the distinct views rendered."""
+
+    index: Tensor
+    rows_transpose: Tensor | None
+    untranspose: Tensor
+    pairs: bool
+    views: int
 
 
 def _names(has: Callable[[RenderingMethod], bool]) -> str:
@@ -777,7 +792,7 @@ class Renderer(nn.Module):
             return "rays_pick" if pick else "rays"
         return "rows_pick" if pick else "rows_bag"
 
-    def _chunk(self, batch: int, device: torch.device) -> int:
+    def chunk_size(self, batch: int, device: torch.device) -> int:
         """Volumes per chunk: the working set of one chunk stays within the budget (cache-sized
         on CPU, where the gathers are memory-bound; large on CUDA)."""
         rig = self.rig
@@ -819,6 +834,35 @@ class Renderer(nn.Module):
         else:
             budget = _CPU_CHUNK_BYTES[key]
         return int(max(1, min(batch, budget // max(per_volume, 1))))
+
+    # ------------------------------------------------------------------ profiling hook
+    @property
+    def table(self) -> TableLayout | None:
+        """The row table of the exact MIP/MinIP paths (``rows_voxels``, ``rows_slabs``), for
+        benchmarks that time or fuse its steps; ``None`` on every other path."""
+        if self.backend != "plan" or getattr(self, "_table_index", None) is None:
+            return None
+        return TableLayout(
+            index=self._table_index,
+            rows_transpose=self._rows_transpose,
+            untranspose=self._table_untranspose,
+            pairs=self._table_pairs,
+            views=self._n_unique,
+        )
+
+    def profile_steps(self, chunk: Tensor) -> tuple[dict[str, Callable[[], None]], Tensor]:
+        """A profiling hook of the table path: the steps that render ``chunk`` (at most
+        :meth:`chunk_size` volumes ``(c, D, H, W)``), by name and in order (``transpose``,
+        ``pairwise`` for slabs, ``gather``, ``reduce``, ``untranspose``), each a call without
+        arguments, and the ``(c, views, H′, W′)`` images the last one writes. Running them in
+        order renders the chunk as :meth:`forward` does."""
+        if self.table is None:
+            raise ValueError(f"path {self.path} has no table steps (exact MIP/MinIP only)")
+        c = chunk.shape[0]
+        hp, wp = self.rig.image_shape
+        images = chunk.new_empty(c, self._n_unique, hp, wp)
+        steps = self._table_steps(chunk, images, c, self._table_workspace(c, chunk))
+        return {name: (lambda run=run: run(0)) for name, run in steps.items()}, images
 
     def _reduce_along(self, samples: Tensor, dim: int) -> Tensor:
         """The non-linear reduction x of the samples along each ray (the method's extremum)."""
@@ -1004,7 +1048,7 @@ class Renderer(nn.Module):
         hp, wp = self.rig.image_shape
         per_camera = self.views_per_camera
         out = x.new_empty(batch, self._n_unique * per_camera, hp, wp)
-        step = self._chunk(batch, x.device)
+        step = self.chunk_size(batch, x.device)
         # The table paths write into buffers (out=), which autograd does not follow.
         table = self.backend == "plan" and self._table_index is not None
         if table and not (x.requires_grad and torch.is_grad_enabled()):
