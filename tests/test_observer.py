@@ -23,6 +23,12 @@ from torchstereo.stages import (
 SMALL = ["size=8", "progress=false", "tensorboard=false", "log_every=0"]
 
 
+def _settings(cfg):
+    from torchstereo.settings import RunSettings
+
+    return RunSettings.from_config(cfg)
+
+
 def observer_for(*overrides: str) -> Observer:
     return Observer.from_config(compose([*SMALL, *overrides]))
 
@@ -202,7 +208,7 @@ def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch, overri
     cfg = compose([*SMALL, *overrides, "n_images=400", "batch_size=20"])
     point = build_points(cfg, tmp_path)[0]
     point.observer.to("meta")
-    loop = StreamingLoop(_OneRank("meta"), [point], cfg, tmp_path)
+    loop = StreamingLoop(_OneRank("meta"), [point], _settings(cfg), tmp_path, run_fingerprint="t")
     assert loop.buffer.device.type == "meta"
     indices = torch.arange(20)
     blocking = _watch_blocking_copies(monkeypatch)
@@ -217,10 +223,12 @@ def test_stream_state_lives_on_the_observer_device(tmp_path, monkeypatch, overri
 def test_stream_state_round_trips_through_its_state_dict(tmp_path):
     cfg = compose([*SMALL, "render.beta=10", "n_images=400", "batch_size=20"])
     point = build_points(cfg, tmp_path)[0]
-    loop = StreamingLoop(_OneRank("cpu"), [point], cfg, tmp_path)
+    loop = StreamingLoop(_OneRank("cpu"), [point], _settings(cfg), tmp_path, run_fingerprint="t")
     loop.process(torch.arange(20))
     saved = loop.state.state_dict()
-    again = StreamingLoop(_OneRank("cpu"), [point], cfg, tmp_path).state.load_state_dict(saved)
+    again = StreamingLoop(
+        _OneRank("cpu"), [point], _settings(cfg), tmp_path, run_fingerprint="t"
+    ).state.load_state_dict(saved)
     for name, acc in loop.state.accumulators.items():
         assert torch.equal(again.accumulators[name].scatter, acc.scatter)
         assert again.accumulators[name].n == acc.n == 20
@@ -341,7 +349,7 @@ def test_ranks_stop_one_step_after_any_rank_sees_ctrl_c(tmp_path, in_place):
     point = build_points(cfg, tmp_path)[0]
     for this_rank_at, other_rank_at in ((3, 99), (99, 3), (3, 3), (0, 99)):
         fabric = _TwoRanks(other_rank_at, in_place)
-        loop = StreamingLoop(fabric, [point], cfg, tmp_path)
+        loop = StreamingLoop(fabric, [point], _settings(cfg), tmp_path, run_fingerprint="t")
         interrupt = SimpleNamespace(requested=False)
         stops = []
         for step in range(8):

@@ -43,6 +43,7 @@ from torchstereo.engine.outputs import (
 from torchstereo.engine.points import GridPoint
 from torchstereo.io.checkpoint import remove_checkpoints
 from torchstereo.io.results import ResultsError, is_complete, read_results
+from torchstereo.settings import RunSettings
 
 __all__ = ["RunInterrupted", "RunResult", "default_output_dir", "fingerprint", "run"]
 
@@ -83,7 +84,9 @@ def run(
         from torchstereo.engine.worker import RunPlan, stream_points
 
         fabric = instantiate_node(cfg.fabric)
-        plan = RunPlan(points, cfg, out, log_files(), swept=swept)
+        settings = RunSettings.from_config(cfg)
+        run_key = fingerprint(cfg, points[0].observer.content_fingerprint)
+        plan = RunPlan(points, settings, out, log_files(), swept=swept, run_fingerprint=run_key)
         with interruptible(out):
             result = fabric.launch(stream_points, plan)
         if result is not None and not cfg.get("keep_checkpoints", False):

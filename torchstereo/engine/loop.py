@@ -18,15 +18,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig
 
 from torchstereo.engine.estimate import estimate
-from torchstereo.engine.outputs import fingerprint
 from torchstereo.engine.points import GridPoint, stream_sizes
 from torchstereo.engine.schedule import Schedule, block_end_steps, evaluation_steps
 from torchstereo.engine.state import StreamState
 from torchstereo.io.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from torchstereo.io.tensorboard import RunLogger
+from torchstereo.settings import RunSettings
 from torchstereo.stats.jackknife import unmerge_moments
 
 log = logging.getLogger("torchstereo")
@@ -38,16 +37,19 @@ class StreamingLoop:
     Args:
         fabric: the Lightning Fabric of the run (ranks, device, collectives).
         points: the grid points, their observers already on ``fabric.device``.
-        cfg: the run's settings (``n_images``, ``batch_size``, ``seed``, checkpointing,
+        settings: the run's settings (:class:`~torchstereo.settings.RunSettings`: ``n_images``,
+            ``batch_size``, ``seed``, checkpointing,
             ``paired_blocks``, ``report_at``/``log_every``, ``samples_to_save``).
         out: the run folder; checkpoints go to ``out/checkpoints/<tag>rank<r>.pt``.
+        run_fingerprint: what decides the run's numbers (its configuration and input data);
+            a checkpoint resumes only a pass of the same fingerprint, tag and world size.
         tag: distinguishes the checkpoints of a training or jackknife pass from the run's.
         keep_final: checkpoint the finished pass (a training pass, whose moments the main pass
             follows).
         logger: running estimates go there (rank 0 of a single point only).
         evaluate: estimate at ``report_at``/``log_every`` (single points, no paired blocks).
         leave_out_of: the merged totals of a finished pass: then this is a jackknife pass over
-            ``cfg.paired_blocks`` blocks, whose block ends estimate every point on the totals
+            ``settings.paired_blocks`` blocks, whose block ends estimate every point on the totals
             without the block (:func:`~torchstereo.stats.jackknife.unmerge_moments`).
         sample_rows: keep the readout vectors of the first this many images of each stream
             (the decision-variable sample of the interval, :attr:`readout_sample`).
@@ -57,9 +59,10 @@ class StreamingLoop:
         self,
         fabric: Any,
         points: list[GridPoint],
-        cfg: DictConfig,
+        settings: RunSettings,
         out: Path,
         *,
+        run_fingerprint: str,
         tag: str = "",
         keep_final: bool = False,
         logger: RunLogger | None = None,
@@ -67,17 +70,18 @@ class StreamingLoop:
         leave_out_of: dict[str, Any] | None = None,
         sample_rows: int = 0,
     ) -> None:
-        self.fabric, self.points, self.cfg = fabric, points, cfg
+        self.fabric, self.points, self.cfg = fabric, points, settings
+        cfg = settings
         self.rank, world = fabric.global_rank, fabric.world_size
         self.device = fabric.device
         self.classes = points[0].estimator.classes
         self.schedule = Schedule(cfg.n_images, cfg.batch_size, world)
-        n_blocks = int(cfg.get("paired_blocks") or 0)
+        n_blocks = int(cfg.paired_blocks or 0)
         self.block_ends = block_end_steps(self.schedule, n_blocks)
         single = len(points) == 1
         self.evaluations = {}
         if single and not n_blocks and evaluate:
-            marks = {"report_at": cfg.get("report_at") or (), "log_every": cfg.get("log_every")}
+            marks = {"report_at": cfg.report_at, "log_every": cfg.log_every}
             self.evaluations = evaluation_steps(self.schedule, **marks)
         self.state = StreamState.create(
             stream_sizes(points),
@@ -91,7 +95,7 @@ class StreamingLoop:
         self.leave_out_of = leave_out_of
         self.keep_final = bool(keep_final)
         self.checkpoint = checkpoint_path(out, self.rank, tag)
-        self.key = f"{fingerprint(cfg, points[0].observer.content_fingerprint)}{tag}-world{world}"
+        self.key = f"{run_fingerprint}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
         background = points[0].observer.background
         shape = (cfg.batch_size, *background.shape)
@@ -191,7 +195,7 @@ class StreamingLoop:
         merged = self.merged()
         self.readout_sample = self._merged_readout_sample()
         self.state.timing["total_s"] = self.elapsed()
-        if self.keep_final or self.cfg.get("keep_checkpoints") or self.fabric.world_size > 1:
+        if self.keep_final or self.cfg.keep_checkpoints or self.fabric.world_size > 1:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
             # only from checkpoints of one step; one process saves only if its finish fails
             self.save_final()
@@ -378,7 +382,7 @@ class StreamingLoop:
         save_checkpoint(self.checkpoint, self.state.state_dict(), fingerprint=self.key)
 
     def _progress(self):
-        if self.rank != 0 or not self.cfg.get("progress", True):
+        if self.rank != 0 or not self.cfg.progress:
             return None
         from tqdm.auto import tqdm
 

@@ -63,6 +63,7 @@ def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
     """Fit ``point``'s readout from first-stage moments streamed on the training images
     (checkpointed as ``train-rank<r>.pt``, so an interrupted training resumes too)."""
     from torchstereo.engine.loop import StreamingLoop
+    from torchstereo.settings import RunSettings
     from torchstereo.stats.estimators import pooled_covariance
     from torchstereo.stats.moments import mean_difference
 
@@ -71,8 +72,9 @@ def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
     if fabric.global_rank == 0:
         log.info("fitting the slice templates on %d images per class", train.cfg.n_images)
     loop = StreamingLoop(
-        fabric, [train], train.cfg, out, tag="train-", keep_final=True, evaluate=False
-    )
+        fabric, [train], RunSettings.from_config(train.cfg), out,
+        run_fingerprint=train.fingerprint, tag="train-", keep_final=True, evaluate=False,
+    )  # fmt: skip
     merged = loop.run()
     absent, present = merged[train.absent_key], merged[train.present_key]
     delta = mean_difference(absent, present)

@@ -6,8 +6,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
-
 from torchstereo.engine import outputs
 from torchstereo.engine.estimate import estimate, sample_rows
 from torchstereo.engine.loop import (
@@ -18,6 +16,7 @@ from torchstereo.engine.loop import (
 )
 from torchstereo.engine.points import GridPoint
 from torchstereo.io.tensorboard import RunLogger
+from torchstereo.settings import RunSettings
 
 
 class RunPlan:
@@ -29,12 +28,15 @@ class RunPlan:
     def __init__(
         self,
         points: list[GridPoint],
-        cfg: DictConfig,
+        settings: RunSettings,
         out: Path,
         log_files: list[str] = (),
         swept: dict[str, str] | None = None,
+        *,
+        run_fingerprint: str,
     ) -> None:
-        self.points, self.cfg, self.out = points, cfg, out
+        self.points, self.settings, self.out = points, settings, out
+        self.run_fingerprint = run_fingerprint
         self.log_files = list(log_files)
         self.swept = dict(swept or {})  # the job's varied keys, for the SNR lines
 
@@ -42,7 +44,7 @@ class RunPlan:
 def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     """The streaming pass of this rank over every point; rank 0 returns the result (a sweep's
     holds the per-point SNRs), other ranks ``None``."""
-    points, cfg, out = plan.points, plan.cfg, plan.out
+    points, cfg, out = plan.points, plan.settings, plan.out
     outputs.attach_logs(plan.log_files, fabric.global_rank)
     guard = DeferredInterrupt()  # a Ctrl-C before the loop starts ends this rank cleanly too
     try:
@@ -61,10 +63,13 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     logger = RunLogger(out / "tensorboard", enabled=enabled)
     try:
         rows = sample_rows(points, cfg.n_images)
-        loop = StreamingLoop(fabric, points, cfg, out, logger=logger, sample_rows=rows)
+        loop = StreamingLoop(
+            fabric, points, cfg, out, run_fingerprint=plan.run_fingerprint, logger=logger,
+            sample_rows=rows,
+        )  # fmt: skip
         merged = loop.run()
         try:
-            jackknife = jackknife_pass(fabric, points, cfg, out, merged)
+            jackknife = jackknife_pass(fabric, plan, merged)
             started = time.perf_counter()
             results = (
                 [finish_point(loop, point, merged, jackknife, swept=plan.swept) for point in points]
@@ -85,20 +90,18 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     return results[0] if single else outputs.sweep_result(out, results)
 
 
-def jackknife_pass(
-    fabric: Any, points: list[GridPoint], cfg: DictConfig, out: Path, merged: dict
-) -> StreamingLoop | None:
+def jackknife_pass(fabric: Any, plan: RunPlan, merged: dict) -> StreamingLoop | None:
     """With ``jackknife_blocks = G``: a second pass over the same images, block by block, that
     estimates every point on the totals without each block (the images are regenerated from
     (seed, class, index), so nothing of the first pass is kept but its totals)."""
-    blocks = int(cfg.get("jackknife_blocks") or 0)
+    blocks = int(plan.settings.jackknife_blocks or 0)
     if not blocks:
         return None
-    settings = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
-    settings.paired_blocks, settings.report_at = blocks, None
+    settings = plan.settings.replace(paired_blocks=blocks, report_at=())
     second = StreamingLoop(
-        fabric, points, settings, out, tag="jackknife-", evaluate=False, leave_out_of=merged
-    )
+        fabric, plan.points, settings, plan.out, run_fingerprint=plan.run_fingerprint,
+        tag="jackknife-", evaluate=False, leave_out_of=merged,
+    )  # fmt: skip
     second.run()
     return second
 
@@ -126,10 +129,10 @@ def finish_point(
     timing["images_per_s"] = images / max(timing["wall_s"], 1e-12)
     timing["loop_images_per_s"] = images / max(loop_seconds, 1e-12)
     if single:
-        loop.record(result, cfg.n_images, keep=bool(cfg.get("report_at")), wall_s=timing["wall_s"])
+        loop.record(result, cfg.n_images, keep=bool(cfg.report_at), wall_s=timing["wall_s"])
     groups = {} if influence is None else {"influence": influence}
     if point.observer.background.test_streams is not None:
-        groups["decision"] = decision_pass(point, result, timing)
+        groups["decision"] = decision_pass(point, result, timing, cfg)
     result = outputs.expand_identical_views(point.observer, result)
     samples = {
         "absent": state.samples.get(point.absent_key),
@@ -182,19 +185,15 @@ def influence_group(result, absent, present, samples) -> dict | None:
     return group
 
 
-def decision_pass(point: GridPoint, result, timing: dict) -> dict:
+def decision_pass(point: GridPoint, result, timing: dict, settings: RunSettings) -> dict:
     """Given images: the template applied to every test image (the ``/decision`` group)."""
     from torchstereo.images.decision import decision_group
 
     start = time.perf_counter()
-    images = point.cfg.get("images") or {}
     group = decision_group(
-        point,
-        result,
-        level=point.estimator.level,
-        interval=str(images.get("auc_interval", "delong")),
-        seed=int(point.cfg.seed),
-    )
+        point, result, level=point.estimator.level, interval=settings.auc_interval,
+        seed=settings.seed, batch_size=settings.batch_size,
+    )  # fmt: skip
     timing["decision_s"] = time.perf_counter() - start
     return group
 

@@ -49,7 +49,9 @@ def decision_variables(observer, template: torch.Tensor, *, seed: int, batch_siz
     return out
 
 
-def decision_group(point, result, *, level: float, interval: str, seed: int) -> dict:
+def decision_group(
+    point, result, *, level: float, interval: str, seed: int, batch_size: int
+) -> dict:
     """The ``/decision`` group of ``results.h5`` (and ``roc.csv`` in the point's folder): the
     attributes of :class:`~torchstereo.stats.roc.AUCResult` (``auc``, ``ci_low``, ``ci_high``,
     ``se``, ``interval``, ``level``, ``n_absent``, ``n_present``, ``snr_test``,
@@ -59,8 +61,7 @@ def decision_group(point, result, *, level: float, interval: str, seed: int) -> 
 
     observer = point.observer
     background = observer.background
-    cfg = point.cfg
-    t = decision_variables(observer, result.template, seed=int(cfg.seed), batch_size=cfg.batch_size)
+    t = decision_variables(observer, result.template, seed=seed, batch_size=batch_size)
     summary = summarize_decisions(
         t["absent"], t["present"], level=level, interval=interval, seed=seed
     )
