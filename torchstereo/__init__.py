@@ -10,9 +10,17 @@ images (``torchstereo.stats``).
 
 __version__ = "0.1.0"
 
+#: What ``from torchstereo import ...`` offers; each loads its module on first use, so that
+#: ``import torchstereo`` (and the command line's ``--help``) does not load torch.
+__all__ = ["Observer", "compose", "observe", "run"]
+
 
 def __getattr__(name: str):
     # ``from torchstereo import run, compose`` without importing torch-heavy modules up front.
+    if name == "Observer":
+        from torchstereo.observer import Observer
+
+        return Observer
     if name == "run":
         import importlib
 
@@ -26,3 +34,7 @@ def __getattr__(name: str):
 
         return compose
     raise AttributeError(f"module 'torchstereo' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *__all__])

@@ -14,12 +14,10 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
-
-from torchstereo.channels.platisa import DESIGNS, TWO_STAGE_DESIGNS
-from torchstereo.volumes import Gaussian2D, Gaussian3D, display_to_data
+if TYPE_CHECKING:  # torch and the stages load on first use: help and a refused config skip them
+    import torch
 
 #: The package the Hydra configs install as (``conf/`` of the checkout, see pyproject.toml).
 CONF_PACKAGE = "torchstereo.conf"
@@ -162,6 +160,99 @@ class ConfigError(ValueError):
     """A configuration that cannot run, explained in one message."""
 
 
+#: Keys that the code reads although no config file sets them, so that ``+key=value`` adds
+#: them: a grid in one pass (``+sweep.beta=[0,10]``, ``+sweep.amplitude=[...]``; the grid
+#: refuses other sub-keys) and the random streams of the two classes (``+class_streams``).
+ADDED_KEYS = ("sweep", "sweep.beta", "sweep.amplitude", "class_streams")
+
+
+def config_keys(cfg: Any) -> list[str]:
+    """Every dotted key of the composed configuration ``cfg`` (Hydra's own aside), and
+    :data:`ADDED_KEYS`: the keys an override may name."""
+    from omegaconf import OmegaConf
+
+    container = OmegaConf.to_container(cfg, resolve=False)
+    container.pop("hydra", None)
+    keys: list[str] = []
+
+    def walk(node: Any, prefix: str) -> None:
+        for key, value in node.items():
+            keys.append(f"{prefix}{key}")
+            if isinstance(value, dict):
+                walk(value, f"{prefix}{key}.")
+
+    walk(container, "")
+    return [*keys, *(key for key in ADDED_KEYS if key not in keys)]
+
+
+def nearest_key(key: str, keys: Sequence[str]) -> str | None:
+    """The key of ``keys`` closest in spelling to ``key`` (``render.bta`` → ``render.beta``),
+    or ``None`` when none is close."""
+    import difflib
+
+    key = key.lstrip("+~")
+    close = difflib.get_close_matches(key, list(keys), n=1, cutoff=0.6)
+    if not close:  # a misspelt leaf of a right group: compare the leaves of that group
+        group, _, leaf = key.rpartition(".")
+        leaves = {k.rpartition(".")[2]: k for k in keys if k.rpartition(".")[0] == group}
+        close = [leaves[m] for m in difflib.get_close_matches(leaf, list(leaves), n=1)]
+    return close[0] if close else None
+
+
+def did_you_mean(key: str, keys: Sequence[str]) -> str:
+    """``"; did you mean render.beta?"`` for a misspelt ``key``, or ``""``."""
+    near = nearest_key(key, keys)
+    return f"; did you mean {near}?" if near else ""
+
+
+def check_added_keys(cfg: Any, overrides: Sequence[str]) -> None:
+    """Refuse a ``+key=value`` override (a key no config file sets) that no part of torchstereo
+    reads: it would be accepted and silently ignored (``+n_image=10`` runs the default
+    ``n_images``). A key is read when it is one of :data:`ADDED_KEYS`, a config group's choice
+    (``+channels=laguerre_gauss``), or a parameter of the ``_target_`` of its node
+    (``+channels.n_depth_channels=2`` with ``channels=mscho_c``). One :class:`ConfigError`
+    naming the nearest key."""
+    from omegaconf import OmegaConf
+
+    choices = OmegaConf.select(cfg, "hydra.runtime.choices", default=None) or {}
+    for line in overrides:
+        line = str(line)
+        if not line.startswith("+"):
+            continue
+        key = line.partition("=")[0].lstrip("+")
+        if key.split(".", 1)[0] in ("hydra", *ADDED_KEYS) or key in choices or _is_group(key):
+            continue
+        parent, _, leaf = key.rpartition(".")
+        if parent and _target_reads(OmegaConf.select(cfg, parent, default=None), leaf):
+            continue
+        keys = [k for k in config_keys(cfg) if k != key]
+        raise ConfigError(
+            f"{line.partition('=')[0]}: no part of torchstereo reads {key}, so the value would "
+            f"be ignored{did_you_mean(key, keys) or '; see docs/config.md for the keys'}"
+        )
+
+
+def _is_group(key: str) -> bool:
+    """Whether ``key`` names a config group (``+channels=laguerre_gauss`` adds its option)."""
+    return "." not in key and (conf_files() / key).is_dir()
+
+
+def _target_reads(node: Any, name: str) -> bool:
+    """Whether the ``_target_`` of the config ``node`` takes a parameter ``name``."""
+    import inspect
+
+    target = node.get("_target_") if hasattr(node, "get") else None
+    if not target:
+        return False
+    from hydra.utils import get_object
+
+    try:
+        parameters = inspect.signature(get_object(str(target))).parameters
+    except (ImportError, AttributeError, TypeError, ValueError):
+        return False
+    return name in parameters or any(p.kind is p.VAR_KEYWORD for p in parameters.values())
+
+
 def compose(overrides: Sequence[str] = ()):
     """The run configuration for ``overrides`` (command-line syntax), for notebooks and tests.
 
@@ -284,12 +375,16 @@ class SignalSpec:
 
     def volume(self, *, device=None) -> torch.Tensor:
         """The ``(D, H, W)`` signal volume (``space == "volume"`` only)."""
+        from torchstereo.volumes import Gaussian3D
+
         return Gaussian3D(
             size=self.size, variance=self.variance, amplitude=self.amplitude, center=self.center
         ).volume(device=device)
 
     def image(self, shape: tuple[int, int], *, device=None) -> torch.Tensor:
         """The ``(H', W')`` signal image (``space == "image"`` only)."""
+        from torchstereo.volumes import Gaussian2D
+
         return Gaussian2D(
             size=tuple(shape), variance=self.variance, amplitude=self.amplitude, center=self.center
         ).image(device=device)
@@ -317,6 +412,8 @@ def make_signal(
         raise ConfigError(f"signal.amplitude must be finite, got {amplitude!r}")
     if not (math.isfinite(float(variance)) and float(variance) > 0):
         raise ConfigError(f"signal.variance must be a positive number, got {variance!r}")
+    from torchstereo.volumes.units import display_to_data
+
     data_amplitude = (
         float(display_to_data(float(amplitude))) if units == "display" else float(amplitude)
     )
@@ -461,6 +558,8 @@ def _check_channel_set(n_channels: Any, width: Any, internal_noise_std: Any) -> 
 
 def _internal_noise(outputs: int, std: float):
     """N(0, std²) on each of ``outputs`` channel outputs, reproducible per image; or ``None``."""
+    import torch
+
     from torchstereo.channels import InternalNoise
 
     if float(std) == 0.0:
@@ -468,11 +567,26 @@ def _internal_noise(outputs: int, std: float):
     return InternalNoise(std=torch.full((int(outputs),), float(std)), key=1)
 
 
-#: The Platiša CHO designs (``torchstereo.channels.PlatisaCHO``; ``channels.design``), and
-#: those with a template-training pass first. The config options of ``conf/channels`` name
-#: them ``sscho``, ``mscho_a``, ``mscho_b``, ``mscho_c``, ``vcho`` (each file sets its design).
-PLATISA_DESIGNS = DESIGNS
-PLATISA_TWO_STAGE_DESIGNS = TWO_STAGE_DESIGNS
+def _platisa_designs() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``PLATISA_DESIGNS`` and ``PLATISA_TWO_STAGE_DESIGNS`` (the channels module loads torch)."""
+    from torchstereo.channels.platisa import DESIGNS, TWO_STAGE_DESIGNS
+
+    return DESIGNS, TWO_STAGE_DESIGNS
+
+
+def __getattr__(name: str) -> Any:
+    #: ``PLATISA_DESIGNS``: the Platiša CHO designs (``torchstereo.channels.PlatisaCHO``;
+    #: ``channels.design``), and ``PLATISA_TWO_STAGE_DESIGNS``: those with a template-training
+    #: pass first. The config options of ``conf/channels`` name them ``sscho``, ``mscho_a``,
+    #: ``mscho_b``, ``mscho_c``, ``vcho`` (each file sets its design). Read from the channels
+    #: module on first use, so that composing a configuration does not load torch.
+    if name == "PLATISA_DESIGNS":
+        return _platisa_designs()[0]
+    if name == "PLATISA_TWO_STAGE_DESIGNS":
+        return _platisa_designs()[1]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 #: Class streams of the training images of the two-stage designs (the run's are 0 and 1).
 TRAINING_STREAMS = (2, 3)
 
@@ -504,10 +618,9 @@ class PlatisaSpec:
     internal_noise_std: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.design not in PLATISA_DESIGNS:
-            raise ConfigError(
-                f"channels.design must be one of {PLATISA_DESIGNS}, got {self.design!r}"
-            )
+        designs = _platisa_designs()[0]
+        if self.design not in designs:
+            raise ConfigError(f"channels.design must be one of {designs}, got {self.design!r}")
         _check_channel_set(self.n_channels, self.width, self.internal_noise_std)
         depth = self.n_depth_channels
         if depth is not None and (isinstance(depth, bool) or int(depth) < 1):
@@ -523,7 +636,7 @@ class PlatisaSpec:
     @property
     def needs_training(self) -> bool:
         """True for the two-stage designs, whose slice templates are fitted first."""
-        return self.design in PLATISA_TWO_STAGE_DESIGNS
+        return self.design in _platisa_designs()[1]
 
     def first_stage(self, views: int, shape: tuple[int, int]):
         """The first-stage channelizer of a two-stage design: the same 2D LG channels on
@@ -555,6 +668,8 @@ class PlatisaSpec:
                 f"channels.design={self.design} needs fitted slice templates; the run fits them "
                 "on channels.n_train training images per class before the main pass"
             )
+        import torch
+
         try:
             return cho.final_stage(torch.tensor(self.templates, dtype=torch.float64))
         except ValueError as error:

@@ -25,6 +25,29 @@ def check_counts(cfg: DictConfig) -> None:
             raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
     check_run_settings(cfg)
     check_blocks(cfg, "jackknife_blocks", " (20 or more for a useful interval)")
+    _check_running_points(cfg)
+
+
+#: Image indices are int64 (torchstereo.random): ``n_images`` stays below this.
+MAX_IMAGES = 2**63 - 1
+#: Most running-SNR points (``log_every``) of one run: each is a whole estimate.
+MAX_RUNNING_POINTS = 10_000
+
+
+def _check_running_points(cfg: DictConfig) -> None:
+    """``n_images`` within the index range, and ``log_every`` leaving at most
+    :data:`MAX_RUNNING_POINTS` running estimates (``n_images=10**12`` with the default
+    ``log_every`` would list 10⁸ of them before the first image)."""
+    n = cfg.n_images
+    if n > MAX_IMAGES:
+        raise ConfigError(f"n_images must be below 2**63 (image indices are int64), got {n}")
+    every = cfg.get("log_every") or 0
+    if every and n // every > MAX_RUNNING_POINTS:
+        raise ConfigError(
+            f"log_every={every} asks for {n // every:,} running estimates over n_images={n:,} "
+            f"(at most {MAX_RUNNING_POINTS:,}); set log_every >= "
+            f"{math.ceil(n / MAX_RUNNING_POINTS)}, or log_every=0 for none"
+        )
 
 
 def check_geometry(cfg: DictConfig) -> None:
@@ -56,6 +79,18 @@ def _check_size(cfg: DictConfig, size) -> None:
         raise ConfigError(
             f"size={size}: one float32 volume needs {4 * voxels / 1e9:.3g} GB, more than the "
             f"memory budget of {budget / 1e9:.3g} GB (max_memory_gb); choose a smaller size"
+        )
+    batch = cfg.get("batch_size")
+    if _positive_int(batch) and 2 * 4 * batch * voxels > budget:
+        # the volume batch of torchstereo.engine.memory.memory_items, weighed from the numbers
+        # before any stage is built (a signal volume of size=700 alone takes seconds)
+        need = 2 * 4 * batch * voxels
+        where = "max_memory_gb" if limit is not None else "80% of this machine's memory"
+        raise ConfigError(
+            f"size={size}, batch_size={batch}: the run needs at least {need / 1e9:.1f} GB "
+            f"(volume batch (buffer and volumes + signal) {need / 1e9:.1f} GB), more than "
+            f"{budget / 1e9:.1f} GB ({where}); lower batch_size or size, or raise "
+            "max_memory_gb if the machine has the memory"
         )
 
 

@@ -31,8 +31,12 @@ class Schedule:
         return min(self.n_images, (step + 1) * self.world_size * self.batch_size)
 
     def step_reaching(self, count: int) -> int:
-        """The first step after which at least ``count`` images per class are accumulated."""
-        return next(s for s in range(self.n_steps) if self.images_after(s) >= count)
+        """The first step after which at least ``count`` images per class are accumulated
+        (closed form: step ``s`` holds ``min(n, (s + 1)·R·b)`` images)."""
+        if count > self.n_images:
+            raise ValueError(f"count must be at most n_images={self.n_images}, got {count}")
+        per_step = self.world_size * self.batch_size
+        return min(max(math.ceil(count / per_step) - 1, 0), self.n_steps - 1)
 
 
 def block_end_steps(schedule: Schedule, n_blocks: int) -> set[int]:
@@ -53,11 +57,20 @@ def evaluation_steps(
     """Steps after which the running estimate is computed: "log" (TensorBoard only) or
     "report" (also kept in ``/convergence``). The final estimate follows the last step."""
     steps: dict[int, str] = {}
-    marks = [(int(n), "report") for n in report_at]
-    if log_every:
-        marks += [(n, "log") for n in range(int(log_every), schedule.n_images, int(log_every))]
-    for count, kind in sorted(marks):
+    last = schedule.n_steps - 1
+    for count in sorted(int(n) for n in report_at):
         step = schedule.step_reaching(count)
-        if step < schedule.n_steps - 1 and steps.get(step) != "report":
-            steps[step] = kind
-    return steps
+        if step < last:
+            steps[step] = "report"
+    if log_every:
+        # one mark per step at most: the first multiple of log_every reached after each step
+        # that a mark falls in, so the work follows the marks, never their product with steps
+        every, per_step = int(log_every), schedule.world_size * schedule.batch_size
+        count = every
+        while count < schedule.n_images:
+            step = schedule.step_reaching(count)
+            if step >= last:
+                break
+            steps.setdefault(step, "log")
+            count = max(count + every, ((step + 1) * per_step // every + 1) * every)
+    return dict(sorted(steps.items()))

@@ -37,7 +37,13 @@ def check_job(overrides: list[str]) -> None:
 
 class CheckSweep(Callback):
     """A bad value in any job of a sweep stops the sweep before its first job, in one line;
-    the sweep's folder is named by the whole sweep's overrides (the same for every job)."""
+    the sweep's folder is named by the whole sweep's overrides (the same for every job). A
+    single run locks its folder before Hydra writes its files there."""
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from torchstereo.engine.lock import claim_or_exit
+
+        claim_or_exit(config.hydra.run.dir, config)
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from torchstereo import config as settings

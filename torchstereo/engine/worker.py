@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,8 @@ from torchstereo.engine.estimate import estimate, sample_rows
 from torchstereo.engine.grid import GridPoint
 from torchstereo.engine.loop import DeferredInterrupt, StepsInterrupted, StreamingLoop
 from torchstereo.io.tensorboard import RunLogger
+
+log = logging.getLogger("torchstereo")
 
 
 class RunPlan:
@@ -68,7 +71,10 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
             )
         except BaseException:
             if fabric.world_size == 1:  # (several ranks saved theirs at the end of the pass)
-                loop.save_final()
+                try:
+                    loop.save_final()
+                except OSError as full:  # a full disk, a file-size limit: report the first
+                    log.warning("the final checkpoint was not saved either: %s", full)
             raise
         if loop.rank == 0:
             outputs.log_estimates_done(len(points), time.perf_counter() - started)

@@ -10,9 +10,10 @@ Every file of a run folder (``results.h5``, checkpoints) is written here, so tha
 - files get the mode an ordinary ``open()`` gives (``0o666`` less the umask, and the folder's
   default ACL), so colleagues sharing a folder can read them;
 - the temporary files of a write that was killed are removed by the next write of the same
-  file: a temporary file of the same target older than this process (which cannot belong to
-  a live write of this process, and belongs to a killed one unless two processes write the same
-  file at once). Temporary files of other targets are never touched.
+  file, and when a run takes its folder's lock (:func:`remove_stale_in`): a temporary file of
+  the same target older than this process (which cannot belong to a live write of this
+  process, and belongs to a killed one unless two processes write the same file at once).
+  Temporary files of other targets are never touched.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class DiskFullError(OSError):
     def __str__(self) -> str:
         return (
             f"cannot write {self.path}: the disk is full ({self.strerror.lower()}); free some "
-            "space or choose another folder, then rerun (a run resumes from its last checkpoint)"
+            "space or choose another folder, then rerun"
         )
 
     def __reduce__(self):  # picklable across processes despite the custom signature
@@ -74,6 +75,15 @@ def disk_full(err: BaseException, path: str | os.PathLike) -> DiskFullError | No
             quota = "quota" in match.group(0)
             return DiskFullError(path, errno.EDQUOT if quota else errno.ENOSPC)
     return None
+
+
+def _errno_of(err: BaseException) -> int | None:
+    """The system's error code of ``err``, also where HDF5 quotes it in its message."""
+    code = getattr(err, "errno", None)
+    if code is None:
+        quoted = _ERRNO_IN_TEXT.search(str(err))
+        code = int(quoted.group(1)) if quoted else None
+    return code
 
 
 def _process_start() -> float:
@@ -107,10 +117,18 @@ def remove_stale_temporaries(path: str | os.PathLike) -> list[Path]:
     newer, and a write of another file has another name. Returns the files removed.
     """
     path = Path(path)
-    pattern = temporary_names(re.escape(path.name))
+    return remove_stale_in(path.parent, re.escape(path.name))
+
+
+def remove_stale_in(folder: str | os.PathLike, targets: str) -> list[Path]:
+    """:func:`remove_stale_temporaries` for every target in ``folder`` whose name matches the
+    regular expression ``targets``: a run calls it when it takes its folder's lock, so that a
+    write killed there (``kill -9``) leaves nothing behind even if that file is never written
+    again."""
+    pattern = temporary_names(targets)
     removed = []
     try:
-        entries = list(os.scandir(path.parent))
+        entries = list(os.scandir(folder))
     except OSError:
         return removed
     for entry in entries:
@@ -177,6 +195,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         _fsync_folder(path.parent)
     except (OSError, RuntimeError) as err:
         full = disk_full(err, path)
+        if full is None and _errno_of(err) == errno.EFBIG:  # a file-size limit (ulimit -f)
+            raise OSError(errno.EFBIG, os.strerror(errno.EFBIG), str(path)) from err
         if full is None or full is err:
             raise
         raise full from err

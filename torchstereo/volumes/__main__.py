@@ -36,8 +36,22 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as error:
         print(f"torchstereo.volumes: {error}", file=sys.stderr)
         return 2
+    except OSError as error:  # a full disk, a file-size limit, a folder that cannot be written
+        print(f"torchstereo.volumes: {_write_error(error, options.out)}", file=sys.stderr)
+        return 1
     print(path)
     return 0
+
+
+def _write_error(error: OSError, out: str) -> str:
+    """One line for a write the system refused."""
+    from torchstereo.io._atomic import disk_full
+
+    full = disk_full(error, out)
+    if full is not None:
+        return str(full)
+    reason = error.strerror or str(error)
+    return f"cannot write {error.filename or out}: {reason}"
 
 
 if __name__ == "__main__":
