@@ -8,6 +8,7 @@ from __future__ import annotations
 import builtins
 import errno
 import os
+import re
 import subprocess
 import sys
 import time
@@ -353,3 +354,105 @@ def test_the_observer_is_importable_from_the_package():
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "torchstereo.observer"
+
+
+# ------------------------------------------------- 18: mistakes with the user's images
+def _stacks(tmp_path: Path, shape: tuple[int, ...]) -> tuple[Path, Path]:
+    import numpy as np
+
+    rng = np.random.default_rng(5)
+    paths = []
+    for cls, shift in (("absent", 0.0), ("present", 0.5)):
+        path = tmp_path / f"{cls}.npy"
+        np.save(path, (rng.standard_normal(shape) + shift).astype(np.float32))
+        paths.append(path)
+    return paths[0], paths[1]
+
+
+@pytest.mark.parametrize(
+    "setting, message",
+    [("images.layout=view", "images.layout must be one of images, views, volumes"),
+     ("images.layout=views", "images.layout=views reads a 4-D stack (N, V, H, W): N sets of V "
+      "views, but {absent} holds a 3-D stack (40, 4, 4): 40 images of 4 × 4"),
+     ("images.present=", "images.present is not set")],
+)  # fmt: skip
+def test_user_image_mistakes_are_one_line_in_the_command_lines_syntax(
+    tmp_path, capsys, setting, message
+):
+    absent, present = _stacks(tmp_path, (40, 4, 4))
+    args = ["experiment=user_images", f"images.absent={absent}", f"images.present={present}",
+            "progress=false", "tensorboard=false", f"hydra.run.dir={tmp_path / 'run'}"]  # fmt: skip
+    if setting == "images.present=":
+        args.remove(f"images.present={present}")
+    else:
+        args.append(setting)
+    code, err = _cli(capsys, *args)
+    line = _one_line(err)
+    assert code == 2 and message.format(absent=absent) in line
+    assert (
+        "background." not in line and "cannot be read" not in line and "holds 1 image" not in line
+    )
+
+
+def test_the_same_check_speaks_pythons_syntax_to_observe(tmp_path):
+    absent, present = _stacks(tmp_path, (40, 4, 4))
+    settings = {"absent": str(absent), "present": str(present), "layout": "views"}
+    with pytest.raises(ConfigError, match=r'^layout="views" reads a 4-D stack .* leave layout '):
+        checks.check_given_images(settings, checks.python_spelling)
+    with pytest.raises(ConfigError, match=r"^present is not set: .* \(present=\"PATH\"\)"):
+        checks.check_given_images({"absent": str(absent)}, checks.python_spelling)
+
+
+# ------------------------------------------------------------ 19: help and feedback
+def test_help_for_an_experiment_lists_the_keys_it_reads():
+    done = subprocess.run([sys.executable, "-m", "torchstereo", "--help", "experiment=user_images"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    keys = done.stdout.split("== Most used keys", 1)[1]
+    for key in ("images.absent=???", "images.present=???", "images.layout=null", "n_images=null"):
+        assert f"\n  {key}  " in keys, key
+    assert "render.beta" not in keys and "signal.amplitude" not in keys
+
+
+def test_the_configuration_reference_has_an_images_table():
+    from torchstereo import docs
+
+    text = docs.config_markdown()
+    for key in ("absent", "present", "layout", "dataset", "split", "test_fraction", "signal"):
+        assert f"\n| `images.{key}` |" in text, key
+
+
+def test_a_run_says_what_it_is_about_to_run_and_where_the_results_went(tmp_path, capsys):
+    code, err = _cli(capsys, *TINY, f"hydra.run.dir={tmp_path}")
+    log = (tmp_path / "torchstereo.log").read_text()
+    assert code == 0, err
+    about = re.search(
+        rf"Stereo_V: 100 images per class, p = 128, unknown_means estimator, on (cpu|cuda); "
+        rf"run folder {re.escape(str(tmp_path))}\n",
+        log,
+    )
+    assert about is not None and about.start() < log.index("images streamed")
+    assert (
+        _one_line(err, "torchstereo: results in")
+        == f"torchstereo: results in {tmp_path / 'results.h5'}"
+    )
+    code, err = _cli(capsys, *TINY, f"hydra.run.dir={tmp_path}")  # read back: nothing new
+    assert code == 0 and "results in" not in err
+
+
+def test_too_few_given_images_speak_of_the_images_not_of_n_images(tmp_path, capsys):
+    absent, present = _stacks(tmp_path, (20, 8, 8))
+    code, err = _cli(capsys, "experiment=user_images", f"images.absent={absent}",
+                     f"images.present={present}", f"hydra.run.dir={tmp_path / 'run'}")  # fmt: skip
+    line = _one_line(err)
+    assert code == 2 and "the given images hold 10 per class for training" in line
+    assert "n_images" not in line and "channels=laguerre_gauss" in line
+
+
+def test_too_many_values_per_given_image_suggest_channels_not_the_analytic_path(tmp_path, capsys):
+    absent, present = _stacks(tmp_path, (4, 128, 128))  # p = 16384
+    code, err = _cli(capsys, "experiment=user_images", f"images.absent={absent}",
+                     f"images.present={present}", f"hydra.run.dir={tmp_path / 'run'}")  # fmt: skip
+    line = _one_line(err)
+    assert code == 2 and "p = 16384" in line and "channels=laguerre_gauss" in line
+    assert "estimator=theoretical" not in line

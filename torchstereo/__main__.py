@@ -49,6 +49,10 @@ def _hydra_main(cfg: DictConfig) -> float | None:
     out = hydra_cfg.runtime.output_dir
     try:
         check_added_keys(cfg, hydra_cfg.overrides.task)
+        if cfg.get("images") is not None:  # experiment=user_images: the images.* keys
+            from torchstereo.engine.checks import check_given_images
+
+            check_given_images(cfg.images)
         from torchstereo.engine.lock import RunFolderBusyError
         from torchstereo.io import DiskFullError
         from torchstereo.runner import RunInterrupted, run
@@ -98,7 +102,7 @@ def main() -> None:
 
 
 def _fail(line: str, code: int) -> None:
-    print(f"torchstereo: {line}", file=sys.stderr)
+    print(f"torchstereo: {_one_line(line)}", file=sys.stderr)
     raise SystemExit(code) from None
 
 

@@ -122,6 +122,23 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "number in (0, 1), leaving ≥ 1 test and ≥ 2 training images",
     ),
     "background.seed": ("the holdout permutation's seed (the run's `seed`)", "", "integer ≥ 0"),
+    # experiment=user_images: the images.* keys (the background, render and signal read them)
+    "images.absent": (
+        None,
+        "path",
+        "a file (.npy, .npz, .h5, .nii, .tif), a folder or a glob of PNG/TIFF files (required)",
+    ),
+    "images.present": (None, "path", "as images.absent, the same shape (required)"),
+    "images.layout": (None, "", "null (3-D stacks: images) | images | views | volumes"),
+    "images.dataset": (None, "", "null (the only one) or a name in both files"),
+    "images.split": (None, "", "holdout | resubstitution"),
+    "images.test_fraction": (
+        None,
+        "",
+        "number in (0, 1), leaving ≥ 1 test and ≥ 2 training images",
+    ),
+    "images.signal": (None, "data units", "null, or a .npy image (H, W) or item"),
+    "images.auc_interval": (None, "", "delong | bootstrap"),
     "render.layout": (
         "volumes: the given views are slices (Platiša designs, 3-D roi)",
         "",
@@ -457,6 +474,29 @@ def documented_keys(text: str, group: str | None) -> list[KeyDoc]:
     return docs
 
 
+def experiment_keys(option: str) -> list[KeyDoc]:
+    """The keys of the nodes an experiment file defines for itself (``images.*`` of
+    experiment=user_images): mappings that are neither a config group, ``observer`` nor a
+    key of config.yaml (``sweep``).
+    A key missing from :data:`KEYS` keeps its file comment as its meaning."""
+    if option in (None, "None", "null"):
+        return []
+    path = conf_root() / "experiment" / f"{option}.yaml"
+    if not path.is_file():
+        return []
+    text = path.read_text(encoding="utf-8")
+    content = _yaml(text)
+    groups = {group for group, _ in group_options()} | {"observer", "hydra", "defaults"}
+    groups |= set(_yaml((conf_root() / "config.yaml").read_text(encoding="utf-8")))  # sweep
+    own = {k for k, v in content.items() if isinstance(v, dict) and k not in groups}
+    comments = inline_comments(text)
+    docs = []
+    for key, default in flatten({k: content[k] for k in sorted(own)}):
+        meaning, unit, allowed = KEYS.get(key, (None, "", ""))
+        docs.append(KeyDoc(key, default, meaning or comments.get(key, ""), unit, allowed))
+    return docs
+
+
 def undocumented_keys() -> list[str]:
     """Keys of the configs that :data:`KEYS` lacks, or that have no meaning anywhere."""
     root = conf_root()
@@ -470,6 +510,9 @@ def undocumented_keys() -> list[str]:
         for name, _, comment in _file_keys(text, group)
         if name not in KEYS or not (KEYS[name][0] or comment)
     }
+    for group, option in group_options():
+        if group == "experiment":
+            missing |= {doc.key for doc in experiment_keys(option) if not doc.meaning}
     return sorted(missing)
 
 
@@ -554,7 +597,17 @@ def help_text(part: str, root: Any = None) -> str:
             lines.append(f"  {group:<{width}}  {', '.join(marked)}")
     elif part == "keys":
         lines = []
+        experiment = str(root.hydra.runtime.choices.get("experiment")) if root else None
+        own = experiment_keys(experiment) if experiment else []
+        for doc in own:  # the experiment's own keys first: they are what it reads
+            value = _select(root, doc.key) if root is not None else doc.default
+            value = "???" if value is None and doc.default == "???" else value  # required
+            unit = f"{doc.unit}; " if doc.unit else ""
+            lines += [f"  {doc.key}={_value(value)}  {doc.meaning}"]
+            lines += [f"      {unit}allowed: {doc.allowed}"] if doc.allowed else []
         for key in MOST_USED_KEYS:
+            if own and not _reads(root, key):
+                continue  # a key of a stage this experiment does not use (render=given)
             doc, option = _key_doc(key)
             value = _select(root, key) if root is not None else doc.default
             setting = (
@@ -567,6 +620,17 @@ def help_text(part: str, root: Any = None) -> str:
     else:
         raise ValueError(f"part must be 'experiments', 'groups' or 'keys', got {part!r}")
     return "\n".join(lines).replace("$", "$$")  # Hydra fills the template with string.Template
+
+
+def _reads(root: Any, key: str) -> bool:
+    """Whether the composed configuration has ``key`` (a top-level key, or a key of a group
+    whose chosen option defines it, or of a group with no option chosen yet)."""
+    from omegaconf import OmegaConf
+
+    group = key.split(".", 1)[0]
+    if "." not in key or OmegaConf.select(root, group, default=None) is None:
+        return True
+    return OmegaConf.select(root, key, default="<absent>", throw_on_missing=False) != "<absent>"
 
 
 def _select(root: Any, key: str) -> Any:
@@ -660,8 +724,14 @@ def config_markdown() -> str:
         for option in by_group[group]:
             out += [f"### `{group}={option}`", "", describe(group, option), ""]
             if group in ("experiment", "observer"):
-                sets = settings(group, option)
+                own = experiment_keys(option) if group == "experiment" else []
+                nodes = {doc.key.split(".", 1)[0] for doc in own}
+                sets = [s for s in settings(group, option) if s.split("=")[0].split(".")[0]
+                        not in nodes]  # fmt: skip
                 out += ["Sets: " + ", ".join(f"`{s}`" for s in sets) + ".", ""]
+                if own:
+                    out += [f"Its own keys ({', '.join(f'`{n}.*`' for n in sorted(nodes))}):", ""]
+                    out += _table(own)
                 continue
             text = (root / group / f"{option}.yaml").read_text(encoding="utf-8")
             out += _table(documented_keys(text, group))

@@ -75,6 +75,9 @@ def run(
                 for point, stored in zip(points, finished):
                     log_stored(point_label(point.cfg, swept), stored.path, stored.snr)
                 return _summary(out, finished)
+        from torchstereo.engine.checks import run_summary
+
+        log.info(run_summary(cfg, points, out))
         if not points[0].estimator.classes:
             from torchstereo.engine.analytic import run_analytic
 

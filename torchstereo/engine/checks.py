@@ -202,11 +202,29 @@ def _check_sampled(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec
     if per_block * len(estimator.classes) < needed:
         per_class = math.ceil(needed / len(estimator.classes))
         where = f"in each of the {blocks} paired blocks" if blocks else "in all"
+        if _given_images(observer):  # the user gave the images: no n_images was ever set
+            raise ConfigError(
+                f"estimator {estimator.name} with p = {p} values per image (the bound of the "
+                f"structural rank) needs at least {needed} training images {where} "
+                f"({per_class * max(blocks, 1)} per class), but the given images hold "
+                f"{cfg.n_images} per class for training; give more images, or fewer values per "
+                f"image: {_FEWER_VALUES}"
+            )
         raise ConfigError(
             f"estimator {estimator.name} with p = {p} (the bound of the structural rank) needs "
             f"at least {needed} images {where} "
             f"(n_images >= {per_class * max(blocks, 1)} per class); got n_images={cfg.n_images}"
         )
+
+
+#: What reduces p for given images (whose pixels are theirs): channels, or a smaller region.
+_FEWER_VALUES = "channels (e.g. channels=laguerre_gauss) or a region of interest (e.g. roi=8)"
+
+
+def _given_images(observer: Observer) -> bool:
+    """Whether the run reads the user's own images (``experiment=user_images``), whose count
+    is theirs and whose covariance has no analytic form."""
+    return type(observer.background).__name__ == "UserImages"
 
 
 def _check_source(cfg: DictConfig, observer: Observer) -> None:
@@ -239,6 +257,13 @@ def min_images_key(estimator: EstimatorSpec) -> str:
 def check_memory(cfg: DictConfig, observer: Observer, *, matrices: int, p: int) -> None:
     budget = float(cfg.max_covariance_gb) * 1e9
     need = matrices * p * p * 8
+    if need > budget and _given_images(observer):
+        raise ConfigError(
+            f"{observer.name}: p = {p} values per image means {matrices} float64 matrices of "
+            f"{p * p * 8 / 1e9:.1f} GB ({need / 1e9:.1f} GB > max_covariance_gb="
+            f"{cfg.max_covariance_gb}); reduce p with {_FEWER_VALUES}, or raise "
+            "max_covariance_gb if the machine has the memory"
+        )
     if need > budget:
         raise ConfigError(
             f"{observer.name}: p = {p} pixels means {matrices} float64 matrices of "
@@ -247,3 +272,84 @@ def check_memory(cfg: DictConfig, observer: Observer, *, matrices: int, p: int) 
             "path (estimator=theoretical) where the background allows it, or raise "
             "max_covariance_gb if the machine has the memory"
         )
+
+
+# ------------------------------------------------------------------------ given images
+#: The layouts of a given stack (torchstereo.images.stacks.LAYOUTS), in the order of the docs.
+IMAGE_LAYOUTS = ("images", "views", "volumes")
+
+
+def command_line_spelling(key: str, value: str | None = None) -> str:
+    """``images.layout`` / ``images.layout=views``: a setting as the command line writes it."""
+    return f"images.{key}" if value is None else f"images.{key}={value}"
+
+
+def python_spelling(key: str, value: str | None = None) -> str:
+    """``layout`` / ``layout="views"``: the same setting as ``observe()`` takes it."""
+    return key if value is None else f'{key}="{value}"'
+
+
+def check_given_images(settings, spell=command_line_spelling) -> None:
+    """The settings of given images (``images.*`` of ``experiment=user_images``; the keyword
+    arguments of ``observe()``), checked before any file is read past its header: both classes
+    set, a known layout, and a layout that fits the stack's shape. ``spell`` writes a setting
+    in the caller's syntax, so that each front door's messages say what to type there."""
+    from omegaconf import OmegaConf
+
+    def value(key: str):
+        if OmegaConf.is_config(settings) and OmegaConf.is_missing(settings, key):
+            return None
+        return settings.get(key)
+
+    for cls in ("absent", "present"):
+        if value(cls) in (None, "", "???"):
+            raise ConfigError(
+                f"{spell(cls)} is not set: give the signal-{cls} images as a file, folder or "
+                f"pattern ({spell(cls, 'PATH')})"
+            )
+    layout = value("layout")
+    if layout is not None and layout not in IMAGE_LAYOUTS:
+        raise ConfigError(
+            f"{spell('layout')} must be one of {', '.join(IMAGE_LAYOUTS)} (or null: images for "
+            f"(N, H, W) stacks), got {layout!r}"
+        )
+    if layout in ("views", "volumes"):
+        from torchstereo.images.stacks import ImageStack
+
+        for cls in ("absent", "present"):
+            try:
+                stack = ImageStack(str(value(cls)), dataset=value("dataset"), name=cls)
+            except ValueError:  # a 4-D stack (the layout is needed) or unreadable: read later
+                continue
+            shape = (stack.n, *stack.item_shape)
+            item = "(N, V, H, W): N sets of V views" if layout == "views" else "(N, D, H, W)"
+            raise ConfigError(
+                f"{spell('layout', layout)} reads a 4-D stack {item}, but {value(cls)} holds "
+                f"a 3-D stack {shape}: {shape[0]} images of {shape[1]} × {shape[2]}; leave "
+                f"{spell('layout')} unset (null) to read them as images, or save the "
+                f"{'views of each item' if layout == 'views' else 'volumes'} along a 4th axis"
+            )
+
+
+# ------------------------------------------------------------------------ what runs
+def run_summary(cfg: DictConfig, points: list, out) -> str:
+    """One line, logged before the work starts, that says what is about to run: the observer,
+    the images per class, p, the estimator, the device and the run folder."""
+    point = points[0]
+    fabric = cfg.get("fabric") or {}
+    accelerator, devices = str(fabric.get("accelerator", "auto")), fabric.get("devices", 1)
+    if accelerator == "auto":
+        import torch
+
+        accelerator = "cuda" if torch.cuda.is_available() else "cpu"
+    device = accelerator if str(devices) in ("1", "None") else f"{devices} × {accelerator}"
+    count = (
+        f"{cfg.n_images:,} images per class"
+        if point.estimator.classes
+        else "no images (analytic moments)"
+    )
+    grid = f", {len(points)} grid points" if len(points) > 1 else ""
+    return (
+        f"{point.observer.name}: {count}, p = {point.observer.p}{grid}, "
+        f"{point.estimator.name} estimator, on {device}; run folder {out}"
+    )
