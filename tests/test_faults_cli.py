@@ -456,3 +456,14 @@ def test_too_many_values_per_given_image_suggest_channels_not_the_analytic_path(
     line = _one_line(err)
     assert code == 2 and "p = 16384" in line and "channels=laguerre_gauss" in line
     assert "estimator=theoretical" not in line
+
+
+def test_an_added_key_nothing_reads_is_refused_in_python_and_in_every_sweep_job(tmp_path):
+    with pytest.raises(ConfigError, match=r"\+n_image: no part of torchstereo reads n_image"):
+        compose(["+n_image=10"])
+    sweep = subprocess.run([sys.executable, "-m", "torchstereo", "-m", *TINY, "seed=0,1",
+                            "+n_imags=5", f"hydra.sweep.dir={tmp_path}"], capture_output=True,
+                           text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    line = _one_line(sweep.stderr)
+    assert sweep.returncode == 2 and "sweep job #0" in line and "did you mean n_images?" in line
+    assert not list(tmp_path.rglob("results.h5"))

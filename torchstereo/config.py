@@ -268,7 +268,9 @@ def compose(overrides: Sequence[str] = ()):
 
     conf_files()  # a readable error when the configs are not installed
     with initialize_config_module(config_module=CONF_PACKAGE, version_base="1.3"):
-        return hydra_compose(config_name="config", overrides=list(overrides))
+        cfg = hydra_compose(config_name="config", overrides=list(overrides))
+    check_added_keys(cfg, overrides)  # a +key nothing reads: refused, as on the command line
+    return cfg
 
 
 def conf_files():

@@ -30,9 +30,12 @@ def check_job(overrides: list[str]) -> None:
     """Compose one job's configuration and make every check a run makes before any work."""
     from hydra import compose
 
+    from torchstereo.config import check_added_keys
     from torchstereo.engine.grid import build_points
 
-    build_points(compose(config_name="config", overrides=overrides))
+    cfg = compose(config_name="config", overrides=overrides)
+    check_added_keys(cfg, overrides)
+    build_points(cfg)
 
 
 class CheckSweep(Callback):
