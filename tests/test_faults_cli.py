@@ -339,7 +339,9 @@ def _imports(*args: str) -> tuple[int, set[str]]:
     return done.returncode, names
 
 
-@pytest.mark.parametrize("args", [("--help",), ("render.bta=10",), ("+n_image=3",)])
+@pytest.mark.parametrize(
+    "args", [("--help",), ("render.bta=10",), ("+n_image=3",), ("roi=nan",), ("n_images=x",)]
+)
 def test_help_and_a_refused_configuration_do_not_load_torch(args):
     code, names = _imports(*args)
     assert code in (0, 2) and "hydra" in names

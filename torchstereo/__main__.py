@@ -49,6 +49,10 @@ def _hydra_main(cfg: DictConfig) -> float | None:
     out = hydra_cfg.runtime.output_dir
     try:
         check_added_keys(cfg, hydra_cfg.overrides.task)
+        if cfg.get("n_images") is not None:  # the values first, before torch is loaded
+            from torchstereo.engine.checks import check_counts
+
+            check_counts(cfg)
         if cfg.get("images") is not None:  # experiment=user_images: the images.* keys
             from torchstereo.engine.checks import check_given_images
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+import os
+from typing import TYPE_CHECKING
 
 from omegaconf import DictConfig
 
 from torchstereo.config import ConfigError, EstimatorSpec
-from torchstereo.io.results import COVARIANCE_MAX_P
-from torchstereo.observer import Observer
+
+if TYPE_CHECKING:  # check_counts runs before torch is loaded: a refused value answers at once
+    from torchstereo.observer import Observer
 
 
 def check_counts(cfg: DictConfig) -> None:
@@ -99,9 +102,12 @@ def _positive_int(value) -> bool:
 
 
 def _default_budget() -> float:
-    from torchstereo.engine.memory import default_budget
-
-    return default_budget()
+    """:func:`torchstereo.engine.memory.default_budget` (80% of the physical memory, or ∞),
+    by the same rule, without loading the engine's torch modules."""
+    try:
+        return 0.8 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return math.inf
 
 
 def check_blocks(cfg: DictConfig, key: str, advice: str = "") -> int:
@@ -172,6 +178,8 @@ def _check_interval(observer: Observer, estimator: EstimatorSpec) -> None:
 
 
 def _check_analytic(cfg: DictConfig, observer: Observer) -> None:
+    from torchstereo.io.results import COVARIANCE_MAX_P
+
     if not observer.renderer.is_linear:
         raise ConfigError(
             "estimator theoretical pushes the background covariance through S (A K Aᵀ), which "
