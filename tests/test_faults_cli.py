@@ -469,3 +469,12 @@ def test_an_added_key_nothing_reads_is_refused_in_python_and_in_every_sweep_job(
     line = _one_line(sweep.stderr)
     assert sweep.returncode == 2 and "sweep job #0" in line and "did you mean n_images?" in line
     assert not list(tmp_path.rglob("results.h5"))
+
+
+def test_no_config_sets_hydras_mode():
+    """The command line skips Hydra's composition that only reads hydra.mode (__main__)."""
+    from omegaconf import OmegaConf
+
+    for path in (ROOT / "conf").rglob("*.yaml"):
+        node = OmegaConf.load(path)
+        assert OmegaConf.select(node, "hydra.mode", default=None) is None, path

@@ -18,6 +18,7 @@ Help and a refused configuration do not load torch, so that they answer at once.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import re
@@ -92,7 +93,8 @@ def main() -> None:
         return
     os.environ[_FULL_ERROR] = "1"  # Hydra's errors reach the handler below instead of stderr
     try:
-        _hydra_main()
+        with _composed_once():
+            _hydra_main()
     except BrokenPipeError:  # `--help | head`: the reader left
         _quiet_stdout()
     except Exception as error:
@@ -103,6 +105,29 @@ def main() -> None:
         _fail(line, code)
     finally:
         _restore_environment()
+
+
+#: Arguments that may set ``hydra.mode`` (an override, or a config outside the package's).
+_MAY_SET_MODE = ("hydra.mode", "searchpath", "--config-dir", "-cd", "--config-path", "-cp")
+
+
+@contextlib.contextmanager
+def _composed_once():
+    """Hydra composes the whole configuration twice per run: once only to read ``hydra.mode``,
+    which no torchstereo config sets (tests/test_faults_cli.py checks it). Unless the command
+    line may set it, the first composition is skipped (a third of a second of every run and
+    every refusal); ``-m`` still chooses a sweep."""
+    from hydra._internal.hydra import Hydra
+
+    if any(flag in arg for arg in sys.argv[1:] for flag in _MAY_SET_MODE):
+        yield
+        return
+    original = Hydra.get_mode
+    Hydra.get_mode = lambda self, config_name, overrides: None
+    try:
+        yield
+    finally:
+        Hydra.get_mode = original
 
 
 def _fail(line: str, code: int) -> None:
