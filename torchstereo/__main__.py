@@ -204,6 +204,7 @@ def _suggest(key: str) -> str:
 
     overrides = [a for a in sys.argv[1:] if "=" in a and not a.startswith("-")]
     overrides = [a for a in overrides if not a.lstrip("+~").startswith("hydra.")]
+    overrides = [a for a in overrides if not _sweeps(a)]  # a -m value list composes no config
     dropped = {key}
     for _ in range(len(overrides) + 1):
         kept = [a for a in overrides if a.partition("=")[0].lstrip("+~") not in dropped]
@@ -218,6 +219,15 @@ def _suggest(key: str) -> str:
             continue
         return did_you_mean(key, config_keys(cfg))
     return ""
+
+
+def _sweeps(override: str) -> bool:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        return OverridesParser.create().parse_override(override).is_sweep_override()
+    except Exception:  # an override Hydra cannot parse: leave it out as well
+        return True
 
 
 def write_error(error: BaseException) -> str | None:
