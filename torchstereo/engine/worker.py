@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,8 @@ from torchstereo.engine.loop import (
 from torchstereo.engine.points import GridPoint
 from torchstereo.io.tensorboard import RunLogger
 from torchstereo.settings import RunSettings
+
+log = logging.getLogger("torchstereo")
 
 
 class RunPlan:
@@ -78,7 +81,10 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
             )
         except BaseException:
             if fabric.world_size == 1:  # (several ranks saved theirs at the end of the pass)
-                loop.save_final()
+                try:
+                    loop.save_final()
+                except OSError as full:  # a full disk, a file-size limit: report the first
+                    log.warning("the final checkpoint was not saved either: %s", full)
             raise
         if loop.rank == 0:
             outputs.log_estimates_done(len(points), time.perf_counter() - started)
