@@ -23,35 +23,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from torchstereo.settings import setting_docs
+
 #: ``key: (meaning or None for the file's own comment, unit, allowed values)``. A key is
 #: ``group.key`` (``render.beta``), or a top-level key of config.yaml (``n_images``).
 KEYS: dict[str, tuple[str | None, str, str]] = {
-    # config.yaml
+    # config.yaml (the run's own settings are declared in torchstereo.settings, added below)
     "size": (None, "voxels", "integer ≥ 1, or [D, H, W] of integers ≥ 1"),
-    "n_images": (None, "images per class", "integer ≥ 2 (and enough for the rank: p + 4)"),
-    "seed": (None, "", "integer ≥ 0"),
-    "batch_size": (None, "volumes", "integer ≥ 1"),
     "roi": (None, "pixels or voxels", "null, or integers ≥ 1 within the views"),
     "roi_center": (None, "pixels", "null, or [row, col] that keeps the roi inside the views"),
-    "max_covariance_gb": (None, "GB (10⁹ bytes)", "number > 0"),
-    "max_memory_gb": (None, "GB (10⁹ bytes)", "null or number > 0"),
-    "samples_to_save": (None, "images per class", "integer ≥ 0"),
-    "log_every": (None, "images per class", "integer ≥ 0 (0: no running points)"),
-    "report_at": (None, "images per class", "list of integers in [2, n_images]"),
-    "checkpoint_every": (None, "batches", "integer ≥ 1"),
-    "tensorboard": ("write TensorBoard events in <run dir>/tensorboard", "", "true | false"),
-    "progress": ("show a progress bar of the images streamed", "", "true | false"),
-    "resume": (None, "", "true | false"),
-    "force": (None, "", "true | false"),
-    "keep_checkpoints": (None, "", "true | false"),
     "output_dir": (None, "path", "null (derived from the configuration) or a folder"),
     "sweep": (None, "degrees; display scale", "null, or lists under the keys beta, amplitude"),
-    "paired_blocks": (None, "blocks", "0, or integer in [2, n_images / batch_size]"),
-    "jackknife_blocks": (
-        None,
-        "blocks",
-        "0, or integer in [2, n_images / batch_size] (20 or more for a useful interval)",
-    ),
     # background
     "background._target_": ("the volume class Hydra instantiates", "", "a class name"),
     "background.size": ("volume edge (the run's `size`)", "voxels", "as `size`"),
@@ -147,12 +129,15 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
     "images.present": (None, "path", "as images.absent, the same shape (required)"),
     "images.layout": (None, "", "null (3-D stacks: images) | images | views | volumes"),
     "images.dataset": (None, "", "null (the only one) or a name in both files"),
-    "images.split": (None, "", "holdout | resubstitution"),
+    "images.test_absent": (None, "path", "null, or as images.absent (with test_present)"),
+    "images.test_present": (None, "path", "null, or as images.present (with test_absent)"),
+    "images.split": (None, "", "null | holdout | resubstitution | given"),
     "images.test_fraction": (
         None,
         "",
         "number in (0, 1), leaving ≥ 1 test and ≥ 2 training images",
     ),
+    "images.split_index": (None, "", "integer ≥ 0"),
     "images.signal": (None, "data units", "null, or a .npy image (H, W) or item"),
     "images.auc_interval": (None, "", "delong | bootstrap"),
     "render.layout": (
@@ -393,6 +378,7 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
     # observer (set by the observer and experiment files)
     "observer.name": ("the observer's name in logs, results and folder names", "", "any string"),
 }
+KEYS.update(setting_docs())
 
 #: The keys the command line's ``--help`` lists: those that README.md, docs/ and the experiment
 #: files set most often besides the experiment and the groups (counted when this list was made:

@@ -18,10 +18,10 @@ images:
   present: ???             # the signal-present images, same shape
   layout: null             # images | views | volumes; null: (N, H, W) stacks are images
   dataset: null            # array (.npz) or dataset/group (HDF5) inside both files
-  test_absent: null        # given test images of each class (split=given): train on
-  test_present: null       #   absent/present, test on these
-  split: null              # holdout | resubstitution (test on the training images: optimistic)
-                           #   | given; null: given with test images, else holdout
+  test_absent: null        # signal-absent test images (split=given: absent/present train)
+  test_present: null       # signal-present test images (split=given), the same shape
+  split: null              # holdout | resubstitution (tests the training images) | given;
+                           #   null: given with test images, else holdout
   test_fraction: 0.5       # holdout: fraction of each class held out for testing, in (0, 1)
   split_index: 0           # holdout: which of the seeded random splits (repeated splits)
   signal: null             # known Δ (.npy of one image/item): estimator=known_difference
