@@ -350,7 +350,9 @@ def test_a_stack_larger_than_its_blocks_is_never_read_whole(tmp_path, monkeypatc
     mean = stack.scan()
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    assert mean == pytest.approx(float(values.astype(np.float64).mean()), abs=1e-12)
+    # the scan sums each block in its float32 (pairwise): error below log2(n)·ε₃₂·mean|x|
+    bound = np.log2(values.size) * np.finfo(np.float32).eps * np.abs(values).mean()
+    assert mean == pytest.approx(float(values.astype(np.float64).mean()), abs=bound)
     assert peak < 4 * 2**20 * 3  # a few 1-MB blocks, not 8 MB
 
 

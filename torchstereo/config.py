@@ -818,10 +818,18 @@ def _size(size: Any) -> tuple[int, int, int]:
 
 
 def instantiate_node(node: Any) -> Any:
-    """``hydra.utils.instantiate`` with a constructor's ``ValueError`` surfaced as ConfigError."""
+    """``hydra.utils.instantiate`` with a constructor's ``ValueError`` surfaced as ConfigError.
+
+    A flat node (a ``_target_`` and plain values, the form of every stage config) is resolved
+    and its target called directly, which is what ``instantiate(node, _convert_="all")`` does
+    for it, at a tenth of the cost; anything else goes through Hydra."""
     from hydra.utils import instantiate
 
     try:
+        flat = _flat_call(node)
+        if flat is not None:
+            target, kwargs = flat
+            return target(**kwargs)
         return instantiate(node, _convert_="all")
     except ConfigError:
         raise
@@ -830,3 +838,25 @@ def instantiate_node(node: Any) -> Any:
         while cause.__cause__ is not None:
             cause = cause.__cause__
         raise ConfigError(f"invalid configuration: {cause}") from error
+
+
+def _flat_call(node: Any) -> tuple[Any, dict] | None:
+    """``(callable, keyword arguments)`` of a node with a ``_target_`` and no nested
+    ``_target_`` or other special key, or ``None`` (then Hydra instantiates it)."""
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.is_dict(node) or "_target_" not in node:
+        return None
+    values = OmegaConf.to_container(node, resolve=True)
+
+    def nested(value: Any) -> bool:
+        if isinstance(value, dict):
+            return any(str(k).startswith("_") for k in value) or any(map(nested, value.values()))
+        return isinstance(value, list) and any(map(nested, value))
+
+    target = values.pop("_target_")
+    if any(str(key).startswith("_") for key in values) or any(map(nested, values.values())):
+        return None
+    from hydra.utils import get_method
+
+    return get_method(str(target)), values

@@ -296,9 +296,11 @@ class _FolderSource:
 
 
 def _sum(block: np.ndarray) -> float:
-    """The sum of ``block``'s values in float64 (no float64 copy of the block): finite exactly
-    when every value is, since float32 values cannot overflow a float64 sum."""
-    return float(block.reshape(-1).sum(dtype=np.float64))
+    """The sum of ``block``'s values, accumulated in the block's float32: non-finite when some
+    value is NaN or Inf (or, rarely, when the sum overflows, which the caller's exact check
+    then clears), one vectorised pass without a float64 copy."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.add.reduce(block.reshape(-1), dtype=block.dtype))
 
 
 def _png_header(file: Path) -> None:
@@ -479,7 +481,8 @@ class ImageStack:
 
     def scan(self) -> float:
         """One pass before any work: refuse NaN/Inf (first bad image named) and a stack whose
-        images are all identical; return the grand mean (float64)."""
+        images are all identical; return the grand mean (summed block by block in float32,
+        to about log2(n)·ε₃₂ of the mean absolute value)."""
         if self._grand is not None:
             return self._grand
         total = 0.0
@@ -497,6 +500,7 @@ class ImageStack:
                 block_sum = _sum(block)  # a NaN or Inf makes it non-finite: only then is each
                 if not math.isfinite(block_sum):  # image looked at
                     self._check_finite(block, positions)
+                    block_sum = float(block.sum(dtype=np.float64))  # (a float32 overflow)
                 total += block_sum
                 varies = varies or bool((block[-1] != first).any()) or bool((block != first).any())
         except BaseException:
