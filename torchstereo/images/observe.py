@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import os
+import pickle
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -527,7 +528,7 @@ def _config(options: dict, **images) -> Any:
         names.append(f"channels={options['channel_kind']}")
     if images["signal"] is not None:
         names.append("estimator=known_difference")
-    cfg = _copy(_composed(tuple(names), tuple(str(o) for o in options["overrides"])))
+    cfg = _composed(tuple(names), tuple(str(o) for o in options["overrides"]))
     with open_dict(cfg):
         if options["observer"] != "hotelling":  # (a readout of its own: in the fingerprint)
             cfg.observer.name = options["observer"].upper()
@@ -555,17 +556,22 @@ def _config(options: dict, **images) -> Any:
     return cfg
 
 
-@functools.lru_cache(maxsize=16)
 def _composed(names: tuple[str, ...], overrides: tuple[str, ...]):
+    """A fresh copy of the composed configuration (composed once per set of choices)."""
+    return pickle.loads(_composed_bytes(names, overrides))
+
+
+@functools.lru_cache(maxsize=16)
+def _composed_bytes(names: tuple[str, ...], overrides: tuple[str, ...]) -> bytes:
     from torchstereo.config import compose
 
-    return compose([*names, *overrides])
+    return pickle.dumps(compose([*names, *overrides]))
 
 
 def _copy(cfg):
-    from omegaconf import OmegaConf
-
-    return OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    """An independent copy of a configuration (a pickle round trip: a quarter of the cost of
+    rebuilding it from a container)."""
+    return pickle.loads(pickle.dumps(cfg))
 
 
 def _background(absent, present, **keys):

@@ -299,8 +299,11 @@ def _sum(block: np.ndarray) -> float:
     """The sum of ``block``'s values, accumulated in the block's float32: non-finite when some
     value is NaN or Inf (or, rarely, when the sum overflows, which the caller's exact check
     then clears), one vectorised pass without a float64 copy."""
+    flat = block.reshape(-1)
+    if flat.dtype == np.float32 and flat.flags.c_contiguous:  # torch's vectorised reduction
+        return float(torch.from_numpy(flat).sum())
     with np.errstate(over="ignore", invalid="ignore"):
-        return float(np.add.reduce(block.reshape(-1), dtype=block.dtype))
+        return float(np.add.reduce(flat, dtype=flat.dtype))
 
 
 def _png_header(file: Path) -> None:
