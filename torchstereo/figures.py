@@ -599,7 +599,7 @@ def plot_roc(runs: list[Run], out: Path) -> Path | None:
     or bootstrap, at the run's level) and Φ(SNR/√2) of the training estimate; the legend sits
     inside the axes, in the lower right (below the chance line, where a curve above chance
     does not go), with "chance" last."""
-    from torchstereo.stats.roc import roc_curve
+    from torchstereo.stats.roc import roc_axes, roc_curve
 
     tested = [run for run in runs if run.decision and "decision/t_absent" in run.data]
     if not tested:
@@ -617,12 +617,7 @@ def plot_roc(runs: list[Run], out: Path) -> Path | None:
             if "auc_from_snr" in run.snr:
                 text += f", Φ(SNR/√2) {run.snr['auc_from_snr']:.3f}"
             ax.plot(fpr, tpr, linewidth=1.3, label=f"{name}\n{text}")
-        ax.plot([0, 1], [0, 1], linestyle="--", color="0.6", linewidth=0.8, label="chance")
-        ax.set_xlim(0.0, 1.0)
-        ax.set_ylim(0.0, 1.0)
-        ax.set_aspect("equal")
-        ax.set_xlabel("false-positive fraction")
-        ax.set_ylabel("true-positive fraction")
+        roc_axes(ax)
         ax.grid(alpha=0.3)
         first = members[0].decision
         trained = _caption(members).replace(" per class, ", " per class,\n")

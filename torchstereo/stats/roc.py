@@ -442,11 +442,17 @@ def plot_roc(ax, fpr, tpr, *, auc: float | None = None, ci=None, label: str | No
             text += f" [{ci[0]:.3f}, {ci[1]:.3f}]"
         parts.append(text)
     (curve,) = ax.plot(fpr, tpr, label=", ".join(parts) if parts else None)
+    roc_axes(ax)
+    ax.legend(loc="lower right", fontsize=8)
+    return curve
+
+
+def roc_axes(ax) -> None:
+    """The frame of an ROC plot: the chance diagonal (last in the legend once the curves are
+    drawn), the unit square and its axis labels."""
     ax.plot([0, 1], [0, 1], linestyle="--", color="0.6", linewidth=0.8, label="chance")
     ax.set_xlim(0.0, 1.0)
     ax.set_ylim(0.0, 1.0)
     ax.set_aspect("equal")
     ax.set_xlabel("false-positive fraction")
     ax.set_ylabel("true-positive fraction")
-    ax.legend(loc="lower right", fontsize=8)
-    return curve
