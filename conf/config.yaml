@@ -67,5 +67,4 @@ hydra:
           - fabric.strategy
           - fabric.num_nodes
           - fabric.precision
-          - render.mip_taps
           - render.plan_cache

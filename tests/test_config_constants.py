@@ -61,22 +61,16 @@ def test_platisa_designs_have_one_config_option_each():
     assert set(CHO_LABELS) == set(PLATISA_DESIGNS)
 
 
-def test_mip_taps_reaches_the_renderer_but_not_the_fingerprint():
-    """The gathers give the same pixels (tests/test_render_slab.py), so switching them
-    reuses a finished run: no new fingerprint, folder name or hparams row."""
+def test_mip_taps_is_the_renderers_argument_not_a_config_key():
+    """The gathers give the same pixels (tests/test_render_slab.py): which one runs is the
+    renderer's choice (its constructor argument), so the configs have no key for it."""
+    import pytest
+    from hydra.errors import ConfigCompositionException
     from hydra.utils import instantiate
 
-    from torchstereo.config import sweep_name
-    from torchstereo.engine.outputs import fingerprint, hparams
-
-    base = compose(["render.beta=30"])
-    plan = compose(["render.beta=30", "render.mip_taps=plan"])
-    assert instantiate(base.render).mip_taps == "auto"
-    assert instantiate(plan.render).mip_taps == "plan"
-    assert fingerprint(base) == fingerprint(plan)
-    assert fingerprint(base) != fingerprint(compose(["render.beta=20"]))
-    assert "render.mip_taps" not in hparams(plan)
-    assert sweep_name(["render.mip_taps=plan", "render.beta=30"]) == "render.beta=30"
+    assert instantiate(compose(["render.beta=30"]).render).mip_taps == "auto"
+    with pytest.raises(ConfigCompositionException, match="render.mip_taps"):
+        compose(["render.beta=30", "render.mip_taps=plan"])
 
 
 def test_plan_cache_reaches_the_renderer_but_not_the_fingerprint(tmp_path):

@@ -54,11 +54,11 @@ NON_SEMANTIC_KEYS = (
     "fabric",
 )
 
-#: Keys inside a group that change how a run is executed, never its pixels: which of the
-#: equal gathers renders exact MIP (``render.mip_taps``) and where ray plans are kept across
-#: runs (``render.plan_cache``). Left out of the fingerprint and of folder names like
-#: :data:`NON_SEMANTIC_KEYS`.
-NON_SEMANTIC_SUBKEYS = ("render.mip_taps", "render.plan_cache")
+#: Keys inside a group that change how a run is executed, never its pixels: where ray plans
+#: are kept across runs (``render.plan_cache``). Left out of the fingerprint and of folder
+#: names like :data:`NON_SEMANTIC_KEYS`. (Which of the equal gathers renders exact MIP is the
+#: renderer's own choice, ``Renderer(mip_taps=...)``, not a key of the configs.)
+NON_SEMANTIC_SUBKEYS = ("render.plan_cache",)
 
 #: Semantic keys added after runs were made without them, with the value that gives those
 #: runs' numbers: at that value a key is left out of the fingerprint, so that the finished
@@ -303,7 +303,6 @@ def make_renderer(
     slice_index: int | None = None,
     distance: float | None = None,
     fov: float | None = None,
-    mip_taps: str = "auto",
     plan_cache: str | bool | None = None,
 ):
     """Build the visualization operator S (Eq. 8) from flat keys.
@@ -345,7 +344,6 @@ def make_renderer(
         interpolation=interpolation,
         samples_per_voxel=int(samples_per_voxel),
         slice_index=slice_index,
-        mip_taps=mip_taps,
         plan_cache=plan_cache,
     )
 

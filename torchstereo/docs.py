@@ -225,13 +225,6 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "integer ≥ 1",
     ),
     "render.slice_index": (None, "slice", "null or integer in [0, D)"),
-    "render.mip_taps": (
-        "how exact MIP/MinIP reads its rays (orthographic, axis y): one tap per z-slab, one "
-        "per voxel, or the plan's gather; auto picks the fewer reads. The pixels are the same "
-        "every way, so the key is not in the run fingerprint",
-        "",
-        "auto | slabs | voxels | plan",
-    ),
     "render.plan_cache": (
         "where ray plans slow to build (a large or oblique rig) are kept across runs (null: "
         "$TORCHSTEREO_PLAN_CACHE, else ~/.cache/torchstereo/plans). A cached plan equals the "

@@ -12,5 +12,4 @@ backend: plan            # plan | grid_sample
 interpolation: null       # null: exact traversal (plan), trilinear (grid_sample) | nearest | trilinear | exact
 samples_per_voxel: 1     # sampled interpolation only
 slice_index: null        # slice method: null = middle slice
-mip_taps: auto           # exact MIP/MinIP gather: auto | slabs | voxels | plan (same pixels)
 plan_cache: null         # plans slow to build kept across runs: null = ~/.cache/torchstereo/plans | folder | false
