@@ -807,7 +807,7 @@ class PlatisaSpec:
 def _size(size: Any) -> tuple[int, int, int]:
     """The volume shape ``(D, H, W)`` of ``size`` (an int or ``[D, H, W]``), by the one parser
     of sizes (``torchstereo.volumes._checks.as_size``); a bad size is a ConfigError."""
-    from torchstereo.volumes._checks import as_size
+    from torchstereo._validate import as_size
 
     try:
         return as_size(size)

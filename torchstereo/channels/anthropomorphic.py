@@ -41,10 +41,10 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torchstereo._validate import batch_indices
 from torchstereo.devices import to_device
 from torchstereo.random import standard_normal
 
-from ..display._checks import batch_indices
 from .laguerre_gauss import _center, _shape, centred_radius_squared
 
 #: Constant distinguishing internal-noise draws from every other random stream.

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ..display._checks import check_images
+from torchstereo._validate import check_images
 
 
 class Channelizer(nn.Module):

@@ -43,7 +43,7 @@ import torch
 from scipy import special
 from torch import Tensor
 
-from torchstereo.volumes._checks import as_size
+from torchstereo._validate import as_size
 
 
 def _shape(shape: int | Sequence[int], ndim: int, name: str = "shape") -> tuple[int, ...]:

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from ._checks import IndexLike, check_image_shape, check_images
+from torchstereo._validate import IndexLike, check_image_shape, check_images
 
 
 class DisplayOperator(nn.Module):

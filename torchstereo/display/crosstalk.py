@@ -22,7 +22,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._checks import IndexLike, check_image_shape, check_images
+from torchstereo._validate import IndexLike, check_image_shape, check_images
+
 from .base import DisplayOperator, sparse_coo
 
 

@@ -23,7 +23,8 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from ._checks import IndexLike, check_images
+from torchstereo._validate import IndexLike, check_images
+
 from .base import DisplayOperator
 from .quantize import gray_mapping
 

@@ -20,10 +20,10 @@ from collections.abc import Sequence
 
 from torch import Tensor
 
+from torchstereo._validate import IndexLike, batch_indices, check_images
 from torchstereo.devices import to_device
 from torchstereo.random import standard_normal
 
-from ._checks import IndexLike, batch_indices, check_images
 from .base import DisplayOperator
 
 #: Constant that distinguishes display-noise draws from every other random stream.

@@ -16,7 +16,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from ._checks import IndexLike, check_images
+from torchstereo._validate import IndexLike, check_images
+
 from .base import DisplayOperator
 
 

@@ -49,7 +49,7 @@ import torch
 from torch import Tensor
 
 # One parser of integers and volume sizes for every stage (renderer.py imports as_int here).
-from torchstereo.volumes._checks import as_int, as_size
+from torchstereo._validate import as_int, as_size
 
 PROJECTIONS = ("orthographic", "perspective")
 #: Largest stereo angle |β| in degrees of an observer (``render.beta``). The cameras converge

@@ -7,8 +7,8 @@ from collections.abc import Sequence
 
 import torch
 
+from torchstereo._validate import as_indices, as_uint64, as_voxels
 from torchstereo.random import volume_generators
-from torchstereo.volumes._checks import as_indices, as_uint64, as_voxels
 from torchstereo.volumes._parallel import volume_threads
 
 __all__ = ["Background"]

@@ -10,8 +10,8 @@ import numpy as np
 import scipy.special
 import torch
 
+from torchstereo._validate import as_real, as_size, as_voxels
 from torchstereo.devices import to_device
-from torchstereo.volumes._checks import as_real, as_size, as_voxels
 from torchstereo.volumes._grid import axis_centres, cube_bounds, voxel_centres
 from torchstereo.volumes._parallel import parallel_chunks
 from torchstereo.volumes.base import Background

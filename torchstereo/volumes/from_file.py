@@ -62,7 +62,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchstereo.volumes._checks import as_indices, as_size, as_uint64
+from torchstereo._validate import as_indices, as_size, as_uint64
 from torchstereo.volumes.base import Background
 
 _HDF5_SUFFIXES = (".h5", ".hdf5", ".hdf")

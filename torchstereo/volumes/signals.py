@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from torchstereo.volumes._checks import as_center, as_real, as_size
+from torchstereo._validate import as_center, as_real, as_size
 
 __all__ = ["Gaussian2D", "Gaussian3D", "GivenSignal"]
 

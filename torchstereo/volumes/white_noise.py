@@ -6,8 +6,8 @@ from collections.abc import Sequence
 
 import torch
 
+from torchstereo._validate import as_real, as_size
 from torchstereo.random import philox_normal_, volume_keys
-from torchstereo.volumes._checks import as_real, as_size
 from torchstereo.volumes._parallel import parallel_chunks
 from torchstereo.volumes.base import Background
 

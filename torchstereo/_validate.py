@@ -1,7 +1,10 @@
-"""Boundary checks shared by the backgrounds and signals: sizes, real parameters, indices, seeds.
+"""The boundary checks every stage shares: sizes, real parameters, voxel indices, image shapes
+and per-image indices.
 
-Every check raises ``ValueError`` naming the parameter and the allowed range before any work
-is done, so that a bad configuration fails at construction and not deep inside a batch.
+Every check raises ``ValueError`` naming the parameter and the allowed range before any work is
+done, so that a bad configuration fails at construction and not deep inside a batch. A random
+quantity attached to image ``i`` depends only on ``(seed, stream, i)`` (the index and seed
+checks belong to :mod:`torchstereo.random`, which every stage shares).
 """
 
 from __future__ import annotations
@@ -12,12 +15,13 @@ import operator
 from collections.abc import Sequence
 
 import torch
+from torch import Tensor
 
-# The index and seed checks belong to the random streams, which every stage shares.
 from torchstereo.random import UINT64_LIMIT, as_indices, as_uint64
 
 __all__ = [
     "UINT64_LIMIT",
+    "IndexLike",
     "as_center",
     "as_indices",
     "as_int",
@@ -25,6 +29,9 @@ __all__ = [
     "as_size",
     "as_uint64",
     "as_voxels",
+    "batch_indices",
+    "check_image_shape",
+    "check_images",
 ]
 
 
@@ -117,3 +124,42 @@ def as_voxels(voxels, shape: tuple[int, int, int], *, name: str = "voxels") -> t
             f"got maximum {int(tensor.max())}"
         )
     return tensor
+
+
+IndexLike = Tensor | Sequence[int] | range | None
+
+
+def check_images(images: Tensor, *, name: str = "images") -> tuple[int, int, int, int]:
+    """Check that ``images`` is a floating ``Tensor[B, views, H, W]``; return its shape."""
+    if not isinstance(images, Tensor):
+        raise ValueError(f"{name} must be a torch.Tensor of shape (B, views, H, W)")
+    if images.ndim != 4:
+        raise ValueError(
+            f"{name} must have shape (B, views, H, W) (4 dimensions); got shape "
+            f"{tuple(images.shape)}"
+        )
+    if not images.is_floating_point():
+        raise ValueError(f"{name} must be a floating-point tensor; got dtype {images.dtype}")
+    b, v, h, w = images.shape
+    return int(b), int(v), int(h), int(w)
+
+
+def check_image_shape(image_shape: Sequence[int], *, name: str = "image_shape") -> tuple:
+    """Check a ``(views, H, W)`` tuple of positive ints and return it as a tuple."""
+    shape = tuple(int(s) for s in image_shape)
+    if len(shape) != 3 or any(s < 1 for s in shape):
+        raise ValueError(f"{name} must be (views, H, W) with positive entries; got {image_shape}")
+    return shape
+
+
+def batch_indices(indices: IndexLike, batch: int) -> Tensor:
+    """Image indices of a batch as a 1-D int64 CPU tensor of length ``batch``.
+
+    ``None`` means the batch holds images ``0 … batch − 1``.
+    """
+    if indices is None:
+        return torch.arange(batch, dtype=torch.int64)
+    idx = as_indices(indices)
+    if idx.numel() != batch:
+        raise ValueError(f"indices must have one entry per image: got {idx.numel()}, batch {batch}")
+    return idx
