@@ -16,11 +16,11 @@ from torchstereo.render import (
     RenderingMethod,
     Rig,
     ray_weights,
-    render_reference,
     rendering_method,
     traverse,
 )
 from torchstereo.render.renderer import absorption_weights, unit_weights
+from torchstereo.testing import render_reference
 
 # (backend, interpolation) pairs; k = 1 sample per voxel unless a test says otherwise.
 CONFIGS = [

@@ -9,9 +9,8 @@ from torchstereo.render import (
     Rig,
     build_plan,
     build_slab_plan,
-    render_reference,
-    traverse_reference,
 )
+from torchstereo.testing import render_reference, traverse_reference
 
 TABLE_TAPS = ("slabs", "voxels")  # "auto" is one of them (test_auto_reads_the_fewer_table_rows)
 

@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from torchstereo.render import ray_box, traverse, traverse_reference
+from torchstereo.render import ray_box, traverse
+from torchstereo.testing import traverse_reference
 
 SHAPE = (5, 6, 7)  # (D, H, W), deliberately not a cube
 

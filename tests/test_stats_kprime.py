@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from torchstereo.stats import kprime, kprime_reference, kprime_stereo
+from torchstereo.stats import kprime, kprime_stereo
+from torchstereo.testing import kprime_reference
 
 
 def _stationary(width: int, height: int, profile) -> torch.Tensor:

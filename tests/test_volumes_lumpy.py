@@ -12,10 +12,11 @@ import scipy.integrate
 import torch
 from _moments import empirical_cov, flat
 
+from torchstereo.testing import lumps_reference
 from torchstereo.volumes import Lumpy
 from torchstereo.volumes._parallel import volume_threads
 from torchstereo.volumes.base import volume_generators
-from torchstereo.volumes.lumpy import FLUSH, PAPER_LUMP_AMPLITUDE, SLAB, lumps_reference
+from torchstereo.volumes.lumpy import FLUSH, PAPER_LUMP_AMPLITUDE, SLAB
 
 
 def coords(shape, v):

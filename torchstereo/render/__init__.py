@@ -20,7 +20,6 @@ from torchstereo.render.plan import (
     build_slab_plan,
     sample_parameters,
 )
-from torchstereo.render.reference import render_reference
 from torchstereo.render.renderer import (
     BACKENDS,
     BACKGROUND,
@@ -38,7 +37,7 @@ from torchstereo.render.renderer import (
     sample_opacity,
 )
 from torchstereo.render.rig import PROJECTIONS, Rig, rotation_matrix
-from torchstereo.render.traversal import ray_box, traverse, traverse_reference
+from torchstereo.render.traversal import ray_box, traverse
 
 __all__ = [
     "BACKENDS",
@@ -61,11 +60,9 @@ __all__ = [
     "build_slab_plan",
     "ray_box",
     "ray_weights",
-    "render_reference",
     "rendering_method",
     "rotation_matrix",
     "sample_opacity",
     "sample_parameters",
     "traverse",
-    "traverse_reference",
 ]

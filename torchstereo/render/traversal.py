@@ -10,8 +10,8 @@ Woo (Eurographics 1987). Two implementations:
   same voxels in the same order as the stepping algorithm, without a loop. Only the planes
   between the segment's end coordinates (with a margin) are tried: the same times as trying
   them all, and faster (docs/RESULTS.md, "Measurements behind the code's choices").
-- :func:`traverse_reference`, one ray at a time in plain Python, the stepping algorithm itself;
-  slow and obviously correct, for tests.
+- :func:`torchstereo.testing.traverse_reference`, one ray at a time in plain Python, the
+  stepping algorithm itself; slow and obviously correct, for tests.
 
 Conventions: world coordinates (x, y, z) with the cube ``(D, H, W)`` centred on the origin;
 voxel (k, j, i) is the half-open box [i, i + 1) × [j, j + 1) × [k, k + 1) in voxel coordinates
@@ -188,57 +188,3 @@ def traverse(
     length = torch.cat([fit(ell, 0.0) for _, ell, _ in parts])
     count = torch.cat([c for _, _, c in parts])
     return index, length, count
-
-
-def traverse_reference(
-    origin: tuple[float, float, float],
-    direction: tuple[float, float, float],
-    shape: tuple[int, int, int],
-    *,
-    eps: float = CHORD_EPS,
-) -> list[tuple[int, float]]:
-    """Amanatides–Woo stepping for one ray, in plain Python: ``[(flat_index, chord), ...]``.
-
-    Start in the voxel entered at t_enter; repeatedly leave through the nearest face (the
-    smallest next-plane time tMax along x, y, z) until t_exit. Same conventions as
-    :func:`traverse`.
-    """
-    d, h, w = shape
-    extent = (float(w), float(h), float(d))
-    o = torch.tensor([origin], dtype=torch.float64)
-    v = torch.tensor([direction], dtype=torch.float64)
-    t_enter_t, t_exit_t, hit_t = ray_box(o, v, shape)
-    if not bool(hit_t[0]):
-        return []
-    t_enter, t_exit = float(t_enter_t[0]), float(t_exit_t[0])
-    p = [float(origin[a]) + extent[a] / 2.0 for a in range(3)]
-    dv = [float(direction[a]) for a in range(3)]
-    speed = math.sqrt(sum(c * c for c in dv))
-    cell = []
-    for a in range(3):
-        x = p[a] + t_enter * dv[a]
-        i = math.ceil(x) - 1 if dv[a] < 0 else math.floor(x)
-        cell.append(min(max(i, 0), int(extent[a]) - 1))
-
-    def t_max(a: int) -> float:
-        if dv[a] > 0:
-            return (cell[a] + 1 - p[a]) / dv[a]
-        if dv[a] < 0:
-            return (cell[a] - p[a]) / dv[a]
-        return math.inf
-
-    out: list[tuple[int, float]] = []
-    t = t_enter
-    while True:
-        nxt = [t_max(a) for a in range(3)]
-        axis = min(range(3), key=lambda a: nxt[a])
-        t_next = min(nxt[axis], t_exit)
-        chord = (t_next - t) * speed
-        if chord > eps:
-            out.append(((cell[2] * h + cell[1]) * w + cell[0], chord))
-        if t_next >= t_exit:
-            return out
-        cell[axis] += 1 if dv[axis] > 0 else -1
-        if not 0 <= cell[axis] < int(extent[axis]):
-            return out
-        t = t_next

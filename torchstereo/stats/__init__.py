@@ -50,7 +50,7 @@ from .intervals import (
     ncf_cdf,
     ncf_interval,
 )
-from .kprime import kprime, kprime_reference, kprime_stereo
+from .kprime import kprime, kprime_stereo
 from .moments import (
     DEFAULT_MAX_BYTES,
     CovarianceAccumulator,
@@ -105,7 +105,6 @@ __all__ = [
     "influence_correlation",
     "influence_per_image",
     "kprime",
-    "kprime_reference",
     "kprime_stereo",
     "mafc_percent_correct",
     "mean_difference",

@@ -12,11 +12,11 @@ import torch
 
 from torchstereo._validate import as_real, as_size, as_voxels
 from torchstereo.devices import to_device
-from torchstereo.volumes._grid import axis_centres, centre_bounds, cube_bounds, voxel_centres
+from torchstereo.volumes._grid import centre_bounds, cube_bounds, voxel_centres
 from torchstereo.volumes._parallel import parallel_chunks
 from torchstereo.volumes.base import Background
 
-__all__ = ["Lumpy", "lumps_reference"]
+__all__ = ["Lumpy"]
 
 #: The paper's lump amplitude, 0.03 on its display scale, in data units (0.03 · 255/32).
 PAPER_LUMP_AMPLITUDE = 0.03 * 255 / 32
@@ -43,32 +43,6 @@ def _erf_diff(upper: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:
     high = torch.erfc(lower) - torch.erfc(upper)
     low = torch.erfc(-upper) - torch.erfc(-lower)
     return torch.where(both_high, high, torch.where(both_low, low, direct))
-
-
-def lumps_reference(
-    centres: torch.Tensor, shape: tuple[int, int, int], *, variance: float, amplitude: float
-) -> torch.Tensor:
-    """Slow, obviously-correct lump sum: ``b(r) = Σⱼ a·exp(-|r - cⱼ|²/(2σ²))`` in float64.
-
-    Args:
-        centres: lump centres ``(J, 3)`` in ``(z, y, x)`` world coordinates.
-        shape: ``(D, H, W)``.
-
-    Returns:
-        float64 ``(D, H, W)``: every lump evaluated at every voxel centre, no truncation.
-    """
-    depth, height, width = shape
-    grid = torch.stack(
-        torch.meshgrid(
-            axis_centres(depth), axis_centres(height), axis_centres(width), indexing="ij"
-        ),
-        dim=-1,
-    ).reshape(-1, 3)
-    total = torch.zeros(grid.shape[0], dtype=torch.float64)
-    for chunk in centres.to(torch.float64).split(256):
-        distance2 = ((grid[:, None, :] - chunk[None, :, :]) ** 2).sum(-1)
-        total += torch.exp(-distance2 / (2 * variance)).sum(-1)
-    return (amplitude * total).reshape(shape)
 
 
 def _blocks(lo: int, hi: int, size: int) -> list[tuple[int, int]]:

@@ -1,12 +1,12 @@
-"""Slow, obviously correct exact renderer: one pixel at a time, in plain Python.
+"""Slow, obviously correct references of the renderer, for tests on small volumes.
 
-It follows the definitions of :mod:`torchstereo.render.renderer` literally for the exact
-("voxels as boxes") interpolation, walking each ray with the Amanatides–Woo stepping of
-:func:`~torchstereo.render.traversal.traverse_reference`, and reduces the voxels hit as the
-method's entry of :data:`~torchstereo.render.renderer.RENDERING_METHODS` says: the extremum
-of their values, or the sum of their values times the method's weights (chord lengths as path
-lengths, order 0 the first voxel hit). Only for tests on small volumes; the reference of the
-sampled renderers is the ``grid_sample`` backend.
+:func:`render_reference` renders one pixel at a time in plain Python, following the
+definitions of :mod:`torchstereo.render.renderer` literally for the exact ("voxels as boxes")
+interpolation: it walks each ray with :func:`traverse_reference` (the Amanatides–Woo stepping
+itself, one ray at a time) and reduces the voxels hit as the method's entry of
+:data:`~torchstereo.render.renderer.RENDERING_METHODS` says: the extremum of their values, or
+the sum of their values times the method's weights (chord lengths as path lengths, order 0 the
+first voxel hit). The reference of the sampled renderers is the ``grid_sample`` backend.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from torch import Tensor
 
 from torchstereo.render.renderer import rendering_method
 from torchstereo.render.rig import Rig
-from torchstereo.render.traversal import traverse_reference
+from torchstereo.render.traversal import CHORD_EPS, ray_box
 
 
 def render_reference(
@@ -74,3 +74,57 @@ def render_reference(
                 weights = entry.weights(valid, order, chords, alpha, normalize)[0].tolist()
                 out[c, j, i] = sum(v * wt for v, wt in zip(values, weights, strict=True))
     return out
+
+
+def traverse_reference(
+    origin: tuple[float, float, float],
+    direction: tuple[float, float, float],
+    shape: tuple[int, int, int],
+    *,
+    eps: float = CHORD_EPS,
+) -> list[tuple[int, float]]:
+    """Amanatides–Woo stepping for one ray, in plain Python: ``[(flat_index, chord), ...]``.
+
+    Start in the voxel entered at t_enter; repeatedly leave through the nearest face (the
+    smallest next-plane time tMax along x, y, z) until t_exit. Same conventions as
+    :func:`traverse`.
+    """
+    d, h, w = shape
+    extent = (float(w), float(h), float(d))
+    o = torch.tensor([origin], dtype=torch.float64)
+    v = torch.tensor([direction], dtype=torch.float64)
+    t_enter_t, t_exit_t, hit_t = ray_box(o, v, shape)
+    if not bool(hit_t[0]):
+        return []
+    t_enter, t_exit = float(t_enter_t[0]), float(t_exit_t[0])
+    p = [float(origin[a]) + extent[a] / 2.0 for a in range(3)]
+    dv = [float(direction[a]) for a in range(3)]
+    speed = math.sqrt(sum(c * c for c in dv))
+    cell = []
+    for a in range(3):
+        x = p[a] + t_enter * dv[a]
+        i = math.ceil(x) - 1 if dv[a] < 0 else math.floor(x)
+        cell.append(min(max(i, 0), int(extent[a]) - 1))
+
+    def t_max(a: int) -> float:
+        if dv[a] > 0:
+            return (cell[a] + 1 - p[a]) / dv[a]
+        if dv[a] < 0:
+            return (cell[a] - p[a]) / dv[a]
+        return math.inf
+
+    out: list[tuple[int, float]] = []
+    t = t_enter
+    while True:
+        nxt = [t_max(a) for a in range(3)]
+        axis = min(range(3), key=lambda a: nxt[a])
+        t_next = min(nxt[axis], t_exit)
+        chord = (t_next - t) * speed
+        if chord > eps:
+            out.append(((cell[2] * h + cell[1]) * w + cell[0], chord))
+        if t_next >= t_exit:
+            return out
+        cell[axis] += 1 if dv[axis] > 0 else -1
+        if not 0 <= cell[axis] < int(extent[axis]):
+            return out
+        t = t_next

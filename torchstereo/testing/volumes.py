@@ -1,0 +1,33 @@
+"""Slow, obviously correct references of the backgrounds, for tests."""
+
+from __future__ import annotations
+
+import torch
+
+from torchstereo.volumes._grid import axis_centres
+
+
+def lumps_reference(
+    centres: torch.Tensor, shape: tuple[int, int, int], *, variance: float, amplitude: float
+) -> torch.Tensor:
+    """Slow, obviously-correct lump sum: ``b(r) = Σⱼ a·exp(-|r - cⱼ|²/(2σ²))`` in float64.
+
+    Args:
+        centres: lump centres ``(J, 3)`` in ``(z, y, x)`` world coordinates.
+        shape: ``(D, H, W)``.
+
+    Returns:
+        float64 ``(D, H, W)``: every lump evaluated at every voxel centre, no truncation.
+    """
+    depth, height, width = shape
+    grid = torch.stack(
+        torch.meshgrid(
+            axis_centres(depth), axis_centres(height), axis_centres(width), indexing="ij"
+        ),
+        dim=-1,
+    ).reshape(-1, 3)
+    total = torch.zeros(grid.shape[0], dtype=torch.float64)
+    for chunk in centres.to(torch.float64).split(256):
+        distance2 = ((grid[:, None, :] - chunk[None, :, :]) ** 2).sum(-1)
+        total += torch.exp(-distance2 / (2 * variance)).sum(-1)
+    return (amplitude * total).reshape(shape)
