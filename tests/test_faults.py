@@ -40,6 +40,7 @@ from torchstereo.io import (
 )
 from torchstereo.io._atomic import atomic_path, atomic_write, disk_full
 from torchstereo.io.checkpoint import checkpoint_path
+from torchstereo.settings import RunSettings
 from torchstereo.volumes.from_file import FileVolumes
 
 # ==========================================================================================
@@ -671,7 +672,7 @@ def test_a_sweep_folder_is_found_again_and_every_semantic_key_names_a_job(tmp_pa
 def test_out_of_range_values_and_oversized_runs_fail_before_any_work(overrides, match):
     with pytest.raises(ConfigError, match=match):
         cfg = compose(overrides)
-        check_memory_budget(cfg, build_points(cfg))
+        check_memory_budget(RunSettings.from_config(cfg), build_points(cfg))
 
 
 @pytest.mark.parametrize(
@@ -701,15 +702,15 @@ def test_the_plans_are_weighed_when_the_other_buffers_fit():
 
     cfg = compose(["size=48", "render.beta=30"])
     points = build_points(cfg)
-    without = memory_items(cfg, points, plans=False)
-    assert set(memory_items(cfg, points)) - set(without) == {PLANS}
+    without = memory_items(RunSettings.from_config(cfg), points, plans=False)
+    assert set(memory_items(RunSettings.from_config(cfg), points)) - set(without) == {PLANS}
     rest, plans = sum(without.values()), plan_bytes(points)
     assert plans > 0
     cfg.max_memory_gb = (rest + plans / 2) / 1e9  # fits without the plans, not with them
     with pytest.raises(ConfigError, match="needs about"):
-        check_memory_budget(cfg, points)
+        check_memory_budget(RunSettings.from_config(cfg), points)
     cfg.max_memory_gb = (rest + 2 * plans) / 1e9
-    check_memory_budget(cfg, points)
+    check_memory_budget(RunSettings.from_config(cfg), points)
 
 
 def test_a_finished_run_is_read_back_whatever_the_process_layout(tmp_path):

@@ -11,6 +11,7 @@ from torchstereo.engine import checks
 from torchstereo.engine.memory import check_memory_budget
 from torchstereo.engine.points import GridPoint
 from torchstereo.observer import Observer
+from torchstereo.settings import RunSettings
 
 
 def sweep_configs(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
@@ -92,5 +93,5 @@ def build_points(
         from torchstereo.engine.training import training_point
 
         training_point(points[0])  # checked now, built again (cheaply) by the rank that trains
-    check_memory_budget(cfg, points)  # every buffer of every point together
+    check_memory_budget(RunSettings.from_config(cfg), points)  # every buffer of every point
     return points

@@ -9,11 +9,10 @@ from __future__ import annotations
 
 import math
 
-from omegaconf import DictConfig
-
 from torchstereo.config import ConfigError
 from torchstereo.io.results import COVARIANCE_MAX_P
 from torchstereo.resources import default_budget
+from torchstereo.settings import RunSettings
 from torchstereo.stats import CovarianceAccumulator
 
 #: p × p float64 matrices the estimator and the results need at once beside the accumulators:
@@ -30,11 +29,11 @@ PLANS = "ray plans of the renderers"
 COVARIANCES = "covariance matrices (moments and estimate)"
 
 
-def memory_items(cfg: DictConfig, points: list, plans: bool = True) -> dict[str, int]:
+def memory_items(settings: RunSettings, points: list, plans: bool = True) -> dict[str, int]:
     """Bytes of every large buffer of the run, by what it holds. With ``plans=False`` the
     renderers' plans are left out, and so not built (seconds for large or oblique rigs)."""
     observer = points[0].observer
-    batch = int(cfg.batch_size)
+    batch = int(settings.batch_size)
     voxels = math.prod(observer.background.shape)
     pixels = math.prod(observer.full_views)
     items = {
@@ -45,8 +44,8 @@ def memory_items(cfg: DictConfig, points: list, plans: bool = True) -> dict[str,
     if plans:
         items[PLANS] = plan_bytes(points)
     if points[0].estimator.classes:
-        items[COVARIANCES] = covariance_bytes(cfg, points)
-        items["readout vectors kept for the interval"] = readout_sample_bytes(cfg, points)
+        items[COVARIANCES] = covariance_bytes(settings, points)
+        items["readout vectors kept for the interval"] = readout_sample_bytes(settings, points)
     else:
         items.update(analytic_items(observer))
     return items
@@ -62,26 +61,26 @@ def plan_bytes(points: list) -> int:
     )
 
 
-def covariance_bytes(cfg: DictConfig, points: list) -> int:
+def covariance_bytes(settings: RunSettings, points: list) -> int:
     """The float64 moments of every class stream, doubled with paired blocks, plus the
     estimate's working set for the largest of them."""
     from torchstereo.engine.points import stream_sizes
 
     sizes = stream_sizes(points).values()
-    blocks = 2 if cfg.get("paired_blocks") or cfg.get("jackknife_blocks") else 1
+    blocks = 2 if settings.paired_blocks or settings.jackknife_blocks else 1
     moments = blocks * sum(CovarianceAccumulator.bytes_needed(p) for p in sizes)
     full = max(point.observer.p for point in points)
     tiled = TILED_MATRICES * 8 * full**2 if full > max(sizes) else 0
     return moments + ESTIMATE_MATRICES * 8 * max(sizes) ** 2 + tiled
 
 
-def readout_sample_bytes(cfg: DictConfig, points: list) -> int:
+def readout_sample_bytes(settings: RunSettings, points: list) -> int:
     """The readout vectors of the first ``estimator.interval_sample`` images of every class
     stream (torchstereo.engine.estimate.sample_rows), counted as float64 (the widest readout)."""
     from torchstereo.engine.estimate import sample_rows
     from torchstereo.engine.points import stream_sizes
 
-    return 8 * sample_rows(points, cfg.n_images) * sum(stream_sizes(points).values())
+    return 8 * sample_rows(points, settings.n_images) * sum(stream_sizes(points).values())
 
 
 def analytic_items(observer) -> dict[str, int]:
@@ -98,29 +97,29 @@ def analytic_items(observer) -> dict[str, int]:
     return items
 
 
-def check_memory_budget(cfg: DictConfig, points: list) -> None:
+def check_memory_budget(settings: RunSettings, points: list) -> None:
     """Refuse a run whose buffers would not fit, before any of them is allocated.
 
     The buffers that follow from the configuration alone are weighed first, so that a run
     they already put over the budget is refused before its plans are built to be weighed.
     """
-    items = memory_items(cfg, points, plans=False)
-    _check_total(cfg, points, items)
+    items = memory_items(settings, points, plans=False)
+    _check_total(settings, points, items)
     matrices = items.get(COVARIANCES, 0)
-    if matrices > float(cfg.max_covariance_gb) * 1e9:
+    if matrices > float(settings.max_covariance_gb) * 1e9:
         raise ConfigError(
             f"{points[0].observer.name}: the covariance matrices of the moments and the estimate "
-            f"need {matrices / 1e9:.1f} GB > max_covariance_gb={cfg.max_covariance_gb}; set a "
+            f"need {matrices / 1e9:.1f} GB > max_covariance_gb={settings.max_covariance_gb}; set a "
             "region of interest (e.g. roi=8), sweep fewer points per run, or raise "
             "max_covariance_gb if the machine has the memory"
         )
     items[PLANS] = plan_bytes(points)
-    _check_total(cfg, points, items)
+    _check_total(settings, points, items)
 
 
-def _check_total(cfg: DictConfig, points: list, items: dict[str, int]) -> None:
+def _check_total(settings: RunSettings, points: list, items: dict[str, int]) -> None:
     total = sum(items.values())
-    limit = cfg.get("max_memory_gb")
+    limit = settings.max_memory_gb
     budget = default_budget() if limit is None else float(limit) * 1e9
     if total > budget:
         largest = sorted(items.items(), key=lambda item: -item[1])[:3]
