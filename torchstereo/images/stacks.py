@@ -71,7 +71,8 @@ def as_layout(layout: str | None, ndim: int, where: str) -> str:
         if ndim == 4:
             raise ValueError(
                 f"{where}: a 4-D stack (N, V, H, W) is either view sets (stereo pairs, left "
-                "first) or volumes (N, D, H, W): set layout=views or layout=volumes"
+                'first) or volumes (N, D, H, W): say which, layout="views" or layout="volumes" '
+                "in observe() (images.layout=views or volumes on the command line)"
             )
         raise ValueError(
             f"{where}: expected images (N, H, W), view sets (N, V, H, W) or volumes "
@@ -85,7 +86,10 @@ def as_layout(layout: str | None, ndim: int, where: str) -> str:
             if layout == "views"
             else ("(N, D, H, W)")
         )
-        raise ValueError(f"{where}: layout={layout} needs a stack {shape}; got {ndim} axes")
+        raise ValueError(
+            f'{where}: layout="{layout}" (images.layout={layout} on the command line) needs a '
+            f"stack {shape}; got {ndim} axes"
+        )
     return layout
 
 
