@@ -628,3 +628,23 @@ def test_a_png_larger_than_the_memory_is_refused_from_its_header(tmp_path, monke
     with pytest.raises(ValueError, match=r"a\.png: the image \(1024, 1024\) needs 0\.0377 GB") as e:
         ImageStack(tmp_path)
     _one_line(e, tmp_path / "a.png")
+
+
+def test_an_npz_too_large_for_the_run_is_refused_before_it_is_read(tmp_path):
+    """A compressed .npz of 1,000 images of 128² (65 MB inside, a few kB on disk) fits the
+    machine but not the run (p = 16,384): the refusal comes from the headers, before the
+    members are decompressed."""
+    import tracemalloc
+
+    from torchstereo import observe
+
+    zeros = np.zeros((1000, 128, 128), dtype=np.float32)
+    for name in ("absent", "present"):
+        np.savez_compressed(tmp_path / f"{name}.npz", images=zeros)
+    tracemalloc.start()
+    with pytest.raises(ValueError) as error:
+        observe(tmp_path / "absent.npz", tmp_path / "present.npz")
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert "p = 16384" in str(error.value) or "16384" in str(error.value)
+    assert peak < 20e6, peak  # nothing of the 2 × 65 MB was read

@@ -109,6 +109,11 @@ KEYS: dict[str, tuple[str | None, str, str]] = {
         "",
         "null, or a path like images.present (with test_absent)",
     ),
+    "background.scan": (
+        "check every image when the stage is built (false: the run does, after its size checks)",
+        "",
+        "true | false",
+    ),
     "background.split_index": (
         "which seeded holdout split (repeated splits; images.split_index)",
         "",

@@ -11,3 +11,4 @@ test_present: ${images.test_present}
 split_index: ${images.split_index}
 test_fraction: ${images.test_fraction}
 seed: ${seed}
+scan: false              # the run scans the images after its size checks

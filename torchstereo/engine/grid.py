@@ -94,4 +94,10 @@ def build_points(
 
         training_point(points[0])  # checked now, built again (cheaply) by the rank that trains
     check_memory_budget(RunSettings.from_config(cfg), points)  # every buffer of every point
+    background = shared["background"]
+    if getattr(background, "scanned", True) is False:  # given images: read once the sizes pass
+        try:
+            background.scan()
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
     return points

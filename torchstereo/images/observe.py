@@ -579,7 +579,10 @@ def _background(absent, present, **keys):
     from torchstereo.images.stages import UserImages
 
     try:
-        return UserImages(absent=absent, present=present, **keys)
+        sources = (absent, present, *(keys.get("test") or ()))
+        files = any(isinstance(source, str | os.PathLike) for source in sources)
+        # arrays are checked at once; files after the run's size checks, from their headers
+        return UserImages(absent=absent, present=present, scan=not files, **keys)
     except ValueError as error:
         raise ConfigError(str(error)) from None
 

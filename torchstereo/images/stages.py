@@ -74,6 +74,9 @@ class UserImages(Background):
         test: ``(absent_test, present_test)``, the test images of a ``given`` split (or
             ``test_absent`` and ``test_present``, the config's spelling).
         split_index: which of the seeded holdout splits (repeated splits, 0 for one).
+        scan: check every image now; ``False`` leaves it to the run, which scans after its
+            checks of the sizes (:func:`torchstereo.engine.grid.build_points`), so that a stack
+            too large for the run is refused from its headers before it is read.
     """
 
     has_analytic_covariance = False
@@ -93,6 +96,7 @@ class UserImages(Background):
         test_absent=None,
         test_present=None,
         split_index: int = 0,
+        scan: bool = True,
     ) -> None:
         if test is None and (test_absent is not None or test_present is not None):
             if test_absent is None or test_present is None:
@@ -149,7 +153,9 @@ class UserImages(Background):
         self._content_fingerprint: str | None = None
         self._grand: float | None = None
         self._set_split()
-        self.scan()  # every image checked once, before any work
+        self.scanned = False
+        if scan:
+            self.scan()  # every image checked once, before any work
 
     def _set_split(self) -> None:
         self._positions = self._split()
@@ -254,6 +260,7 @@ class UserImages(Background):
         stacks = (*self.stacks, *(self.test_stacks or ()))
         sums = [stack.scan() * stack.n * stack.numel for stack in stacks]
         self._grand = sum(sums) / sum(stack.n * stack.numel for stack in stacks)
+        self.scanned = True
 
     def mean_value(self) -> float:
         if self._grand is None:

@@ -366,10 +366,10 @@ def _npy_header(handle, version: tuple[int, int]):
     return _read_array_header(handle, version)
 
 
-def _read_npz(path: Path, dataset: str | None) -> np.ndarray:
+def _read_npz(path: Path, dataset: str | None, *, header_only: bool = False):
     """The array ``dataset`` (or the only one) of the ``.npz`` file ``path``, read once its
     header (shape and type, from the zip member) shows it is a plain array that fits the
-    memory budget."""
+    memory budget; with ``header_only``, its ``(shape, dtype)`` without reading it."""
     from numpy.lib import format as npy
 
     try:
@@ -410,6 +410,8 @@ def _read_npz(path: Path, dataset: str | None) -> np.ndarray:
         nbytes = math.prod(shape) * dtype.itemsize
         refuse_oversized(str(path), f"array {name!r} {tuple(shape)} {dtype} (read whole, "
                          f"{info.compress_size / 1e6:.3g} MB compressed)", nbytes)  # fmt: skip
+        if header_only:
+            return tuple(int(n) for n in shape), np.dtype(dtype)
         try:
             with archive.open(member) as handle:
                 array = npy.read_array(handle, allow_pickle=False)
@@ -441,10 +443,11 @@ class _Source:
             self.raw_shape = tuple(arr.shape)
             self.dtypes = {arr.dtype}
         elif suffix == ".npz":
-            self.kind = "npz"
-            self._array = _read_npz(path, dataset)
-            self.raw_shape = tuple(self._array.shape)
-            self.dtypes = {self._array.dtype}
+            self.kind = "npz"  # read whole on first use: the run's checks weigh it first
+            shape, dtype = _read_npz(path, dataset, header_only=True)
+            self._npz = (path, dataset)
+            self.raw_shape = shape
+            self.dtypes = {dtype}
         elif suffix in _HDF5_SUFFIXES:
             self.kind = "h5"
             self._init_hdf5()
@@ -540,6 +543,8 @@ class _Source:
         indices (any order, repeats ok)."""
         order = np.unique(file_indices)
         if self.kind in ("npy", "npz"):
+            if self.kind == "npz" and getattr(self, "_array", None) is None:
+                self._array = _read_npz(*self._npz)
             arr = self._array
             block = arr[None] if self.single else arr[order]
         elif self.kind == "h5":
