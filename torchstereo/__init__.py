@@ -12,7 +12,7 @@ from torchstereo.version import __version__ as __version__
 
 #: What ``from torchstereo import ...`` offers; each loads its module on first use, so that
 #: ``import torchstereo`` (and the command line's ``--help``) does not load torch.
-__all__ = ["Observer", "compose", "observe", "run"]
+__all__ = ["Observer", "compare", "compose", "observe", "observe_locations", "run"]
 
 
 def __getattr__(name: str):
@@ -29,10 +29,10 @@ def __getattr__(name: str):
         from torchstereo.images import observe
 
         return observe
-    if name == "compare":
-        from torchstereo.images import compare
+    if name in ("compare", "observe_locations"):
+        import torchstereo.images as images
 
-        return compare
+        return getattr(images, name)
     if name == "compose":
         from torchstereo.config import compose
 
