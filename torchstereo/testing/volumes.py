@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-from torchstereo.volumes._grid import axis_centres
+from torchstereo.volumes._grid import voxel_centres
 
 
 def lumps_reference(
@@ -19,13 +21,7 @@ def lumps_reference(
     Returns:
         float64 ``(D, H, W)``: every lump evaluated at every voxel centre, no truncation.
     """
-    depth, height, width = shape
-    grid = torch.stack(
-        torch.meshgrid(
-            axis_centres(depth), axis_centres(height), axis_centres(width), indexing="ij"
-        ),
-        dim=-1,
-    ).reshape(-1, 3)
+    grid = voxel_centres(torch.arange(math.prod(shape)), tuple(shape))  # (D·H·W, 3)
     total = torch.zeros(grid.shape[0], dtype=torch.float64)
     for chunk in centres.to(torch.float64).split(256):
         distance2 = ((grid[:, None, :] - chunk[None, :, :]) ** 2).sum(-1)
