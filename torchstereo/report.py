@@ -307,13 +307,9 @@ def influence_gain(run: Run, zero: Run) -> dict[str, float]:
         return {}
     if not (run.snr["snr"] > 0 and zero.snr["snr"] > 0):
         return {}
+    from torchstereo.stats import influence_correlation
 
-    def moment(left, right):
-        return sum(counts[c] * float(np.mean(a * b)) for c, a, b in zip(classes, left, right))
-
-    rho = moment(beta_values, zero_values) / math.sqrt(
-        moment(beta_values, beta_values) * moment(zero_values, zero_values)
-    )
+    rho = influence_correlation(beta_values, zero_values, [counts[c] for c in classes])
     sigma_beta, sigma_zero = run.se / run.snr["snr"], zero.se / zero.snr["snr"]
     sd = math.sqrt(max(sigma_beta**2 + sigma_zero**2 - 2 * rho * sigma_beta * sigma_zero, 0.0))
     ratio = run.snr["snr"] / zero.snr["snr"]

@@ -311,7 +311,6 @@ def _in_memory(
 
 def _in_folder(cfg, stages: dict, out: Path) -> ObserveResult:
     """The run folder of the command line, written in ``out`` and read back."""
-    from torchstereo.engine.grid import build_points
     from torchstereo.io.results import read_results
     from torchstereo.runner import run
     from torchstereo.stats.roc import roc_curve
@@ -319,8 +318,10 @@ def _in_folder(cfg, stages: dict, out: Path) -> ObserveResult:
     result = run(cfg, output_dir=out, stages=stages)
     stored = read_results(result.path)
     t_absent, t_present = stored["decision/t_absent"], stored["decision/t_present"]
-    observer = build_points(_copy(cfg), stages=stages)[0].observer
     template = np.asarray(stored["template"])
+    image = stored.get("template_image")  # (views, H, W), written beside the template
+    if image is not None and stages["background"].layout == "images":
+        image = image[0]
     return ObserveResult(
         snr=stored["snr"],
         decision=stored["decision"],
@@ -328,7 +329,8 @@ def _in_folder(cfg, stages: dict, out: Path) -> ObserveResult:
         t_present=t_present,
         roc=roc_curve(t_absent, t_present),
         template=template,
-        **_image_space(observer, template),
+        template_image=image,
+        channel_matrix=stored.get("channel_matrix"),
         split=_split_positions(stages["background"]),
         path=result.path,
     )

@@ -530,7 +530,8 @@ class Estimator:
         return min_images(self.images_rule, p)
 
     def estimate(self, absent, present=None, *, delta=None) -> SNRResult:
-        raise NotImplementedError
+        """The estimate and its exact interval from the moments (each subclass's formula)."""
+        raise NotImplementedError(f"{type(self).__name__} must implement estimate()")
 
     def covariance(self, absent, present=None) -> Tensor:
         """The covariance estimate ``results.h5`` reports."""
