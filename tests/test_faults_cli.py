@@ -65,6 +65,38 @@ def test_a_locked_out_run_leaves_the_running_folders_hydra_files_alone(tmp_path,
     assert not (folder / "torchstereo.log").exists()
 
 
+def test_a_locked_out_sweep_writes_nothing_in_a_job_folder_the_first_sweep_runs(tmp_path):
+    from torchstereo.config import run_folder_name
+
+    job = tmp_path / run_folder_name([*TINY, "render.beta=0", "seed=1"])  # a later job
+    (job / ".hydra").mkdir(parents=True)
+    overrides = job / ".hydra" / "overrides.yaml"
+    overrides.write_text("- seed=1\n")
+    with RunFolderLock(job):  # the first sweep is running this job
+        sweep = subprocess.run([sys.executable, "-m", "torchstereo", "-m", *TINY, "seed=0,1",
+                                f"hydra.sweep.dir={tmp_path}"], capture_output=True, text=True,
+                               timeout=120, cwd=ROOT)  # fmt: skip
+    assert sweep.returncode == 1, sweep.stderr
+    assert "in use by another torchstereo run" in _one_line(sweep.stderr)
+    assert overrides.read_text() == "- seed=1\n"
+    assert sorted(p.name for p in (job / ".hydra").iterdir()) == ["overrides.yaml"]
+    assert not list(tmp_path.rglob("*.log")) and not list(tmp_path.rglob("results.h5"))
+    assert not (tmp_path / "multirun.yaml").exists()
+
+
+@pytest.mark.parametrize(
+    "folder", ["/tmp/a'b$c", "/tmp/x=1,2 y", "/tmp/${x}", r"C:\tmp\d", "/tmp/a\\'b", "/tmp/e\\"]
+)
+def test_a_sweep_folder_passes_to_every_job_as_it_was_named(folder):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
+    from torchstereo.engine.sweep import quoted_value
+
+    parsed = OverridesParser.create().parse_overrides([f"hydra.sweep.dir={quoted_value(folder)}"])
+    assert OmegaConf.create({"dir": parsed[0].value()}).dir == folder
+
+
 @pytest.mark.parametrize("name", ["RANK", "SLURM_PROCID"])
 def test_a_rank_left_in_the_environment_does_not_skip_the_lock(tmp_path, monkeypatch, name):
     monkeypatch.setenv(name, "3")

@@ -135,21 +135,11 @@ def _digest(text: str, length: int) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:length]
 
 
-#: The running ``-m`` sweep's folder name, set from the whole sweep's overrides when it starts
-#: (``torchstereo.engine.sweep.CheckSweep``): each job's configuration holds only its own
-#: overrides, and would otherwise name a folder of its own.
-current_sweep_name: str | None = None
-
-
-def _sweep_folder(overrides: Sequence[str]) -> str:
-    return current_sweep_name if current_sweep_name is not None else sweep_name(overrides)
-
-
 def _register_resolvers() -> None:
     from omegaconf import OmegaConf
 
     if not OmegaConf.has_resolver("torchstereo_sweep_name"):
-        OmegaConf.register_new_resolver("torchstereo_sweep_name", _sweep_folder)
+        OmegaConf.register_new_resolver("torchstereo_sweep_name", sweep_name)
     if not OmegaConf.has_resolver("torchstereo_run_name"):
         OmegaConf.register_new_resolver("torchstereo_run_name", run_folder_name)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 import sys
 from typing import Any
 
@@ -39,9 +40,11 @@ def check_job(overrides: list[str]) -> None:
 
 
 class CheckSweep(Callback):
-    """A bad value in any job of a sweep stops the sweep before its first job, in one line;
-    the sweep's folder is named by the whole sweep's overrides (the same for every job). A
-    single run locks its folder before Hydra writes its files there."""
+    """A bad value in any job of a sweep stops the sweep before its first job, in one line.
+    Every run locks its folder before Hydra writes its files there: a single run when it
+    starts, a sweep every job's folder before the first job (a locked-out second sweep then
+    writes nothing, not even ``.hydra/`` of a job the first one is running). The sweep's
+    folder is named by the whole sweep's overrides, the same for every job."""
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         from torchstereo.engine.lock import claim_or_exit
@@ -49,10 +52,10 @@ class CheckSweep(Callback):
         claim_or_exit(config.hydra.run.dir, config)
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from torchstereo import config as settings
         from torchstereo.config import ConfigError
+        from torchstereo.engine.lock import claim_or_exit
 
-        settings.current_sweep_name = settings.sweep_name(config.hydra.overrides.task)
+        fix_sweep_dir(config)
         jobs = sweep_jobs(config)
         if jobs is None:
             return
@@ -67,4 +70,45 @@ class CheckSweep(Callback):
                     file=sys.stderr,
                 )
                 raise SystemExit(2) from None
+        for number, overrides in enumerate(jobs):
+            claim_or_exit(job_folder(config, number, overrides))
         log.info("checked the %d jobs of the sweep", len(jobs))
+
+
+def fix_sweep_dir(config: DictConfig) -> None:
+    """Give every job the sweep's folder as resolved from the whole sweep's overrides.
+
+    The launcher composes each job's configuration again, with the job's own overrides in
+    ``hydra.overrides.task``, so ``hydra.sweep.dir`` would name a folder per job; a Hydra
+    override of ``hydra.sweep.dir`` (which the launcher passes to every job) holds it fixed.
+    """
+    from omegaconf import open_dict, read_write
+
+    folder = str(config.hydra.sweep.dir)
+    with read_write(config.hydra), open_dict(config.hydra):
+        config.hydra.overrides.hydra.append(f"hydra.sweep.dir={quoted_value(folder)}")
+
+
+def quoted_value(text: str) -> str:
+    """``text`` as a quoted value of Hydra's override grammar that reads back as ``text``: a
+    quote and an interpolation ``${`` are escaped, with the backslashes before them, and so
+    are backslashes at the end."""
+    escaped = re.sub(r"(\\*)(\$\{|')", lambda m: m.group(1) * 2 + "\\" + m.group(2), text)
+    escaped = re.sub(r"(\\+)$", lambda m: m.group(1) * 2, escaped)
+    return f"'{escaped}'"
+
+
+def job_folder(config: DictConfig, number: int, overrides: list[str]) -> str:
+    """The run folder of sweep job ``number``, as the launcher will name it."""
+    import os
+
+    from hydra import compose
+    from omegaconf import open_dict
+
+    hydra_overrides = list(config.hydra.overrides.hydra)
+    job = compose(config_name="config", overrides=hydra_overrides + list(overrides),
+                  return_hydra_config=True)  # fmt: skip
+    with open_dict(job):
+        job.hydra.job.id = number
+        job.hydra.job.num = number
+    return os.path.join(str(config.hydra.sweep.dir), str(job.hydra.sweep.subdir))
