@@ -437,6 +437,29 @@ def test_the_same_check_speaks_pythons_syntax_to_observe(tmp_path):
         checks.check_given_images({"absent": str(absent)}, checks.python_spelling)
 
 
+@pytest.mark.parametrize(
+    "keywords, message",
+    [({"layout": "view"}, "layout must be one of images, views, volumes (or None: "),
+     ({"layout": "views"}, 'layout="views" reads a 4-D stack (N, V, H, W): N sets of V views, '
+      "but {absent} holds a 3-D stack (40, 4, 4): 40 images of 4 × 4; leave layout unset (None)"),
+     ({"present": None}, 'present is not set: give the signal-present images as an array, file, '
+      'folder or pattern (present="PATH")')],
+)  # fmt: skip
+def test_observe_gets_the_command_lines_user_image_checks_in_pythons_syntax(
+    tmp_path, keywords, message
+):
+    from torchstereo import observe
+
+    absent, present = _stacks(tmp_path, (40, 4, 4))
+    given = {"absent": str(absent), "present": str(present), **keywords}
+    with pytest.raises(ConfigError) as caught:
+        observe(given.pop("absent"), given.pop("present"), **given)
+    line = str(caught.value)
+    assert line.startswith(message.format(absent=absent)), line
+    assert "\n" not in line and "images." not in line and "cannot be read" not in line
+    assert "holds 1 image" not in line
+
+
 # ------------------------------------------------------------ 19: help and feedback
 def test_help_for_an_experiment_lists_the_keys_it_reads():
     done = subprocess.run([sys.executable, "-m", "torchstereo", "--help", "experiment=user_images"],

@@ -301,22 +301,28 @@ def check_given_images(settings, spell=command_line_spelling) -> None:
             return None
         return settings.get(key)
 
+    python = spell is python_spelling
+    unset, sources = ("None", "an array, file, folder or pattern") if python else (
+        "null", "a file, folder or pattern")  # fmt: skip
     for cls in ("absent", "present"):
-        if value(cls) in (None, "", "???"):
+        given = value(cls)
+        if given is None or (isinstance(given, str) and given in ("", "???")):
             raise ConfigError(
-                f"{spell(cls)} is not set: give the signal-{cls} images as a file, folder or "
-                f"pattern ({spell(cls, 'PATH')})"
+                f"{spell(cls)} is not set: give the signal-{cls} images as {sources} "
+                f"({spell(cls, 'PATH')})"
             )
     layout = value("layout")
     if layout is not None and layout not in IMAGE_LAYOUTS:
         raise ConfigError(
-            f"{spell('layout')} must be one of {', '.join(IMAGE_LAYOUTS)} (or null: images for "
-            f"(N, H, W) stacks), got {layout!r}"
+            f"{spell('layout')} must be one of {', '.join(IMAGE_LAYOUTS)} (or {unset}: images "
+            f"for (N, H, W) stacks), got {layout!r}"
         )
     if layout in ("views", "volumes"):
         from torchstereo.images.stacks import ImageStack
 
         for cls in ("absent", "present"):
+            if not isinstance(value(cls), str | os.PathLike):
+                continue  # an array in memory: its own reader checks its axes
             try:
                 stack = ImageStack(str(value(cls)), dataset=value("dataset"), name=cls)
             except ValueError:  # a 4-D stack (the layout is needed) or unreadable: read later
@@ -326,7 +332,7 @@ def check_given_images(settings, spell=command_line_spelling) -> None:
             raise ConfigError(
                 f"{spell('layout', layout)} reads a 4-D stack {item}, but {value(cls)} holds "
                 f"a 3-D stack {shape}: {shape[0]} images of {shape[1]} × {shape[2]}; leave "
-                f"{spell('layout')} unset (null) to read them as images, or save the "
+                f"{spell('layout')} unset ({unset}) to read them as images, or save the "
                 f"{'views of each item' if layout == 'views' else 'volumes'} along a 4th axis"
             )
 

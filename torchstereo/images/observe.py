@@ -188,7 +188,10 @@ def observe(
         (True, True)
     """
     from torchstereo.config import ConfigError
+    from torchstereo.engine.checks import check_given_images, python_spelling
 
+    given = {"absent": absent, "present": present, "layout": layout, "dataset": dataset}
+    check_given_images(given, python_spelling)
     options = _checked_options(
         observer=observer, channels=channels, split=split, test=test, n_splits=n_splits,
         eye_filter=eye_filter,
