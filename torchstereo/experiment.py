@@ -1,55 +1,44 @@
-"""The experiment in memory: one observer's moments, its estimate, and its test decisions.
+"""The experiment: one observer's moments, its estimate, and its test decisions.
 
 See docs/design.md, Observers on given images.
 
 ``Experiment(point)`` runs the statistics of one built grid point (an
 :class:`~torchstereo.observer.Observer` and an :class:`~torchstereo.config.EstimatorSpec`,
-checked by :func:`~torchstereo.engine.grid.build_points`) with everything held in memory:
+checked by :func:`~torchstereo.engine.grid.build_points`). Both front doors call it:
 
 1. :meth:`Experiment.moments`: the float64 moments of each class of training images
-   (:class:`~torchstereo.stats.CovarianceAccumulator`), batch by batch in the order of the
-   streaming loop, and the readout vectors of the first ``estimator.interval_sample`` images of
-   each class for the valid interval; each class with its own number of images;
+   (:class:`~torchstereo.stats.CovarianceAccumulator`) and the readout vectors of the first
+   ``estimator.interval_sample`` images of each class for the valid interval, each class with
+   its own number of images, from the streaming loop of a run run in memory
+   (:class:`~torchstereo.engine.loop.StreamingLoop` without a run folder). A run of the
+   command line streams the same loop on Lightning Fabric, with checkpoints, and hands its
+   moments on (:class:`~torchstereo.engine.loop.StreamedPass`);
 2. :meth:`Experiment.estimate`: the estimator on those moments (docs/design.md, Statistics 2–3
-   and 9), through the same function the run folder's pass calls
-   (:func:`torchstereo.engine.estimate.estimate`);
+   and 9) and :meth:`Experiment.influence`, the per-image influence values that pair it with
+   another estimate;
 3. :meth:`Experiment.decide`: the template ``w = K⁺Δ`` on every test image, ``t = wᵀv``, and
    the empirical AUC with its interval (:func:`torchstereo.stats.summarize_decisions`).
 
-The batches, their order and the accumulators are the streaming loop's, so the moments are
-those of ``run(cfg)`` on the same images bit for bit, and the estimate is the same number.
-What is left out is what only a run folder needs: checkpoints, the folder lock, TensorBoard,
-``results.h5`` and the log lines.
+The batches, their order and the accumulators are one loop's, so ``observe()`` and ``run(cfg)``
+on the same images give the same moments bit for bit and the same estimate. The sinks differ:
+``observe()`` keeps everything in memory; a run writes its folder (checkpoints, the lock,
+TensorBoard, ``results.h5``, the log lines; :func:`torchstereo.engine.worker.finish_point`).
 """
 
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from torchstereo.engine.points import Moments
+
 __all__ = ["Experiment", "Moments", "single_thread_linalg"]
 
 #: Matrices up to this side are factorised with one CPU thread (:func:`single_thread_linalg`).
 SMALL_LINALG_P = 1024
-
-
-@dataclass
-class Moments:
-    """The training moments of both classes and the readout sample of each (``None`` where
-    none was kept)."""
-
-    absent: Any
-    present: Any
-    absent_sample: torch.Tensor | None = None
-    present_sample: torch.Tensor | None = None
-
-    @property
-    def samples(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        return self.absent_sample, self.present_sample
 
 
 @contextlib.contextmanager
@@ -100,30 +89,24 @@ class Experiment:
     @torch.no_grad()
     def moments(self, n_images: int) -> Moments:
         """The moments of ``n_images`` training images per class (each class its own count
-        where the source holds fewer), and the readout sample of the interval."""
+        where the source holds fewer), and the readout sample of the interval: the streaming
+        loop of a run, in memory (no checkpoints, no logs)."""
         from torchstereo.engine.estimate import sample_rows
-        from torchstereo.stats import CovarianceAccumulator
+        from torchstereo.engine.loop import StreamingLoop
+        from torchstereo.engine.single import SingleProcess
+        from torchstereo.settings import RunSettings
 
-        observer = self.observer
-        sizes = self.class_sizes(n_images)
-        rows = sample_rows([self.point], max(sizes.values()))
-        out: dict[str, Any] = {}
-        samples: dict[str, torch.Tensor | None] = {}
-        for cls, n in sizes.items():
-            accumulator = CovarianceAccumulator(observer.p_accumulated, device=observer.device)
-            kept = min(rows, n)
-            sample = None
-            for start in range(0, n, self.batch_size):
-                indices = torch.arange(start, min(start + self.batch_size, n))
-                vectors = observer(indices, seed=self.seed, cls=cls)
-                accumulator.update(vectors)
-                if start < kept:
-                    if sample is None:
-                        sample = vectors.new_zeros((kept, vectors.shape[1]))
-                    stop = min(start + len(indices), kept)
-                    sample[start:stop].copy_(vectors[: stop - start])
-            out[cls], samples[cls] = accumulator, sample
-        return Moments(out["absent"], out.get("present"), samples["absent"], samples.get("present"))
+        n = max(self.class_sizes(n_images).values())
+        settings = RunSettings.from_config(self.point.cfg).replace(
+            n_images=n, seed=self.seed, batch_size=self.batch_size, samples_to_save=0,
+            log_every=0, report_at=(), paired_blocks=0, jackknife_blocks=0, progress=False,
+            tensorboard=False,
+        )  # fmt: skip
+        loop = StreamingLoop(
+            SingleProcess.on(self.observer.device), [self.point], settings, None,
+            run_fingerprint="", evaluate=False, sample_rows=sample_rows([self.point], n),
+        )  # fmt: skip
+        return loop.run().moments_of(self.point)
 
     # ------------------------------------------------------------------ 2. estimate
     def estimate(self, moments: Moments):

@@ -14,13 +14,15 @@ import logging
 import math
 import signal
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from torchstereo.engine.estimate import estimate
-from torchstereo.engine.points import GridPoint, stream_sizes
+from torchstereo.engine.points import GridPoint, Moments, stream_sizes
 from torchstereo.engine.schedule import Schedule, block_end_steps, evaluation_steps
 from torchstereo.engine.state import StreamState
 from torchstereo.io.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
@@ -40,7 +42,9 @@ class StreamingLoop:
         settings: the run's settings (:class:`~torchstereo.settings.RunSettings`: ``n_images``,
             ``batch_size``, ``seed``, checkpointing,
             ``paired_blocks``, ``report_at``/``log_every``, ``samples_to_save``).
-        out: the run folder; checkpoints go to ``out/checkpoints/<tag>rank<r>.pt``.
+        out: the run folder; checkpoints go to ``out/checkpoints/<tag>rank<r>.pt``. ``None``:
+            a pass in memory (:class:`~torchstereo.experiment.Experiment`), which neither
+            resumes nor saves, and which Ctrl-C stops as it stops any call.
         run_fingerprint: what decides the run's numbers (its configuration and input data);
             a checkpoint resumes only a pass of the same fingerprint, tag and world size.
         tag: distinguishes the checkpoints of a training or jackknife pass from the run's.
@@ -60,7 +64,7 @@ class StreamingLoop:
         fabric: Any,
         points: list[GridPoint],
         settings: RunSettings,
-        out: Path,
+        out: Path | None,
         *,
         run_fingerprint: str,
         tag: str = "",
@@ -94,7 +98,7 @@ class StreamingLoop:
         )
         self.leave_out_of = leave_out_of
         self.keep_final = bool(keep_final)
-        self.checkpoint = checkpoint_path(out, self.rank, tag)
+        self.checkpoint = None if out is None else checkpoint_path(out, self.rank, tag)
         self.key = f"{run_fingerprint}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
         background = points[0].observer.background
@@ -171,11 +175,12 @@ class StreamingLoop:
         return now
 
     # ------------------------------------------------------------------ the pass
-    def run(self) -> dict[str, Any]:
-        """Every step from the checkpoint on; returns the merged moments (on every rank)."""
+    def run(self) -> StreamedPass:
+        """Every step from the checkpoint on; returns what the pass hands on (on every rank:
+        the merged moments, the readout sample, its timing and records)."""
         self._resume()
         progress = self._progress()
-        interrupt = DeferredInterrupt()
+        interrupt = DeferredInterrupt() if self.checkpoint is not None else _NoDeferral()
         self._wall = (time.perf_counter(), self.state.timing["total_s"])
         try:
             for step in range(self.state.next_step, self.schedule.n_steps):
@@ -193,13 +198,18 @@ class StreamingLoop:
                 progress.close()
         self._announce_estimates()
         merged = self.merged()
-        self.readout_sample = self._merged_readout_sample()
+        readout_sample = self._merged_readout_sample()
         self.state.timing["total_s"] = self.elapsed()
-        if self.keep_final or self.cfg.keep_checkpoints or self.fabric.world_size > 1:
+        keep = self.keep_final or self.cfg.keep_checkpoints or self.fabric.world_size > 1
+        if keep and self.checkpoint is not None:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
             # only from checkpoints of one step; one process saves only if its finish fails
             self.save_final()
-        return merged
+        return StreamedPass(
+            moments=merged, readout_sample=readout_sample, class_sizes=self.class_sizes,
+            state=self.state, logger=self.logger, n_images=self.schedule.n_images,
+            elapsed=self.elapsed,
+        )  # fmt: skip
 
     def save_final(self) -> None:
         """Checkpoint every image of the pass (a rerun then recomputes none of them)."""
@@ -213,8 +223,9 @@ class StreamingLoop:
 
     def _announce_estimates(self) -> None:
         """One line when the images are streamed and the silent part (merge, estimates,
-        files) begins; each point's SNR line then gives its estimate's seconds."""
-        if self.rank != 0:
+        files) begins; each point's SNR line then gives its estimate's seconds. A pass in
+        memory is a library call, and logs nothing."""
+        if self.rank != 0 or self.checkpoint is None:
             return
         loop_s = self.elapsed()
         images = self.images(self.schedule.n_images)
@@ -238,12 +249,16 @@ class StreamingLoop:
         kind = self.evaluations.get(step)
         if kind is not None:
             self._evaluate(self.schedule.images_after(step), keep=kind == "report")
+        if self.checkpoint is None:
+            return
         if (step + 1) % self.cfg.checkpoint_every == 0 and step + 1 < self.schedule.n_steps:
             self._save(step + 1)
 
     def merged(self, which: dict | None = None) -> dict[str, Any]:
         """The accumulators merged over all ranks (collective)."""
         which = self.state.accumulators if which is None else which
+        if self.checkpoint is None and self.fabric.world_size == 1:
+            return dict(which)  # a pass in memory: no rank to merge, no state to keep intact
         return {name: acc.sync(self.fabric) for name, acc in which.items()}
 
     def _merged_readout_sample(self) -> dict[str, torch.Tensor]:
@@ -261,15 +276,6 @@ class StreamingLoop:
             )
             for name in sorted(sizes)
         }  # fmt: skip
-
-    def samples_of(self, point: GridPoint) -> tuple[Any, Any]:
-        """The readout samples of a point's two streams (``None`` where none was kept)."""
-        sample = getattr(self, "readout_sample", None) or {}
-        kept = []
-        for key, cls in ((point.absent_key, "absent"), (point.present_key, "present")):
-            rows, size = sample.get(key), self.class_sizes.get(cls)
-            kept.append(rows if rows is None or size is None else rows[:size])
-        return tuple(kept)  # a class that holds fewer images than the sample has filled fewer
 
     def moments_of(self, point: GridPoint, merged: dict) -> tuple[Any, Any]:
         return merged[point.absent_key], merged.get(point.present_key)
@@ -314,18 +320,10 @@ class StreamingLoop:
             return None
         return absent[:rows], None if present is None else present[:rows]
 
-    def record(self, result, n_images: int, *, keep: bool, wall_s: float | None = None) -> None:
-        """A running estimate to TensorBoard, and to ``/convergence`` when ``keep``; the
-        throughput is of images of both classes per second of wall time (``wall_s``, by
-        default the pass's so far)."""
-        self.logger.snr(result, n_images)
-        wall_s = self.elapsed() if wall_s is None else wall_s
-        rate = self.images(n_images) / max(wall_s, 1e-12)
-        self.logger.scalars({"throughput/images_per_s": rate}, n_images)
-        if keep:
-            values = (n_images, result.snr, result.ci_low, result.ci_high)
-            for name, value in zip(("n_images", "snr", "ci_low", "ci_high"), values):
-                self.state.history[name].append(float(value))
+    def record(self, result, n_images: int, *, keep: bool) -> None:
+        """A running estimate to TensorBoard, and to ``/convergence`` when ``keep``."""
+        record_estimate(self.logger, self.state.history, result, n_images,
+                        images=self.images(n_images), wall_s=self.elapsed(), keep=keep)  # fmt: skip
 
     def elapsed(self) -> float:
         start, offset = self._wall
@@ -362,7 +360,7 @@ class StreamingLoop:
         return state
 
     def _resume(self) -> None:
-        if not self.cfg.resume or self.cfg.force:
+        if self.checkpoint is None or not self.cfg.resume or self.cfg.force:
             return
         state = self._agreed(load_checkpoint(self.checkpoint, fingerprint=self.key))
         if state is not None:
@@ -396,6 +394,58 @@ class StreamingLoop:
             unit="img",
             desc=first if len(self.points) == 1 else f"{first} × {len(self.points)}",
         )
+
+
+@dataclass
+class StreamedPass:
+    """What a finished streaming pass hands on to the estimates and the outputs: the merged
+    moments of every stream, the readout sample of each (rows of the interval's sample), the
+    images each class holds, the pass's state (timing, sample images, ``/convergence``
+    history, block records), its logger and its wall clock."""
+
+    moments: dict[str, Any]
+    readout_sample: dict[str, torch.Tensor]
+    class_sizes: dict[str, int | None]
+    state: StreamState
+    logger: RunLogger
+    n_images: int
+    elapsed: Callable[[], float]
+
+    def moments_of(self, point: GridPoint) -> Moments:
+        """A point's training moments and readout samples (:class:`~torchstereo.experiment
+        .Moments`; a class that holds fewer images than the sample has filled fewer rows)."""
+        kept = []
+        for key, cls in ((point.absent_key, "absent"), (point.present_key, "present")):
+            rows, size = self.readout_sample.get(key), self.class_sizes.get(cls)
+            kept.append(rows if rows is None or size is None else rows[:size])
+        absent, present = self.moments[point.absent_key], self.moments.get(point.present_key)
+        return Moments(absent, present, *kept)
+
+    def images(self, per_class: int | None = None) -> int:
+        """Images of both classes after ``per_class`` per class (all of the pass's by
+        default), counted as the loop counts them."""
+        per_class = self.n_images if per_class is None else per_class
+        sizes = (self.class_sizes.get(cls) for cls in self.class_sizes)
+        return sum(per_class if size is None else min(per_class, size) for size in sizes)
+
+    def record(self, result, *, keep: bool, wall_s: float) -> None:
+        """The final estimate as the last running one (TensorBoard, ``/convergence``)."""
+        record_estimate(self.logger, self.state.history, result, self.n_images,
+                        images=self.images(), wall_s=wall_s, keep=keep)  # fmt: skip
+
+
+def record_estimate(
+    logger: RunLogger, history: dict, result, n_images: int, *, images: int, wall_s: float,
+    keep: bool,
+) -> None:  # fmt: skip
+    """A running estimate to TensorBoard, and to the ``/convergence`` history when ``keep``;
+    the throughput is of ``images`` (both classes) per second of ``wall_s``."""
+    logger.snr(result, n_images)
+    logger.scalars({"throughput/images_per_s": images / max(wall_s, 1e-12)}, n_images)
+    if keep:
+        values = (n_images, result.snr, result.ci_low, result.ci_high)
+        for name, value in zip(("n_images", "snr", "ci_low", "ci_high"), values):
+            history[name].append(float(value))
 
 
 def class_sizes(observer, classes) -> dict[str, int | None]:
@@ -456,6 +506,15 @@ class DeferredInterrupt:
         for number, previous in self._previous.items():
             signal.signal(number, previous)
         self._previous = {}
+
+
+class _NoDeferral:
+    """A pass in memory: signals keep their handlers, and nothing asks the loop to stop."""
+
+    requested = False
+
+    def restore(self) -> None:
+        return None
 
 
 def _stop_signals() -> list[int]:

@@ -1,4 +1,4 @@
-"""A point of a run: its config, its Observer and estimator, and its results folder.
+"""A point of a run: its config, its Observer and estimator, its results folder, its moments.
 
 The engine's modules share these two pieces; they live apart from the grid that builds the
 points (:mod:`torchstereo.engine.grid`), so that nothing the grid imports imports it back.
@@ -8,13 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import torch
 from omegaconf import DictConfig
 
 from torchstereo.config import EstimatorSpec
 from torchstereo.observer import Observer
 
-__all__ = ["GridPoint", "stream_sizes"]
+__all__ = ["GridPoint", "Moments", "stream_sizes"]
 
 
 @dataclass
@@ -46,6 +48,21 @@ class GridPoint:
     @property
     def present_key(self) -> str:
         return f"present/{self.name or 'run'}"
+
+
+@dataclass
+class Moments:
+    """The training moments of both classes and the readout sample of each (``None`` where
+    none was kept)."""
+
+    absent: Any
+    present: Any
+    absent_sample: torch.Tensor | None = None
+    present_sample: torch.Tensor | None = None
+
+    @property
+    def samples(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        return self.absent_sample, self.present_sample
 
 
 def stream_sizes(points: list[GridPoint]) -> dict[str, int]:

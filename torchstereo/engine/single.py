@@ -60,6 +60,14 @@ class SingleProcess:
         if self.device.type == "cuda":
             torch.cuda.set_device(self.device)
 
+    @classmethod
+    def on(cls, device: torch.device | str) -> SingleProcess:
+        """The world of one on ``device`` as it is (a pass in memory on an observer's
+        device)."""
+        world = cls("cpu")
+        world.device = torch.device(device)
+        return world
+
     def launch(self, function, *args: Any, **kwargs: Any) -> Any:
         return function(self, *args, **kwargs)
 

@@ -75,8 +75,8 @@ def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
         fabric, [train], RunSettings.from_config(train.cfg), out,
         run_fingerprint=train.fingerprint, tag="train-", keep_final=True, evaluate=False,
     )  # fmt: skip
-    merged = loop.run()
-    absent, present = merged[train.absent_key], merged[train.present_key]
+    moments = loop.run().moments_of(train)
+    absent, present = moments.absent, moments.present
     delta = mean_difference(absent, present)
     covariance = pooled_covariance(absent, present)
     point.observer.fit_readout(delta, covariance, pinv=train.estimator.pinv)

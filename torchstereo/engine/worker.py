@@ -8,10 +8,11 @@ from pathlib import Path
 from typing import Any
 
 from torchstereo.engine import outputs
-from torchstereo.engine.estimate import estimate, sample_rows
+from torchstereo.engine.estimate import sample_rows
 from torchstereo.engine.loop import (
     DeferredInterrupt,
     StepsInterrupted,
+    StreamedPass,
     StreamingLoop,
     verify_inputs,
 )
@@ -70,15 +71,16 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
             fabric, points, cfg, out, run_fingerprint=plan.run_fingerprint, logger=logger,
             sample_rows=rows,
         )  # fmt: skip
-        merged = loop.run()
+        streamed = loop.run()
         try:
-            jackknife = jackknife_pass(fabric, plan, merged)
+            jackknife = jackknife_pass(fabric, plan, streamed.moments)
             started = time.perf_counter()
             results = (
-                [finish_point(loop, point, merged, jackknife, swept=plan.swept) for point in points]
+                [finish_point(point, streamed, cfg, jackknife, swept=plan.swept, single=single)
+                 for point in points]
                 if loop.rank == 0
                 else []
-            )
+            )  # fmt: skip
         except BaseException:
             if fabric.world_size == 1:  # (several ranks saved theirs at the end of the pass)
                 try:
@@ -96,7 +98,7 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     return results[0] if single else outputs.sweep_result(out, results)
 
 
-def jackknife_pass(fabric: Any, plan: RunPlan, merged: dict) -> StreamingLoop | None:
+def jackknife_pass(fabric: Any, plan: RunPlan, merged: dict) -> StreamedPass | None:
     """With ``jackknife_blocks = G``: a second pass over the same images, block by block, that
     estimates every point on the totals without each block (the images are regenerated from
     (seed, class, index), so nothing of the first pass is kept but its totals)."""
@@ -108,43 +110,48 @@ def jackknife_pass(fabric: Any, plan: RunPlan, merged: dict) -> StreamingLoop | 
         fabric, plan.points, settings, plan.out, run_fingerprint=plan.run_fingerprint,
         tag="jackknife-", evaluate=False, leave_out_of=merged,
     )  # fmt: skip
-    second.run()
-    return second
+    return second.run()
 
 
 def finish_point(
-    loop: StreamingLoop,
     point: GridPoint,
-    merged: dict,
-    jackknife: StreamingLoop | None = None,
+    streamed: StreamedPass,
+    settings: RunSettings,
+    jackknife: StreamedPass | None = None,
     *,
     swept: dict[str, str] | None = None,
+    single: bool = True,
 ) -> outputs.RunResult:
-    """The final estimate of one point, its results.h5, TensorBoard and log line (``swept``:
-    the other keys that name the point there, :func:`~torchstereo.engine.outputs.swept_keys`)."""
-    cfg, state, single = loop.cfg, loop.state, len(loop.points) == 1
+    """The final estimate of one point from a finished pass (the
+    :class:`~torchstereo.experiment.Experiment` on the pass's moments), its results.h5,
+    TensorBoard and log line (``swept``: the other keys that name the point there,
+    :func:`~torchstereo.engine.outputs.swept_keys`; ``single``: the run's only point, whose
+    TensorBoard is the pass's)."""
+    from torchstereo.experiment import Experiment
+
+    state = streamed.state
     start = time.perf_counter()
-    absent, present = loop.moments_of(point, merged)
-    readout = loop.samples_of(point)
-    result = estimate(point, absent, present, final=True, samples=readout)
-    influence = influence_group(result, absent, present, readout)  # in the accumulated space
+    experiment = Experiment(point, seed=settings.seed, batch_size=settings.batch_size)
+    moments = streamed.moments_of(point)
+    result = experiment.estimate(moments)
+    influence = influence_group(result, experiment.influence(result, moments))
     loop_seconds = state.timing["total_s"]
-    images = loop.images(cfg.n_images)  # both classes, each image once in a sweep
+    images = streamed.images()  # both classes, each image once in a sweep
     timing = dict(state.timing, estimate_s=time.perf_counter() - start)
-    timing["wall_s"] = loop.elapsed()
+    timing["wall_s"] = streamed.elapsed()
     timing["images_per_s"] = images / max(timing["wall_s"], 1e-12)
     timing["loop_images_per_s"] = images / max(loop_seconds, 1e-12)
     if single:
-        loop.record(result, cfg.n_images, keep=bool(cfg.report_at), wall_s=timing["wall_s"])
+        streamed.record(result, keep=bool(settings.report_at), wall_s=timing["wall_s"])
     groups = {} if influence is None else {"influence": influence}
     if point.observer.background.test_streams is not None:
-        groups["decision"] = decision_pass(point, result, timing, cfg)
+        groups["decision"] = decision_pass(point, result, timing, settings)
     result = outputs.expand_identical_views(point.observer, result)
     samples = {
         "absent": state.samples.get(point.absent_key),
         "present": state.samples.get(point.present_key),
     }
-    datasets = outputs.sampled_datasets(point, absent, present, result, samples)
+    datasets = outputs.sampled_datasets(point, moments.absent, moments.present, result, samples)
     if single and state.history["n_images"]:
         groups["convergence"] = state.history
     if state.blocks is not None:
@@ -155,10 +162,10 @@ def finish_point(
     verify_inputs([point])  # the inputs read are those the fingerprint names, or nothing is written
     path = outputs.write_point(point, result, datasets=datasets, timing=timing, groups=groups)
     if single:
-        outputs.log_tensorboard(loop.logger, point, result, datasets)
+        outputs.log_tensorboard(streamed.logger, point, result, datasets)
     else:
-        with RunLogger(point.out / "tensorboard", enabled=bool(cfg.tensorboard)) as own:
-            own.snr(result, cfg.n_images)
+        with RunLogger(point.out / "tensorboard", enabled=bool(settings.tensorboard)) as own:
+            own.snr(result, settings.n_images)
             outputs.log_tensorboard(own, point, result, datasets)
     label = outputs.point_label(point.cfg, swept)
     outputs.log_result(
@@ -174,20 +181,15 @@ def finish_point(
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)
 
 
-def influence_group(result, absent, present, samples) -> dict | None:
+def influence_group(result, influence: tuple | None) -> dict | None:
     """The ``/influence`` group: the relative influence on T̂ of each sampled image of each
-    class (torchstereo.stats.influence_per_image), from which the report pairs the gains of
-    points that saw the same images; ``None`` without a sample."""
-    from torchstereo.stats import influence_per_image
-
-    if samples is None or samples[0] is None:
+    class (:meth:`~torchstereo.experiment.Experiment.influence`), from which the report pairs
+    the gains of points that saw the same images; ``None`` without a sample."""
+    if influence is None:
         return None
-    values = influence_per_image(result, absent, present, *samples)
-    if values is None:
-        return None
-    group = {"absent": values[0].cpu().numpy(), "@n_absent": result.n_absent}
-    if values[1] is not None:
-        group.update({"present": values[1].cpu().numpy(), "@n_present": result.n_present})
+    group = {"absent": influence[0], "@n_absent": result.n_absent}
+    if influence[1] is not None:
+        group.update({"present": influence[1], "@n_present": result.n_present})
     return group
 
 
