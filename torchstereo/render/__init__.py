@@ -5,13 +5,26 @@
 - :class:`Renderer`: an ``nn.Module`` rendering ``(B, D, H, W)`` volumes to
   ``(B, views, H′, W′)`` images with MIP (Eq. 14), MinIP, line sums, absorption (Eq. 15–16),
   one slice or all slices (each method one :class:`RenderingMethod` of
-  :data:`RENDERING_METHODS`); ``backend="plan"`` (exact voxel traversal or sampled, precomputed
-  once per rig) or ``"grid_sample"``; ``matrix()`` and ``adjoint()`` for
-  the linear methods; exact MIP/MinIP about y from a per-volume table, one tap per voxel or,
-  with the pairwise extrema of x-neighbours, per z-slab (:class:`SlabPlan`);
+  :data:`RENDERING_METHODS`, in :mod:`torchstereo.render.methods`); ``backend="plan"`` (exact
+  voxel traversal or sampled, precomputed once per rig) or ``"grid_sample"``; ``matrix()`` and
+  ``adjoint()`` for the linear methods; exact MIP/MinIP about y from a per-volume table, one
+  tap per voxel or, with the pairwise extrema of x-neighbours, per z-slab (:class:`SlabPlan`);
 - :func:`traverse`: the exact ordered ray–voxel traversal ("voxels as boxes").
 """
 
+from torchstereo.render.methods import (
+    BACKGROUND,
+    LINEAR_METHODS,
+    MAXIMUM,
+    METHODS,
+    MINIMUM,
+    RENDERING_METHODS,
+    Extremum,
+    RenderingMethod,
+    ray_weights,
+    rendering_method,
+    sample_opacity,
+)
 from torchstereo.render.plan import (
     RayPlan,
     SlabPlan,
@@ -20,22 +33,7 @@ from torchstereo.render.plan import (
     build_slab_plan,
     sample_parameters,
 )
-from torchstereo.render.renderer import (
-    BACKENDS,
-    BACKGROUND,
-    LINEAR_METHODS,
-    MAXIMUM,
-    METHODS,
-    MINIMUM,
-    MIP_TAPS,
-    RENDERING_METHODS,
-    Extremum,
-    Renderer,
-    RenderingMethod,
-    ray_weights,
-    rendering_method,
-    sample_opacity,
-)
+from torchstereo.render.renderer import BACKENDS, MIP_TAPS, Renderer
 from torchstereo.render.rig import PROJECTIONS, Rig, rotation_matrix
 from torchstereo.render.traversal import ray_box, traverse
 
