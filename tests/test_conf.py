@@ -115,8 +115,7 @@ def test_config_mistakes_fail_before_any_work(overrides, match, monkeypatch):
 
     from torchstereo.render import Renderer
 
-    monkeypatch.setattr(Renderer, "_setup_plan", no_plan)  # seconds at 128³: not before
-    monkeypatch.setattr(Renderer, "_setup_grid", no_plan)  # the checks that need no plan
+    monkeypatch.setattr(Renderer, "build", no_plan)  # seconds at 128³: not before the checks
     with pytest.raises(ConfigError, match=match):
         build_points(compose(overrides))
 

@@ -691,8 +691,7 @@ def test_a_run_its_sizes_refuse_is_refused_before_its_plans_are_built(
     def no_plan(self):
         raise AssertionError("a plan was built for a run that its other buffers refuse")
 
-    monkeypatch.setattr(Renderer, "_setup_plan", no_plan)
-    monkeypatch.setattr(Renderer, "_setup_grid", no_plan)
+    monkeypatch.setattr(Renderer, "build", no_plan)
     with pytest.raises(ConfigError, match=match):
         build_points(compose(overrides))  # the memory estimate is its last check
 

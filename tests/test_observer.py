@@ -313,13 +313,17 @@ def test_renderer_caches_survive_threads_rendering_at_once():
         failures = _render_from_threads(renderer, volumes, sizes, expected)
         assert not failures, failures[:3]
 
+    from torchstereo.render._kernels import Cache
+
+    cache = Cache()  # the renderer's kernels keep their per-chunk tables in one of these
+
     def build_while_another_thread_inserts():
-        renderer._cached(("_table_rows", -1, "other"), lambda: torch.zeros(1))
+        cache.get(("table_rows", -1, "other"), lambda: torch.zeros(1))
         return torch.ones(1)
 
-    got = renderer._cached(("_table_rows", -2, "mine"), build_while_another_thread_inserts)
+    got = cache.get(("table_rows", -2, "mine"), build_while_another_thread_inserts)
     assert torch.equal(got, torch.ones(1))
-    assert renderer._cached(("_table_rows", -2, "mine"), lambda: torch.zeros(1)).item() == 1.0
+    assert cache.get(("table_rows", -2, "mine"), lambda: torch.zeros(1)).item() == 1.0
 
 
 class _TwoRanks(SimpleNamespace):

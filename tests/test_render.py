@@ -6,6 +6,7 @@ import re
 import pytest
 import torch
 
+import torchstereo.render._kernels as _kernels
 from torchstereo.render import (
     LINEAR_METHODS,
     MAXIMUM,
@@ -603,16 +604,15 @@ def test_an_empty_batch_renders_to_no_images(rig_name, config, kwargs):
 
 @pytest.fixture
 def setup_calls(monkeypatch):
-    """Counts the builds of every renderer: calls of ``_setup_plan`` and ``_setup_grid``."""
+    """Counts the builds of every renderer: the calls that make its kernel."""
     calls = []
-    for name in ("_setup_plan", "_setup_grid"):
-        original = getattr(Renderer, name)
+    original = _kernels.make_kernel
 
-        def counted(self, original=original):
-            calls.append(self)
-            return original(self)
+    def counted(spec, ray_plan):
+        calls.append(ray_plan.__self__)  # the renderer whose plan it is
+        return original(spec, ray_plan)
 
-        monkeypatch.setattr(Renderer, name, counted)
+    monkeypatch.setattr(_kernels, "make_kernel", counted)
     return calls
 
 
@@ -621,7 +621,7 @@ FIRST_USES = {
     "to": lambda r: r.to("cpu"),
     "buffers": lambda r: list(r.buffers()),
     "path": lambda r: r.path,
-    "plan attribute": lambda r: r._index,
+    "table": lambda r: r.table,
 }
 
 
@@ -630,19 +630,16 @@ FIRST_USES = {
 def test_construction_builds_nothing_and_the_first_use_builds_once(setup_calls, use, backend):
     renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6), backend=backend)
     assert setup_calls == []
-    if backend == "grid_sample" and use in ("path", "plan attribute"):
-        use = "buffers"  # its path needs no grid, and it has no _index
     FIRST_USES[use](renderer)
     assert setup_calls == [renderer]
     for again in FIRST_USES.values():
-        if backend == "plan" or again is not FIRST_USES["plan attribute"]:
-            again(renderer)
+        again(renderer)
     assert setup_calls == [renderer]
 
 
 def test_moving_an_unbuilt_renderer_moves_its_plan():
     renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6)).to("meta")
-    assert renderer._index.device.type == "meta"
+    assert renderer.table.index.device.type == "meta"
     assert {b.device.type for b in renderer.buffers()} == {"meta"}
 
 
@@ -660,12 +657,13 @@ def test_moving_an_unbuilt_renderer_moves_its_plan():
     ],
 )
 @pytest.mark.parametrize("rig_kwargs", [{}, dict(projection="perspective"), dict(axis=(1, 1, 0))])
-def test_built_attributes_lists_everything_a_build_makes(kwargs, rig_kwargs):
-    renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6, **rig_kwargs), **kwargs)
-    before = set(vars(renderer)) | set(renderer._buffers)
-    renderer.build()
-    made = set(vars(renderer)) | set(renderer._buffers)
-    assert made - before <= Renderer.BUILT_ATTRIBUTES
+def test_moving_an_unbuilt_renderer_moves_everything_its_build_makes(kwargs, rig_kwargs):
+    rig = Rig(n_cameras=2, beta=20.0, size=6, **rig_kwargs)
+    renderer = Renderer(rig=rig, **kwargs).to("meta")
+    assert {b.device.type for b in renderer.buffers()} == {"meta"}
+    images = renderer(torch.zeros(3, *rig.volume_shape, device="meta"))
+    assert images.device.type == "meta"
+    assert images.shape == (3, *renderer.output_shape(rig.volume_shape))
 
 
 def test_probing_a_name_it_does_not_have_builds_nothing(setup_calls):
@@ -698,15 +696,15 @@ def test_threads_rendering_with_an_unbuilt_renderer_build_it_once(setup_calls):
 
 def test_a_build_that_fails_is_tried_again_on_the_next_use(monkeypatch):
     renderer = Renderer(rig=Rig(n_cameras=2, beta=20.0, size=6))
-    original, failures = Renderer._setup_plan, []
+    original, failures = _kernels.make_kernel, []
 
-    def fails_once(self):
+    def fails_once(spec, ray_plan):
         if not failures:
             failures.append(1)
             raise MemoryError("no room for the plan")
-        return original(self)
+        return original(spec, ray_plan)
 
-    monkeypatch.setattr(Renderer, "_setup_plan", fails_once)
+    monkeypatch.setattr(_kernels, "make_kernel", fails_once)
     volumes = torch.randn(2, 6, 6, 6, generator=torch.Generator().manual_seed(0))
     with pytest.raises(MemoryError, match="no room"):
         renderer(volumes)
