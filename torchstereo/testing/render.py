@@ -16,7 +16,7 @@ import math
 import torch
 from torch import Tensor
 
-from torchstereo.render.renderer import rendering_method
+from torchstereo.render.methods import rendering_method
 from torchstereo.render.rig import Rig
 from torchstereo.render.traversal import CHORD_EPS, ray_box
 
