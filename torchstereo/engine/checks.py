@@ -9,26 +9,20 @@ from typing import TYPE_CHECKING
 from omegaconf import DictConfig
 
 from torchstereo.config import ConfigError, EstimatorSpec
+from torchstereo.settings import RunSettings
 
 if TYPE_CHECKING:  # check_counts runs before torch is loaded: a refused value answers at once
     from torchstereo.observer import Observer
 
 
-def check_counts(cfg: DictConfig) -> None:
-    """Image counts, batch size, checkpoint interval, seed and report points."""
-    for key, minimum in (("n_images", 2), ("batch_size", 1), ("checkpoint_every", 1)):
-        value = cfg.get(key)
-        if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
-            raise ConfigError(f"{key} must be an integer >= {minimum}, got {value!r}")
-    if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or not 0 <= cfg.seed < 2**64:
-        raise ConfigError(f"seed must be an integer in [0, 2**64), got {cfg.seed!r}")
+def check_counts(cfg: DictConfig) -> RunSettings:
+    """The run's settings (image counts, batch size, checkpoint interval, seed, report points,
+    switches, budgets, blocks: :class:`~torchstereo.settings.RunSettings` checks each field as
+    it is made), the geometry and the running points; returns the settings."""
+    settings = RunSettings.from_config(cfg)
     check_geometry(cfg)
-    for count in cfg.get("report_at") or ():
-        if not isinstance(count, int) or not 2 <= count <= cfg.n_images:
-            raise ConfigError(f"report_at entries must be integers in [2, n_images], got {count!r}")
-    check_run_settings(cfg)
-    check_blocks(cfg, "jackknife_blocks", " (20 or more for a useful interval)")
-    _check_running_points(cfg)
+    _check_running_points(settings)
+    return settings
 
 
 #: Image indices are int64 (torchstereo.random): ``n_images`` stays below this.
@@ -37,14 +31,14 @@ MAX_IMAGES = 2**63 - 1
 MAX_RUNNING_POINTS = 10_000
 
 
-def _check_running_points(cfg: DictConfig) -> None:
+def _check_running_points(settings: RunSettings) -> None:
     """``n_images`` within the index range, and ``log_every`` leaving at most
     :data:`MAX_RUNNING_POINTS` running estimates (``n_images=10**12`` with the default
     ``log_every`` would list 10⁸ of them before the first image)."""
-    n = cfg.n_images
+    n = settings.n_images
     if n > MAX_IMAGES:
         raise ConfigError(f"n_images must be below 2**63 (image indices are int64), got {n}")
-    every = cfg.get("log_every") or 0
+    every = settings.log_every
     if every and n // every > MAX_RUNNING_POINTS:
         raise ConfigError(
             f"log_every={every} asks for {n // every:,} running estimates over n_images={n:,} "
@@ -110,39 +104,9 @@ def _default_budget() -> float:
         return math.inf
 
 
-def check_blocks(cfg: DictConfig, key: str, advice: str = "") -> int:
-    """``paired_blocks`` / ``jackknife_blocks``: 0, or 2 up to one block per batch."""
-    blocks = cfg.get(key) or 0
-    most = cfg.n_images // cfg.batch_size
-    if blocks and not (isinstance(blocks, int) and 2 <= blocks <= most):
-        raise ConfigError(
-            f"{key} must be 0 or an integer in [2, n_images / batch_size = {most}]{advice}, "
-            f"got {blocks!r}"
-        )
-    return blocks
-
-
-def check_run_settings(cfg: DictConfig) -> None:
-    """The switches and budgets of a run: booleans, counts >= 0, positive memory budgets."""
-    for key in ("force", "resume", "tensorboard", "progress", "keep_checkpoints"):
-        if not isinstance(cfg.get(key, False), bool):
-            raise ConfigError(f"{key} must be true or false, got {cfg.get(key)!r}")
-    for key in ("samples_to_save", "log_every"):
-        value = cfg.get(key) or 0
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise ConfigError(f"{key} must be an integer >= 0, got {cfg.get(key)!r}")
-    for key in ("max_covariance_gb", "max_memory_gb"):
-        value = cfg.get(key)
-        if value is None and key == "max_memory_gb":
-            continue
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{key} must be a positive number of GB, got {value!r}")
-        if not (math.isfinite(float(value)) and float(value) > 0):
-            raise ConfigError(f"{key} must be a positive number of GB, got {value!r}")
-
-
-def check_point(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -> None:
-    """The estimator fits the observer, the memory budget holds and the source is big enough."""
+def check_point(settings: RunSettings, observer: Observer, estimator: EstimatorSpec) -> None:
+    """The estimator fits the observer, the memory budget holds and the source is big enough
+    (for the run's ``settings``: its images per class, paired blocks and budgets)."""
     if estimator.name in ("theoretical", "known_difference") and not observer.knows_delta:
         raise ConfigError(
             f"estimator {estimator.name} needs the signal difference Δ known, but Δ passes "
@@ -156,11 +120,11 @@ def check_point(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -
             "would ignore: add estimator=known_difference, or leave images.signal=null"
         )
     if estimator.name == "theoretical":
-        _check_analytic(cfg, observer)
+        _check_analytic(settings, observer)
     else:
-        _check_sampled(cfg, observer, estimator)
+        _check_sampled(settings, observer, estimator)
         _check_interval(observer, estimator)
-    _check_source(cfg, observer)
+    _check_source(settings, observer)
 
 
 def _check_interval(observer: Observer, estimator: EstimatorSpec) -> None:
@@ -177,7 +141,7 @@ def _check_interval(observer: Observer, estimator: EstimatorSpec) -> None:
         )
 
 
-def _check_analytic(cfg: DictConfig, observer: Observer) -> None:
+def _check_analytic(settings: RunSettings, observer: Observer) -> None:
     from torchstereo.io.results import COVARIANCE_MAX_P
 
     if not observer.renderer.is_linear:
@@ -191,20 +155,20 @@ def _check_analytic(cfg: DictConfig, observer: Observer) -> None:
             "use estimator=known_difference or unknown_means"
         )
     if not (observer.white_data_variance is not None and observer.p > COVARIANCE_MAX_P):
-        check_memory(cfg, observer, matrices=3, p=observer.p)
+        check_memory(settings, observer, matrices=3, p=observer.p)
     if observer.channels is not None and observer.white_voxel_variance is None:
         pixels = observer.views * math.prod(observer.image_shape)
-        check_memory(cfg, observer, matrices=2, p=pixels)  # UᵀKU from the pixel K
+        check_memory(settings, observer, matrices=2, p=pixels)  # UᵀKU from the pixel K
 
 
-def _check_sampled(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec) -> None:
-    blocks = check_blocks(cfg, "paired_blocks")
+def _check_sampled(settings: RunSettings, observer: Observer, estimator: EstimatorSpec) -> None:
+    blocks = settings.paired_blocks
     p = observer.p_accumulated
-    check_memory(cfg, observer, matrices=len(estimator.classes) * (2 if blocks else 1), p=p)
+    check_memory(settings, observer, matrices=len(estimator.classes) * (2 if blocks else 1), p=p)
     # the structural rank of the sampled covariance is known only after sampling; p bounds it,
     # and the estimator itself refuses when the structural rank leaves too few images
     needed = estimator.build().min_images(p)
-    per_block = cfg.n_images // blocks if blocks else cfg.n_images
+    per_block = settings.n_images // blocks if blocks else settings.n_images
     if per_block * len(estimator.classes) < needed:
         per_class = math.ceil(needed / len(estimator.classes))
         where = f"in each of the {blocks} paired blocks" if blocks else "in all"
@@ -213,13 +177,13 @@ def _check_sampled(cfg: DictConfig, observer: Observer, estimator: EstimatorSpec
                 f"estimator {estimator.name} with p = {p} values per image (the bound of the "
                 f"structural rank) needs at least {needed} training images {where} "
                 f"({per_class * max(blocks, 1)} per class), but the given images hold "
-                f"{cfg.n_images} per class for training; give more images, or fewer values per "
-                f"image: {_FEWER_VALUES}"
+                f"{settings.n_images} per class for training; give more images, or fewer "
+                f"values per image: {_FEWER_VALUES}"
             )
         raise ConfigError(
             f"estimator {estimator.name} with p = {p} (the bound of the structural rank) needs "
-            f"at least {needed} images {where} "
-            f"(n_images >= {per_class * max(blocks, 1)} per class); got n_images={cfg.n_images}"
+            f"at least {needed} images {where} (n_images >= {per_class * max(blocks, 1)} per "
+            f"class); got n_images={settings.n_images}"
         )
 
 
@@ -233,7 +197,7 @@ def _given_images(observer: Observer) -> bool:
     return type(observer.background).__name__ == "UserImages"
 
 
-def _check_source(cfg: DictConfig, observer: Observer) -> None:
+def _check_source(settings: RunSettings, observer: Observer) -> None:
     """Finite sources (stored volumes): enough class blocks and volumes per block."""
     background = observer.background
     needed = sorted(observer.class_streams.values())
@@ -247,29 +211,29 @@ def _check_source(cfg: DictConfig, observer: Observer) -> None:
             f"(the file is split into {background.streams} blocks)"
         )
     available = background.n_per_stream
-    if available is not None and cfg.n_images > available:
+    if available is not None and settings.n_images > available:
         raise ConfigError(
-            f"n_images={cfg.n_images} but the background holds {available} volumes per class; "
+            f"n_images={settings.n_images} but the background holds {available} volumes per class; "
             f"set n_images <= {available}"
         )
 
 
-def check_memory(cfg: DictConfig, observer: Observer, *, matrices: int, p: int) -> None:
-    budget = float(cfg.max_covariance_gb) * 1e9
+def check_memory(settings: RunSettings, observer: Observer, *, matrices: int, p: int) -> None:
+    budget = float(settings.max_covariance_gb) * 1e9
     need = matrices * p * p * 8
     if need > budget and _given_images(observer):
         raise ConfigError(
             f"{observer.name}: p = {p} values per image means {matrices} float64 matrices of "
             f"{p * p * 8 / 1e9:.1f} GB ({need / 1e9:.1f} GB > max_covariance_gb="
-            f"{cfg.max_covariance_gb}); reduce p with {_FEWER_VALUES}, or raise "
+            f"{settings.max_covariance_gb}); reduce p with {_FEWER_VALUES}, or raise "
             "max_covariance_gb if the machine has the memory"
         )
     if need > budget:
         raise ConfigError(
             f"{observer.name}: p = {p} pixels means {matrices} float64 matrices of "
             f"{p * p * 8 / 1e9:.1f} GB ({need / 1e9:.1f} GB > max_covariance_gb="
-            f"{cfg.max_covariance_gb}); set a region of interest (e.g. roi=8), use the analytic "
-            "path (estimator=theoretical) where the background allows it, or raise "
+            f"{settings.max_covariance_gb}); set a region of interest (e.g. roi=8), use the "
+            "analytic path (estimator=theoretical) where the background allows it, or raise "
             "max_covariance_gb if the machine has the memory"
         )
 

@@ -11,7 +11,6 @@ from torchstereo.engine import checks
 from torchstereo.engine.memory import check_memory_budget
 from torchstereo.engine.points import GridPoint
 from torchstereo.observer import Observer
-from torchstereo.settings import RunSettings
 
 
 def sweep_configs(cfg: DictConfig) -> list[tuple[str, DictConfig]]:
@@ -59,7 +58,7 @@ def build_points(
             raise ConfigError("n_images must be an integer >= 2 (null only for stored images)")
         with open_dict(cfg):
             cfg.n_images = int(background.n_per_stream)
-    checks.check_counts(cfg)
+    settings = checks.check_counts(cfg)
     named = sweep_configs(cfg)
     first = named[0][1]
     try:
@@ -82,7 +81,7 @@ def build_points(
             raise ConfigError(str(error)) from None
         renderers.setdefault(beta, observer.renderer)
         estimator = instantiate_node(point_cfg.estimator)
-        checks.check_point(point_cfg, observer, estimator)
+        checks.check_point(settings, observer, estimator)
         points.append(GridPoint(name, point_cfg, observer, estimator, out / name if name else out))
     if points[0].observer.needs_training and len(points) > 1:
         raise ConfigError(
@@ -93,7 +92,7 @@ def build_points(
         from torchstereo.engine.training import training_point
 
         training_point(points[0])  # checked now, built again (cheaply) by the rank that trains
-    check_memory_budget(RunSettings.from_config(cfg), points)  # every buffer of every point
+    check_memory_budget(settings, points)  # every buffer of every point
     background = shared["background"]
     if getattr(background, "scanned", True) is False:  # given images: read once the sizes pass
         try:

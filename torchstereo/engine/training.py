@@ -41,8 +41,7 @@ def training_point(point: Any):
     observer = point.observer.training_observer()
     estimator = instantiate_node(cfg.estimator)
     try:
-        checks.check_counts(cfg)
-        checks.check_point(cfg, observer, estimator)
+        checks.check_point(checks.check_counts(cfg), observer, estimator)
     except ConfigError as error:
         design = point.cfg.channels.design
         raise ConfigError(
