@@ -15,6 +15,7 @@ from torchstereo.config import ConfigError
 from torchstereo.images import ImageStack, UserImages, observe
 from torchstereo.io.results import read_results
 from torchstereo.runner import run
+from torchstereo.volumes.base import Part
 
 
 def gaussian_pair(rng, n, shape, signal, blur=None):
@@ -254,15 +255,15 @@ def test_holdout_split_is_seeded_disjoint_and_recorded():
     rng = np.random.default_rng(9)
     absent, present = gaussian_pair(rng, 50, (4, 4), 0.1)
     images = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=3)
-    train, test = images.positions(0), images.positions(4)
+    train, test = images.part("train", "absent").positions, images.part("test", "absent").positions
     assert len(test) == 10 and not set(train) & set(test)
     # each class trains on all of its own training images: 40 absent, 32 present
-    assert images.stream_size(0) == 40 and images.stream_size(1) == 32
-    assert images.n_per_stream == 40 and len(images.positions(5)) == 8
+    assert images.part("train", "absent").size == 40 and images.part("train", "present").size == 32
+    assert images.n_per_stream == 40 and images.part("test", "present").size == 8
     again = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=3)
-    np.testing.assert_array_equal(again.positions(4), test)
+    np.testing.assert_array_equal(again.part("test", "absent").positions, test)
     other = UserImages(absent=absent, present=present[:40], test_fraction=0.2, seed=4)
-    assert not np.array_equal(other.positions(4), test)
+    assert not np.array_equal(other.part("test", "absent").positions, test)
 
 
 def test_known_signal_uses_the_known_difference_estimator():
@@ -320,19 +321,19 @@ def test_an_interrupted_run_resumes_to_the_same_numbers(tmp_path, monkeypatch):
                  f"images.present={tmp_path / 'p.npy'}", "progress=false", "tensorboard=false",
                  "batch_size=25", "checkpoint_every=1"]  # fmt: skip
     whole = run(compose(overrides), output_dir=tmp_path / "whole")
-    fill, calls = UserImages._fill, []
+    sample, calls = Part.sample, []
 
-    def interrupted(self, index, seed, stream, out):
-        calls.append(stream)
+    def interrupted(self, indices, **kwargs):  # the ninth batch of given images read
+        calls.append(self.name)
         if len(calls) == 9:
             raise KeyboardInterrupt
-        return fill(self, index, seed, stream, out)
+        return sample(self, indices, **kwargs)
 
-    monkeypatch.setattr(UserImages, "_fill", interrupted)
+    monkeypatch.setattr(Part, "sample", interrupted)
     with pytest.raises(RunInterrupted):
         run(compose(overrides), output_dir=tmp_path / "cut")
     assert (tmp_path / "cut" / "checkpoints").is_dir()
-    monkeypatch.setattr(UserImages, "_fill", fill)
+    monkeypatch.setattr(Part, "sample", sample)
     resumed = run(compose(overrides), output_dir=tmp_path / "cut")
     assert resumed.snr == whole.snr
     a, b = read_results(whole.path), read_results(resumed.path)

@@ -89,8 +89,8 @@ class Experiment:
 
     # ------------------------------------------------------------------ 1. moments
     def class_sizes(self, n_images: int) -> dict[str, int]:
-        """Training images of each class: ``n_images``, or fewer where a finite source of given
-        images holds fewer in that class's stream (:func:`torchstereo.engine.loop.class_sizes`)."""
+        """Training images of each class: ``n_images``, or fewer where a source of given images
+        holds fewer in that class's training part (:func:`torchstereo.engine.loop.class_sizes`)."""
         from torchstereo.engine.loop import class_sizes
 
         held = class_sizes(self.observer, self.estimator.classes)

@@ -31,6 +31,10 @@ from torchstereo.volumes._parallel import parallel_chunks, volume_threads
 
 #: Random class stream of each image class (docs/design.md, Reproducibility).
 CLASS_STREAMS = {"absent": 0, "present": 1}
+#: The streams on which the random stages (display, internal noise) draw for the test images
+#: of given images: apart from the training images' streams (0 to 3), so that a test image's
+#: noise is independent of any training image's.
+TEST_PART_STREAMS = {"absent": 4, "present": 5}
 
 
 class Observer(nn.Module):
@@ -51,6 +55,11 @@ class Observer(nn.Module):
             :meth:`fit_readout` fits; ``channels`` is its first stage until then, and the
             observer streams only through :meth:`training_observer`.
         class_streams: random stream of each class (0 and 1; template training uses others).
+            A source of given images serves its images by part, not by stream: the streams
+            are then only those on which the random stages (display, internal noise) draw.
+        part: the part of a source of given images the chain reads (``"train"`` or
+            ``"test"``; ``background.parts``); ``None`` (the default) reads ``"train"`` from
+            such a source and draws a simulated background's images from the class streams.
 
     Shapes: ``forward`` returns float ``(B, p_accumulated)``; :meth:`delta` is float64 ``(p,)``
     and :meth:`covariance` float64 ``(p, p)``, both on the observer's device.
@@ -70,8 +79,18 @@ class Observer(nn.Module):
         internal_noise: nn.Module | None = None,
         trainable: Any = None,
         class_streams: dict[str, int] | None = None,
+        part: str | None = None,
     ) -> None:
         super().__init__()
+        parts = getattr(background, "parts", None)
+        if parts is None and part is not None:
+            raise ValueError(f"part={part!r}: the background has no parts (it is simulated)")
+        if parts is not None and part is None:
+            part = "train"
+        if parts is not None and part not in parts:
+            raise ValueError(f"part must be one of {tuple(parts)}, got {part!r}")
+        #: The part of the source of given images read (``None``: a simulated background).
+        self.part = part
         self.name = str(name)
         self.background = background
         self.signal = signal
@@ -139,10 +158,22 @@ class Observer(nn.Module):
             raise ValueError(f"{self.name} has no readout to train")
         return self.on_streams(TRAINING_STREAMS, internal_noise=False)
 
+    def on_part(self, name: str) -> Observer:
+        """The same chain, sharing every stage, on part ``name`` of a source of given images
+        (``"test"``: the images the template scores), its random stages drawing on that part's
+        streams (:data:`TEST_PART_STREAMS` for the test images)."""
+        streams = TEST_PART_STREAMS if name == "test" else CLASS_STREAMS
+        return self._sharing(tuple(streams.values()), part=name)
+
     def on_streams(self, streams: tuple[int, int], *, internal_noise: bool = True) -> Observer:
-        """The same chain, sharing every stage, on other class streams (absent, present):
-        template training or the test images of given ones. ``internal_noise=False`` leaves
-        the channel noise out (a first stage has none)."""
+        """The same chain, sharing every stage, on other class streams (absent, present), e.g.
+        for template training; given images stay on the observer's part. ``internal_noise=False``
+        leaves the channel noise out (a first stage has none)."""
+        return self._sharing(streams, part=self.part, internal_noise=internal_noise)
+
+    def _sharing(
+        self, streams: tuple[int, int], *, part: str | None, internal_noise: bool = True
+    ) -> Observer:
         return Observer(
             name=self.name,
             background=self.background,
@@ -154,6 +185,7 @@ class Observer(nn.Module):
             channels=self.channels,
             internal_noise=self.internal_noise if internal_noise else None,
             class_streams=dict(zip(CLASS_STREAMS, streams)),
+            part=part,
         ).to(self.device)
 
     def fit_readout(self, delta: Tensor, covariance: Tensor, *, pinv=None) -> Tensor:
@@ -226,7 +258,7 @@ class Observer(nn.Module):
         """The data vectors are Gaussian: white-noise voxels through a linear S and T, with
         linear channels and Gaussian internal noise (the exact intervals hold); simulated
         lumps, a non-linear stage or stored images are not."""
-        simulated = self.background.test_streams is None
+        simulated = getattr(self.background, "parts", None) is None
         return bool(simulated and self.background.white_variance is not None and self.is_linear)
 
     @property
@@ -269,7 +301,11 @@ class Observer(nn.Module):
 
     # ------------------------------------------------------------------ the chain
     def sample(self, indices, seed: int, cls: str, *, out: Tensor | None = None) -> Tensor:
-        """Background volumes ``(B, D, H, W)`` of class ``cls`` on the observer's device."""
+        """Background volumes ``(B, D, H, W)`` of class ``cls`` on the observer's device: drawn
+        from the class's stream, or images ``indices`` of the observer's :attr:`part` of given
+        images."""
+        if self.part is not None:
+            return self.background.part(self.part, cls).sample(indices, device=self.device, out=out)
         stream = self.class_streams[cls]
         return self.background.sample(indices, seed, stream=stream, device=self.device, out=out)
 

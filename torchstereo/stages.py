@@ -11,14 +11,18 @@ has to state its capabilities to work everywhere.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from torch import Tensor
 
 
 @runtime_checkable
 class BackgroundStage(Protocol):
-    """A random background b: ``sample(indices, seed, stream=…)`` → ``(B, D, H, W)``."""
+    """The data source b: a random background, ``sample(indices, seed, stream=…)`` →
+    ``(B, D, H, W)``, or a source of given images with named parts, ``part(name, cls)`` → a
+    :class:`~torchstereo.volumes.base.Part` (its ``size``, ``positions`` and
+    ``sample(indices)``). What a new source implements, in one class:
+    :mod:`torchstereo.volumes.base`."""
 
     #: Volume shape ``(D, H, W)``.
     shape: tuple[int, int, int]
@@ -29,12 +33,14 @@ class BackgroundStage(Protocol):
     #: Finite sources only: disjoint class blocks and volumes per block (else ``None``).
     streams: int | None
     n_per_stream: int | None
-    #: Given images: class streams of the test images (decision variables), else ``None``.
-    test_streams: tuple[int, int] | None
+    #: Given images: the names of the parts (``("train", "test")``), else ``None``.
+    parts: tuple[str, ...] | None
     #: A hash of the data a background reads (stored volumes), ``None`` for simulated ones.
     content_fingerprint: str | None
 
     def sample(self, indices, seed: int, *, stream: int = 0, device=None, out=None) -> Tensor: ...
+
+    def part(self, name: str, cls: str) -> Any: ...
 
     def covariance(self, voxels) -> Tensor: ...
 

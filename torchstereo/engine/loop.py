@@ -399,13 +399,13 @@ class StreamingLoop:
 
 
 def class_sizes(observer, classes) -> dict[str, int | None]:
-    """Images each class's training stream holds: ``None`` for a simulated background (as many
-    as asked), the stream's size for a finite source."""
+    """Images each class holds for the observer: ``None`` for a simulated background (as many
+    as asked), the size of its part for given images, the volumes per block of stored ones."""
     background = observer.background
-    if getattr(background, "n_per_stream", None) is None:
-        return dict.fromkeys(classes)
-    size = getattr(background, "stream_size", lambda stream: background.n_per_stream)
-    return {cls: int(size(observer.class_streams[cls])) for cls in classes}
+    if getattr(observer, "part", None) is not None:
+        return {cls: background.part(observer.part, cls).size for cls in classes}
+    held = getattr(background, "n_per_stream", None)
+    return dict.fromkeys(classes, None if held is None else int(held))
 
 
 class StepsInterrupted(Exception):

@@ -9,19 +9,20 @@
 - :class:`ImageStack`: one class of images, read lazily (``.npy``, ``.npz``, HDF5, NIfTI,
   TIFF, folders of PNG/TIFF) and checked once.
 - :class:`UserImages`, :class:`GivenViews`, :class:`InDataSignal`: the stages that put given
-  images into an :class:`~torchstereo.observer.Observer` (``experiment=user_images``).
+  images into an :class:`~torchstereo.observer.Observer` (``experiment=user_images``);
+  :data:`PARTS` names the parts of given images (``train``, ``test``).
 """
 
 from torchstereo.images.compare import CompareResult, compare
 from torchstereo.images.observe import ObserveResult, observe, observe_locations
 from torchstereo.images.stacks import LAYOUTS, ImageStack
-from torchstereo.images.stages import SPLITS, TEST_STREAMS, GivenViews, InDataSignal, UserImages
+from torchstereo.images.stages import PARTS, SPLITS, GivenViews, InDataSignal, UserImages
 
 __all__ = [
     "LAYOUTS",
     "CompareResult",
+    "PARTS",
     "SPLITS",
-    "TEST_STREAMS",
     "GivenViews",
     "ImageStack",
     "InDataSignal",

@@ -22,25 +22,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchstereo.images.stages import TEST_STREAMS
+from torchstereo.volumes.base import CLASSES
 
 __all__ = ["decision_attrs", "decision_group", "decision_variables", "test_observer"]
 
 
 def test_observer(observer):
-    """The observer's chain on the test streams (:data:`TEST_STREAMS`), sharing every stage."""
-    return observer.on_streams(TEST_STREAMS)
+    """The observer's chain on the test part of the given images, sharing every stage."""
+    return observer.on_part("test")
 
 
 @torch.no_grad()
 def decision_variables(observer, template: torch.Tensor, *, seed: int, batch_size: int):
     """``{"absent": t₀, "present": t₁}``: float64 NumPy decision variables ``wᵀv`` of every test
-    image of each class, in stream order."""
+    image of each class, in the order of the test part."""
     tested = test_observer(observer)
     weights = template.to(tested.device, torch.float64)
     out = {}
-    for cls, stream in zip(("absent", "present"), TEST_STREAMS):
-        n = observer.background.stream_size(stream)
+    for cls in CLASSES:
+        n = observer.background.part("test", cls).size
         parts = []
         for start in range(0, n, batch_size):
             vectors = tested(range(start, min(start + batch_size, n)), seed=seed, cls=cls)
@@ -70,8 +70,8 @@ def decision_group(
     group = {f"@{key}": value for key, value in decision_attrs(summary, background).items()}
     group["t_absent"] = t["absent"]
     group["t_present"] = t["present"]
-    group["positions_absent"] = np.asarray(background.positions(TEST_STREAMS[0]))
-    group["positions_present"] = np.asarray(background.positions(TEST_STREAMS[1]))
+    for cls in CLASSES:
+        group[f"positions_{cls}"] = np.asarray(background.part("test", cls).positions)
     return group
 
 

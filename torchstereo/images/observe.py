@@ -351,13 +351,10 @@ def _image_space(observer, template) -> dict[str, Any]:
 
 def _split_positions(background) -> dict[str, np.ndarray]:
     """Positions of the training and test images of each class in the given stacks."""
-    from torchstereo.images.stages import TEST_STREAMS
-
     return {
-        "train_absent": np.asarray(background.positions(0)),
-        "train_present": np.asarray(background.positions(1)),
-        "test_absent": np.asarray(background.positions(TEST_STREAMS[0])),
-        "test_present": np.asarray(background.positions(TEST_STREAMS[1])),
+        f"{name}_{cls}": np.asarray(background.part(name, cls).positions)
+        for name in ("train", "test")
+        for cls in ("absent", "present")
     }
 
 

@@ -6,8 +6,8 @@ The chain of a simulated experiment is ``b (+ s) → S → T → readout``. Give
 the displayed data of both classes, so the stages become:
 
 - :class:`UserImages`, the background b: two :class:`~torchstereo.images.stacks.ImageStack`
-  (signal-absent, signal-present) split into training and test images, served through the
-  background interface as class streams (:data:`TRAIN_STREAMS`, :data:`TEST_STREAMS`);
+  (signal-absent, signal-present) split into two named parts, ``"train"`` and ``"test"``
+  (:meth:`UserImages.part`, the data-source interface of :mod:`torchstereo.volumes.base`);
 - :class:`GivenViews`, S: the identity, the item seen as ``(views or slices, H, W)``;
 - :class:`InDataSignal`, s: the signal is in the present images already and is never added;
   when it is known (an image, a volume, or a signal config) it is Δ for the known-difference
@@ -20,6 +20,8 @@ ones.
 
 from __future__ import annotations
 
+import copy
+import functools
 import math
 from collections.abc import Mapping
 
@@ -28,15 +30,13 @@ import torch
 from torch import Tensor, nn
 
 from torchstereo.images.stacks import ImageStack
-from torchstereo.volumes.base import Background
+from torchstereo.volumes.base import CLASSES, Background, Part
 
-__all__ = ["GivenViews", "InDataSignal", "SPLITS", "TEST_STREAMS", "UserImages"]
+__all__ = ["GivenViews", "InDataSignal", "PARTS", "SPLITS", "UserImages"]
 
-#: Class streams of the images that estimate the moments (the run's, and the training streams
-#: of the two-stage designs, which fit their slice templates on the same training images).
-TRAIN_STREAMS = (0, 1, 2, 3)
-#: Class streams of the test images (decision variables, empirical AUC).
-TEST_STREAMS = (4, 5)
+#: The parts of given images: ``train`` estimates the moments (and fits the slice templates of
+#: the two-stage designs), ``test`` gives the decision variables and the empirical AUC.
+PARTS = ("train", "test")
 #: ``holdout``: a seeded fraction of each class is kept out of training for testing;
 #: ``resubstitution``: every image trains the template and is tested on it (optimistic);
 #: ``given``: the test images are given apart from the training images.
@@ -44,10 +44,11 @@ SPLITS = ("holdout", "resubstitution", "given")
 
 
 class UserImages(Background):
-    """The signal-absent and signal-present images of the user, as a finite background.
+    """The signal-absent and signal-present images of the user, as a source with two parts.
 
-    Streams 0 (and 2) read the training images of the absent class, 1 (and 3) those of the
-    present class; :data:`TEST_STREAMS` ``(4, 5)`` read the test images. The split:
+    ``part("train", cls)`` holds the training images of class ``cls`` (``"absent"`` or
+    ``"present"``), ``part("test", cls)`` its test images (:class:`~torchstereo.volumes.base.Part`:
+    their size, their positions in the class's stack, and the images by index). The split:
 
     - ``holdout``: a seeded random ``round(test_fraction · N_c)`` images of each class are test
       images and the rest train; the permutation of class c comes from
@@ -57,8 +58,10 @@ class UserImages(Background):
     - ``given``: ``test=(absent_test, present_test)`` are the test images, and every image of
       ``absent`` and ``present`` trains.
 
-    Each class trains on all of its own training images: with unequal classes the streams hold
-    different numbers of images (:meth:`stream_size`), and :attr:`n_per_stream` is the larger.
+    Each class trains on all of its own training images: with unequal classes the training
+    parts differ in size, and :attr:`n_per_stream` (what ``n_images: null`` takes) is the
+    larger. The images are served only through the parts: :meth:`sample` with a class stream
+    is refused.
 
     Precision: images stored in float64 (or in integers wider than 16 bits, which float32 does
     not hold exactly) are served in float64 (:attr:`dtype`), so that nothing is rounded before
@@ -80,7 +83,7 @@ class UserImages(Background):
     """
 
     has_analytic_covariance = False
-    test_streams = TEST_STREAMS
+    parts = PARTS
 
     def __init__(
         self,
@@ -148,7 +151,6 @@ class UserImages(Background):
         self.test_fraction = fraction if split == "holdout" else 0.0
         self.seed = int(seed)
         self.split_index = int(split_index)
-        self.streams = len(TRAIN_STREAMS) + len(TEST_STREAMS)
         self.dtype = _serving_dtype(self.stacks, self.test_stacks)
         self._content_fingerprint: str | None = None
         self._grand: float | None = None
@@ -159,20 +161,18 @@ class UserImages(Background):
 
     def _set_split(self) -> None:
         self._positions = self._split()
-        counts = {cls: len(self._positions[cls]) for cls in (0, 1)}
+        counts = {cls: len(self._positions["train", cls]) for cls in CLASSES}
         self.n_per_stream = max(counts.values())
         if min(counts.values()) < 2:
             raise ValueError(
-                f"split={self.split} leaves {counts[0]} absent and {counts[1]} present "
-                f"training image(s) (absent {self.stacks[0].n}, present {self.stacks[1].n} "
-                "images); each class needs at least 2"
+                f"split={self.split} leaves {counts['absent']} absent and {counts['present']} "
+                f"present training image(s) (absent {self.stacks[0].n}, present "
+                f"{self.stacks[1].n} images); each class needs at least 2"
             )
 
     def with_split(self, split_index: int) -> UserImages:
         """The same images under holdout split ``split_index`` (the stacks are shared, not read
         or scanned again)."""
-        import copy
-
         if self.split != "holdout":
             raise ValueError(f"repeated splits need split=holdout, got split={self.split!r}")
         other = copy.copy(self)
@@ -181,16 +181,16 @@ class UserImages(Background):
         other._set_split()
         return other
 
-    def _split(self) -> dict[int, np.ndarray]:
-        """File positions of each stream: training (0–3) and test (4, 5)."""
+    def _split(self) -> dict[tuple[str, str], np.ndarray]:
+        """Positions in its class's stack of each part's images, by ``(part, class)``."""
         from torchstereo.random import index_generators
 
         positions = {}
-        for cls, stack in enumerate(self.stacks):
+        for index, (cls, stack) in enumerate(zip(CLASSES, self.stacks)):
             if self.split == "resubstitution":
                 train = test = np.arange(stack.n)
             elif self.split == "given":
-                train, test = np.arange(stack.n), np.arange(self.test_stacks[cls].n)
+                train, test = np.arange(stack.n), np.arange(self.test_stacks[index].n)
             else:
                 n_test = int(round(self.test_fraction * stack.n))
                 if not 1 <= n_test <= stack.n - 2:
@@ -198,62 +198,38 @@ class UserImages(Background):
                         f"test_fraction={self.test_fraction} of the {stack.n} {stack.name} images "
                         f"holds out {n_test}: keep at least 1 for testing and 2 for training"
                     )
-                generator = index_generators(self.seed, cls, [self.split_index], tag="holdout")[0]
-                order = torch.randperm(stack.n, generator=generator).numpy()
+                generator = index_generators(self.seed, index, [self.split_index], tag="holdout")
+                order = torch.randperm(stack.n, generator=generator[0]).numpy()
                 train, test = np.sort(order[n_test:]), np.sort(order[:n_test])
-            positions[cls] = positions[cls + 2] = train
-            positions[TEST_STREAMS[cls]] = test
+            positions["train", cls], positions["test", cls] = train, test
         return positions
 
-    def stream_size(self, stream: int) -> int:
-        """Images stream ``stream`` holds (each class its own count)."""
-        return len(self._positions[stream])
+    def part(self, name: str, cls: str) -> Part:
+        """The ``name`` images (``"train"`` or ``"test"``) of class ``cls`` (``"absent"`` or
+        ``"present"``); the test images of a ``given`` split are read from the test stacks."""
+        if name not in PARTS or cls not in CLASSES:
+            raise ValueError(
+                f"given images have the parts {PARTS} of the classes {CLASSES}, got "
+                f"part({name!r}, {cls!r})"
+            )
+        index = CLASSES.index(cls)
+        stack = self.stacks[index]
+        if name == "test" and self.test_stacks is not None:
+            stack = self.test_stacks[index]
+        dtype = np.float64 if self.dtype == torch.float64 else np.float32
+        read = functools.partial(stack.read, dtype=dtype)
+        return Part(name, cls, self._positions[name, cls], read, shape=self.shape, dtype=self.dtype)
 
-    def positions(self, stream: int) -> np.ndarray:
-        """Positions in the class's stack of the images of ``stream``, by index."""
-        return self._positions[stream]
-
-    def _stack_of(self, stream: int) -> ImageStack:
-        """Even streams read the absent class, odd the present; the test streams of a given
-        split read the test stacks."""
-        if self.test_stacks is not None and stream in TEST_STREAMS:
-            return self.test_stacks[stream % 2]
-        return self.stacks[stream % 2]
+    def positions(self, cls: int) -> np.ndarray:
+        """Positions of the training images of class ``cls`` (0 absent, 1 present): the
+        earlier spelling of ``part("train", cls).positions``."""
+        return self._positions["train", CLASSES[cls]]
 
     def _check_request(self, index: Tensor, stream: int) -> None:
-        if stream >= self.streams:
-            raise ValueError(f"stream must be < {self.streams} for user images, got {stream}")
-        size = self.stream_size(stream)
-        if index.numel() and int(index.max()) >= size:
-            raise ValueError(
-                f"index {int(index.max())} is beyond the {size} images of stream {stream}; "
-                f"indices must lie in [0, {size - 1}]"
-            )
-
-    def _output(self, batch, device, out):
-        """The caller's buffer; without one (or for float64 images, which the loop's float32
-        buffer would round) ``None`` on the CPU: the images are then served as read, without
-        a copy where they are a view of the user's array."""
-        device = torch.device("cpu") if device is None else torch.device(device)
-        if out is not None and out.dtype == self.dtype:
-            expected = (batch, *self.shape)
-            if tuple(out.shape) != expected or not out.is_contiguous():
-                raise ValueError(
-                    f"out must be a contiguous {self.dtype} tensor of shape {expected}, got "
-                    f"{tuple(out.shape)}"
-                )
-            return out
-        if device.type == "cpu" and batch:
-            return None
-        return torch.empty((batch, *self.shape), dtype=self.dtype, device=device)
-
-    def _fill(self, index: Tensor, seed: int, stream: int, out: Tensor | None) -> Tensor:
-        stack = self._stack_of(stream)
-        dtype = np.float64 if self.dtype == torch.float64 else np.float32
-        block = np.ascontiguousarray(stack.read(self._positions[stream][index.numpy()], dtype))
-        if out is None:
-            return torch.from_numpy(block)
-        return out.copy_(torch.from_numpy(block))
+        raise ValueError(
+            "given images are served by part, not by class stream: "
+            "part(name, cls).sample(indices) with name in ('train', 'test')"
+        )
 
     def scan(self) -> None:
         """The one pass over every stack before any work (:meth:`ImageStack.scan`)."""
@@ -281,8 +257,10 @@ class UserImages(Background):
         return self._content_fingerprint
 
     def verify_unchanged(self) -> None:
-        """Refuse (one line) an image file edited since the run took its fingerprint."""
-        for stack in self.stacks:
+        """Refuse (one line) images edited since the run took their fingerprint: the files of
+        every stack, training and test, and memory-mapped arrays
+        (:meth:`~torchstereo.images.stacks.ImageStack.verify_unchanged`)."""
+        for stack in (*self.stacks, *(self.test_stacks or ())):
             stack.verify_unchanged()
 
     def _config(self) -> dict:

@@ -1,17 +1,124 @@
-"""The background interface: reproducible batches of voxel volumes and their known moments."""
+"""The background interface: reproducible batches of voxel volumes and their known moments.
+
+Two kinds of data source stand behind it (docs/design.md, Observers on given images):
+
+- **a simulated background** draws as many volumes as asked: :meth:`Background.sample` gives
+  volume ``i`` of class stream ``s`` under ``seed``. It has no parts (:attr:`Background.parts`
+  is ``None``); stored volumes (:class:`~torchstereo.volumes.from_file.FileVolumes`) serve the
+  same interface from disjoint blocks of a file, one per stream.
+- **a source of given images** holds a fixed set of images and names its parts: the training
+  images that estimate the moments and the test images that the template scores.
+  :attr:`Background.parts` names them (``("train", "test")``), and
+  ``source.part(name, cls)`` returns a :class:`Part`: the images of one class in one part,
+  with their :attr:`Part.size`, their :attr:`Part.positions` in the class's stack, and
+  :meth:`Part.sample` that serves image ``i`` of the part. An observer on such a source asks
+  for a part by name (:meth:`torchstereo.observer.Observer.on_part`); nothing else depends on
+  how the source stores or splits its images.
+
+A new source of given images is one class: a :class:`Background` subclass that sets
+:attr:`~Background.parts`, returns a :class:`Part` from :meth:`~Background.part` (given the
+positions it serves and a ``read(positions)`` that returns those items), and implements
+:meth:`~Background.mean_value`, :attr:`~Background.content_fingerprint` (what identifies its
+data in a run) and, when its data can change under the run, ``verify_unchanged()`` (refuse in
+one line, before anything is written). It also sets :attr:`~Background.n_per_stream` to the
+largest training part, the count ``n_images: null`` takes.
+"""
 
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
+import numpy as np
 import torch
 
 from torchstereo._validate import as_indices, as_uint64, as_voxels
 from torchstereo.random import volume_generators
 from torchstereo.volumes._parallel import volume_threads
 
-__all__ = ["Background"]
+__all__ = ["CLASSES", "Background", "Part"]
+
+#: The two image classes, in the order every part, stream and result lists them.
+CLASSES = ("absent", "present")
+
+
+class Part:
+    """One named part of a source of given images: the images of class ``cls`` used for
+    ``name`` (``"train"``: the moments; ``"test"``: the decision variables).
+
+    Image ``i`` of the part (``0 <= i < size``) is item ``positions[i]`` of the class's stack;
+    :meth:`sample` serves a batch of them in that order.
+
+    Args:
+        name: the part's name (one of its source's :attr:`Background.parts`).
+        cls: ``"absent"`` or ``"present"``.
+        positions: int64 positions in the class's stack of the images served, in order.
+        read: ``read(positions)`` → the NumPy array ``(b, *shape)`` of those items, of
+            ``dtype``'s NumPy type (a view of the user's array where it needs no conversion).
+        shape: the item's shape ``(views or slices, H, W)``.
+        dtype: ``torch.float32``, or ``torch.float64`` for images that float32 would round.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        cls: str,
+        positions: np.ndarray,
+        read: Callable[[np.ndarray], np.ndarray],
+        *,
+        shape: tuple[int, int, int],
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.name = str(name)
+        self.cls = str(cls)
+        self.positions = np.asarray(positions, dtype=np.int64)
+        self._read = read
+        self.shape = tuple(int(s) for s in shape)
+        self.dtype = dtype
+
+    @property
+    def size(self) -> int:
+        """Images the part holds."""
+        return len(self.positions)
+
+    def sample(self, indices, *, device=None, out: torch.Tensor | None = None) -> torch.Tensor:
+        """Images ``indices`` of the part, ``(B, *shape)`` of :attr:`dtype`.
+
+        ``out``: a contiguous buffer of :attr:`dtype` and that shape to fill and return (one of
+        another type, such as the loop's float32 buffer for float64 images, is not used: it
+        would round them). Without a usable ``out`` on the CPU the items are returned as read,
+        without a copy where they are a view of the user's array.
+        """
+        index = as_indices(indices)
+        if index.numel() and int(index.max()) >= self.size:
+            raise ValueError(
+                f"index {int(index.max())} is beyond the {self.size} {self.cls} images of the "
+                f"{self.name} part; indices must lie in [0, {self.size - 1}]"
+            )
+        out = self._output(index.numel(), device, out)
+        if index.numel() == 0:
+            return out
+        dtype = np.float64 if self.dtype == torch.float64 else np.float32
+        block = np.asarray(self._read(self.positions[index.numpy()]), dtype=dtype)
+        block = torch.from_numpy(np.ascontiguousarray(block))
+        return block if out is None else out.copy_(block)
+
+    def _output(self, batch: int, device, out: torch.Tensor | None) -> torch.Tensor | None:
+        device = torch.device("cpu") if device is None else torch.device(device)
+        if out is not None and out.dtype == self.dtype:
+            expected = (batch, *self.shape)
+            if tuple(out.shape) != expected or not out.is_contiguous():
+                raise ValueError(
+                    f"out must be a contiguous {self.dtype} tensor of shape {expected}, got "
+                    f"{tuple(out.shape)}"
+                )
+            return out
+        if device.type == "cpu" and batch:
+            return None
+        return torch.empty((batch, *self.shape), dtype=self.dtype, device=device)
+
+    def __repr__(self) -> str:
+        return f"Part({self.name!r}, {self.cls!r}, size={self.size})"
 
 
 class Background(abc.ABC):
@@ -30,7 +137,9 @@ class Background(abc.ABC):
 
     What a background declares about itself, so that an observer can choose its path from
     these attributes alone: :attr:`has_analytic_covariance`, :attr:`white_variance`,
-    :attr:`streams` and :attr:`n_per_stream`.
+    :attr:`streams`, :attr:`n_per_stream` and :attr:`parts`. A source of given images serves
+    its images through :meth:`part` instead of :meth:`sample` (module docstring: the interface
+    a new source implements).
     """
 
     #: True where :meth:`covariance` is known in closed form.
@@ -45,9 +154,10 @@ class Background(abc.ABC):
     #: ``None`` for a simulated background (any index in ``[0, 2**63)``).
     n_per_stream: int | None = None
 
-    #: Given images only: the class streams of the test images (absent, present), which a
-    #: finished run reads for the decision variables; ``None`` for every other background.
-    test_streams: tuple[int, int] | None = None
+    #: Sources of given images only: the names of their parts (``("train", "test")``), each
+    #: served by :meth:`part`. ``None`` for a simulated background or stored volumes, which
+    #: serve as many images as asked of any class stream through :meth:`sample`.
+    parts: tuple[str, ...] | None = None
 
     #: A hash of the data the background reads (stored volumes): part of a run's fingerprint,
     #: so that changed data are recomputed. ``None`` for a simulated background.
@@ -55,6 +165,20 @@ class Background(abc.ABC):
 
     def __init__(self, shape: tuple[int, int, int]):
         self._shape = tuple(int(s) for s in shape)
+
+    def part(self, name: str, cls: str) -> Part:
+        """Part ``name`` (one of :attr:`parts`) of class ``cls`` (``"absent"`` or
+        ``"present"``): a source of given images implements it; a simulated one has no parts."""
+        raise ValueError(
+            f"{type(self).__name__} has no parts: it serves as many images as asked of any "
+            "class stream (sample(indices, seed, stream=…))"
+        )
+
+    @property
+    def test_streams(self) -> tuple[str, ...] | None:
+        """Whether the source has a test part, as callers written for the earlier stream
+        interface ask it (not ``None``: it has one). Read :attr:`parts` instead."""
+        return ("test",) if "test" in (self.parts or ()) else None
 
     @property
     def shape(self) -> tuple[int, int, int]:
