@@ -37,7 +37,12 @@ only: a folder, FIFO or device named ``*.png`` is skipped with one warning, neve
 
 The files read are hashed whole during the scan (``torchstereo.volumes.from_file.InputFiles``):
 :attr:`ImageStack.fingerprint` covers every byte, and :meth:`ImageStack.verify_unchanged`
-refuses files edited since.
+refuses files edited since. An array given in memory is held as given; one that maps a file
+(an ``np.memmap``, ``np.load(..., mmap_mode=...)``, or any array whose ``.base`` chain reaches
+a memory map), whose file another process can edit during the run, has its values hashed
+before the scan and again by :meth:`ImageStack.verify_unchanged`. A plain in-memory array is
+not hashed: two SHA-256 passes over every image cost about as much as the observer itself,
+and only the caller's own code can change it.
 """
 
 from __future__ import annotations
@@ -46,12 +51,15 @@ import glob
 import hashlib
 import logging
 import math
+import mmap
 import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from torchstereo.volumes.base import tensor_view
 
 __all__ = ["LAYOUTS", "ImageStack", "as_layout"]
 
@@ -105,6 +113,32 @@ class _ArraySource:
         self._array = np.asarray(array)
         self.raw_shape = tuple(self._array.shape)
         self.dtypes = {self._array.dtype}
+        #: The memory map under the array (``np.memmap`` or ``mmap.mmap``), ``None`` for an
+        #: array held in memory only.
+        self.mapping = _mapping(array)
+
+    @property
+    def mapped_file(self) -> str:
+        """The file the array maps, as messages name it."""
+        name = getattr(self.mapping, "filename", None)
+        return str(name) if name else "a memory-mapped file"
+
+    def mapping_readable(self) -> str | None:
+        """Why the mapped file can no longer be read whole (a file cut shorter than the map,
+        whose missing pages would kill the process when touched), or ``None``."""
+        root = self.mapping
+        try:
+            if isinstance(root, np.memmap):
+                if not root.filename:
+                    return None
+                size, needed = os.stat(root.filename).st_size, root.offset + root.nbytes
+            else:
+                size, needed = root.size(), len(root)
+        except (OSError, ValueError):  # removed or renamed: the map keeps the old file's pages
+            return None
+        if size < needed:
+            return f"the file holds {size} bytes, the map {needed}"
+        return None
 
     def read(self, positions: np.ndarray, dtype=np.float32) -> np.ndarray:
         """The items at ``positions``; a run of consecutive positions is a view of the array
@@ -121,8 +155,29 @@ class _ArraySource:
         flat = self._array.reshape(self.raw_shape[0], -1) if self.raw_shape else self._array
         step = max(1, (64 * 2**20) // max(1, flat[0].nbytes)) if flat.ndim else 1
         for start in range(0, len(flat), step):
-            digest.update(np.ascontiguousarray(flat[start : start + step]).tobytes())
+            block = np.ascontiguousarray(flat[start : start + step])
+            digest.update(block.reshape(-1).view(np.uint8))  # the bytes, without a copy
         return digest.hexdigest()
+
+
+def _mapping(array) -> np.memmap | mmap.mmap | None:
+    """The memory map an array's values live in: the innermost ``np.memmap`` or ``mmap.mmap``
+    of its ``.base`` chain (views, ``np.asarray`` of a memmap, ``np.frombuffer`` of a map),
+    ``None`` for memory that no map backs."""
+    found = None
+    seen = 0
+    while array is not None and seen < 64:
+        if isinstance(array, np.memmap):
+            found = array
+        if isinstance(array, mmap.mmap):
+            found = array if found is None else found  # (a memmap names its file)
+            break
+        if isinstance(array, np.ndarray):
+            array = array.base
+        else:  # np.frombuffer's base is a memoryview of the exporter
+            array = array.obj if isinstance(array, memoryview) else None
+        seen += 1
+    return found
 
 
 def _tensor_values(tensor: torch.Tensor) -> np.ndarray:
@@ -305,7 +360,7 @@ def _sum(block: np.ndarray) -> float:
     then clears), one vectorised pass without a float64 copy."""
     flat = block.reshape(-1)
     if flat.dtype == np.float32 and flat.flags.c_contiguous:  # torch's vectorised reduction
-        return float(torch.from_numpy(flat).sum())
+        return float(tensor_view(flat).sum())
     with np.errstate(over="ignore", invalid="ignore"):
         return float(np.add.reduce(flat, dtype=flat.dtype))
 
@@ -496,6 +551,8 @@ class ImageStack:
         first: np.ndarray | None = None
         varies = False
         inputs = self._reader.inputs
+        if getattr(self._reader, "mapping", None) is not None:
+            self.fingerprint  # noqa: B018 - a mapped file's values, before any is used
         if inputs is not None:
             inputs.begin()  # the files hashed whole in step with the pass (fingerprint)
         try:
@@ -542,10 +599,30 @@ class ImageStack:
 
     def verify_unchanged(self) -> None:
         """Refuse (``ConfigError``, one line naming the file) a file of the stack edited since
-        its fingerprint was taken; an array is held as given and not checked again."""
+        its fingerprint was taken, or the file under a memory-mapped array (its values hashed
+        again); an array held in memory only is not checked again."""
         if self._reader.inputs is not None:
             self.fingerprint  # noqa: B018 - taken now if it was not yet
             self._reader.inputs.verify_unchanged()
+        elif getattr(self._reader, "mapping", None) is not None:
+            self._verify_mapping()
+
+    def _verify_mapping(self) -> None:
+        from torchstereo.errors import ConfigError
+
+        taken = self.fingerprint
+        where = f"{self.where} (mapped from {self._reader.mapped_file})"
+        cut = self._reader.mapping_readable()
+        if cut is not None:
+            raise ConfigError(
+                f"{where} can no longer be read since the run began ({cut}); nothing was written"
+            )
+        if self._reader.fingerprint() != taken:
+            raise ConfigError(
+                f"{where} changed during the run: its content differs from the one the run "
+                "started with, so the result would mix both; nothing was written. Rerun once "
+                "the file is final"
+            )
 
     def __repr__(self) -> str:
         shape = self.item_shape

@@ -27,6 +27,7 @@ largest training part, the count ``n_images: null`` takes.
 from __future__ import annotations
 
 import abc
+import warnings
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -36,10 +37,20 @@ from torchstereo._validate import as_indices, as_uint64, as_voxels
 from torchstereo.random import volume_generators
 from torchstereo.volumes._parallel import volume_threads
 
-__all__ = ["CLASSES", "Background", "Part"]
+__all__ = ["CLASSES", "Background", "Part", "tensor_view"]
 
 #: The two image classes, in the order every part, stream and result lists them.
 CLASSES = ("absent", "present")
+
+
+def tensor_view(array: np.ndarray) -> torch.Tensor:
+    """``torch.from_numpy(array)``, without PyTorch's warning for a read-only array (a view of
+    a memmap opened with ``mode="r"``, an array the caller froze), which is only read."""
+    if array.flags.writeable:
+        return torch.from_numpy(array)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.from_numpy(array)
 
 
 class Part:
@@ -99,9 +110,9 @@ class Part:
         if index.numel() == 0:
             return out
         dtype = np.float64 if self.dtype == torch.float64 else np.float32
-        block = np.asarray(self._read(self.positions[index.numpy()]), dtype=dtype)
-        block = torch.from_numpy(np.ascontiguousarray(block))
-        return block if out is None else out.copy_(block)
+        block = np.ascontiguousarray(self._read(self.positions[index.numpy()]), dtype=dtype)
+        images = tensor_view(block)
+        return images if out is None else out.copy_(images)
 
     def _output(self, batch: int, device, out: torch.Tensor | None) -> torch.Tensor | None:
         device = torch.device("cpu") if device is None else torch.device(device)
