@@ -15,7 +15,7 @@ from torchstereo.images import PARTS, GivenViews, InDataSignal, UserImages
 from torchstereo.images.decision import decision_variables
 from torchstereo.observer import Observer
 from torchstereo.volumes import WhiteNoise
-from torchstereo.volumes.base import Background, Part
+from torchstereo.volumes.base import Background, Part, has_part
 
 SHAPE = (1, 4, 5)
 
@@ -73,7 +73,7 @@ def test_a_new_source_of_given_images_is_one_class():
 
 def test_a_simulated_background_has_no_parts():
     white = WhiteNoise(size=4)
-    assert white.parts is None and white.test_streams is None
+    assert white.parts is None and not has_part(white, "test")
     with pytest.raises(ValueError, match="has no parts"):
         white.part("test", "absent")
     observer = Observer.from_config(compose(["size=8"]))
@@ -87,7 +87,7 @@ def test_given_images_are_read_by_part_and_refused_by_stream():
     rng = np.random.default_rng(1)
     absent, present = (rng.normal(size=(20, 4, 5)).astype(np.float32) for _ in range(2))
     images = UserImages(absent=absent, present=present, test_fraction=0.25, seed=2)
-    assert images.parts == PARTS and images.test_streams is not None
+    assert images.parts == PARTS and has_part(images, "test")
     for cls, stack in (("absent", absent), ("present", present)):
         train, test = images.part("train", cls), images.part("test", cls)
         assert train.size + test.size == 20 and not set(train.positions) & set(test.positions)

@@ -265,3 +265,16 @@ def test_the_run_folder_keeps_the_channel_matrix_and_the_image_space_template(tm
     np.testing.assert_allclose(image[0], r.template_image, rtol=1e-12)
     memory = observe(absent, present, channels=lg)
     np.testing.assert_allclose(memory.channel_matrix, u, rtol=0, atol=0)
+
+
+def test_a_two_stage_design_is_trained_in_memory_as_in_the_run_folder(tmp_path):
+    """msCHO's slice templates are fitted on the first training images before the moments,
+    with or without a run folder, and give the same numbers both ways."""
+    rng = np.random.default_rng(12)
+    absent = rng.normal(size=(300, 4, 8, 8)).astype(np.float32)
+    present = (rng.normal(size=(300, 4, 8, 8)) + 0.15).astype(np.float32)
+    design = {"layout": "volumes", "channels": {"kind": "mscho_a", "n_train": 100}}
+    memory = observe(absent, present, **design)
+    folder = observe(absent, present, output_dir=tmp_path / "run", **design)
+    assert memory.snr["snr"] == folder.snr["snr"] and memory.auc == folder.auc
+    assert memory.snr["p"] == folder.snr["p"] == 4 and 0.5 < memory.auc < 1

@@ -96,6 +96,8 @@ class Experiment:
         from torchstereo.engine.single import SingleProcess
         from torchstereo.settings import RunSettings
 
+        if self.observer.needs_training:
+            self.train()
         n = max(self.class_sizes(n_images).values())
         settings = RunSettings.from_config(self.point.cfg).replace(
             n_images=n, seed=self.seed, batch_size=self.batch_size, samples_to_save=0,
@@ -107,6 +109,15 @@ class Experiment:
             run_fingerprint="", evaluate=False, sample_rows=sample_rows([self.point], n),
         )  # fmt: skip
         return loop.run().moments_of(self.point)
+
+    def train(self) -> None:
+        """Fit a two-stage readout (the msCHO slice templates) from first-stage moments on its
+        own training images, with the loop in memory, as a run's training pass does
+        (:func:`torchstereo.engine.training.fit_streamed`)."""
+        from torchstereo.engine.single import SingleProcess
+        from torchstereo.engine.training import fit_streamed
+
+        fit_streamed(SingleProcess.on(self.observer.device), self.point, None)
 
     # ------------------------------------------------------------------ 2. estimate
     def estimate(self, moments: Moments):

@@ -16,6 +16,7 @@ from torchstereo.config import is_non_semantic, semantic_container
 from torchstereo.io.results import COVARIANCE_MAX_P, RENAMED, flat_decision, write_results
 from torchstereo.io.tensorboard import RunLogger
 from torchstereo.version import __version__
+from torchstereo.volumes.base import has_part
 
 log = logging.getLogger("torchstereo")
 
@@ -211,7 +212,7 @@ def log_tensorboard(logger: RunLogger, point, result, datasets, decision=None) -
         "hparam/auc_from_snr_ci_low": result.auc_ci_low,
         "hparam/auc_from_snr_ci_high": result.auc_ci_high,
     }
-    if decision is None and getattr(point.observer.background, "test_streams", None) is not None:
+    if decision is None and has_part(point.observer.background, "test"):
         decision = stored_decision(point.out / "results.h5")
     if decision:
         tested = flat_decision(decision)

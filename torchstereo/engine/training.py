@@ -58,9 +58,10 @@ def fit_analytic(point: Any) -> None:
     point.observer.fit_readout(delta, covariance, pinv=train.estimator.pinv)
 
 
-def fit_streamed(fabric: Any, point: Any, out: Path) -> None:
+def fit_streamed(fabric: Any, point: Any, out: Path | None) -> None:
     """Fit ``point``'s readout from first-stage moments streamed on the training images
-    (checkpointed as ``train-rank<r>.pt``, so an interrupted training resumes too)."""
+    (checkpointed as ``train-rank<r>.pt``, so an interrupted training resumes too; ``out``
+    ``None``: in memory, with no checkpoint)."""
     from torchstereo.engine.loop import StreamingLoop
     from torchstereo.settings import RunSettings
     from torchstereo.stats.estimators import pooled_covariance

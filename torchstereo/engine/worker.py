@@ -19,6 +19,7 @@ from torchstereo.engine.loop import (
 from torchstereo.engine.points import GridPoint
 from torchstereo.io.tensorboard import RunLogger
 from torchstereo.settings import RunSettings
+from torchstereo.volumes.base import has_part
 
 log = logging.getLogger("torchstereo")
 
@@ -144,8 +145,8 @@ def finish_point(
     if single:
         streamed.record(result, keep=bool(settings.report_at), wall_s=timing["wall_s"])
     groups = {} if influence is None else {"influence": influence}
-    if point.observer.background.test_streams is not None:
-        groups["decision"] = decision_pass(point, result, timing, settings)
+    if has_part(point.observer.background, "test"):
+        groups["decision"] = decision_pass(experiment, point, result, timing, settings)
     result = outputs.expand_identical_views(point.observer, result)
     samples = {
         "absent": state.samples.get(point.absent_key),
@@ -193,15 +194,17 @@ def influence_group(result, influence: tuple | None) -> dict | None:
     return group
 
 
-def decision_pass(point: GridPoint, result, timing: dict, settings: RunSettings) -> dict:
+def decision_pass(
+    experiment, point: GridPoint, result, timing: dict, settings: RunSettings
+) -> dict:
     """Given images: the template applied to every test image (the ``/decision`` group)."""
     from torchstereo.images.decision import decision_group
 
     start = time.perf_counter()
-    group = decision_group(
-        point, result, level=point.estimator.level, interval=settings.auc_interval,
-        seed=settings.seed, batch_size=settings.batch_size,
-    )  # fmt: skip
+    decided = experiment.decide(
+        result.template, level=point.estimator.level, interval=settings.auc_interval
+    )
+    group = decision_group(point, decided)
     timing["decision_s"] = time.perf_counter() - start
     return group
 

@@ -49,27 +49,22 @@ def decision_variables(observer, template: torch.Tensor, *, seed: int, batch_siz
     return out
 
 
-def decision_group(
-    point, result, *, level: float, interval: str, seed: int, batch_size: int
-) -> dict:
-    """The ``/decision`` group of ``results.h5`` (and ``roc.csv`` in the point's folder): the
-    attributes of :class:`~torchstereo.stats.roc.AUCResult` (``auc``, ``ci_low``, ``ci_high``,
-    ``se``, ``interval``, ``level``, ``n_absent``, ``n_present``, ``snr_test``,
+def decision_group(point, decided: dict) -> dict:
+    """The ``/decision`` group of ``results.h5`` (and ``roc.csv`` in the point's folder) from
+    the test decisions (:meth:`torchstereo.experiment.Experiment.decide`): the attributes of
+    :class:`~torchstereo.stats.roc.AUCResult` (``auc``, ``ci_low``, ``ci_high``, ``se``,
+    ``interval``, ``level``, ``n_absent``, ``n_present``, ``snr_test``,
     ``auc_from_snr_test``), the split, and the test decision variables with their positions."""
     from torchstereo.io.roc import write_roc_csv
-    from torchstereo.stats.roc import summarize_decisions
 
-    observer = point.observer
-    background = observer.background
-    t = decision_variables(observer, result.template, seed=seed, batch_size=batch_size)
-    summary = summarize_decisions(
-        t["absent"], t["present"], level=level, interval=interval, seed=seed
-    )
+    background = point.observer.background
+    t_absent, t_present = decided["t_absent"], decided["t_present"]
     Path(point.out).mkdir(parents=True, exist_ok=True)
-    write_roc_csv(Path(point.out) / "roc.csv", t["absent"], t["present"])
-    group = {f"@{key}": value for key, value in decision_attrs(summary, background).items()}
-    group["t_absent"] = t["absent"]
-    group["t_present"] = t["present"]
+    write_roc_csv(Path(point.out) / "roc.csv", t_absent, t_present)
+    attrs = decision_attrs(decided["summary"], background)
+    group = {f"@{key}": value for key, value in attrs.items()}
+    group["t_absent"] = t_absent
+    group["t_present"] = t_present
     for cls in CLASSES:
         group[f"positions_{cls}"] = np.asarray(background.part("test", cls).positions)
     return group

@@ -446,9 +446,11 @@ def _npwe_readout(background, options: dict):
 def _training_difference(background) -> np.ndarray:
     """Δ̂ = mean of the present minus mean of the absent training images, float64 ``(V, H,
     W)``, read in blocks."""
+    from torchstereo.volumes.base import CLASSES
+
     means = []
-    for cls in (0, 1):
-        stack, positions = background.stacks[cls], background.positions(cls)
+    for index, cls in enumerate(CLASSES):
+        stack, positions = background.stacks[index], background.part("train", cls).positions
         total = np.zeros(background.shape, dtype=np.float64)
         step = max(1, stack.CHUNK_BYTES // (8 * stack.numel))
         for start in range(0, len(positions), step):

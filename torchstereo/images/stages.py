@@ -220,11 +220,6 @@ class UserImages(Background):
         read = functools.partial(stack.read, dtype=dtype)
         return Part(name, cls, self._positions[name, cls], read, shape=self.shape, dtype=self.dtype)
 
-    def positions(self, cls: int) -> np.ndarray:
-        """Positions of the training images of class ``cls`` (0 absent, 1 present): the
-        earlier spelling of ``part("train", cls).positions``."""
-        return self._positions["train", CLASSES[cls]]
-
     def _check_request(self, index: Tensor, stream: int) -> None:
         raise ValueError(
             "given images are served by part, not by class stream: "

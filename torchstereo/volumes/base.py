@@ -37,7 +37,7 @@ from torchstereo._validate import as_indices, as_uint64, as_voxels
 from torchstereo.random import volume_generators
 from torchstereo.volumes._parallel import volume_threads
 
-__all__ = ["CLASSES", "Background", "Part", "tensor_view"]
+__all__ = ["CLASSES", "Background", "Part", "has_part", "tensor_view"]
 
 #: The two image classes, in the order every part, stream and result lists them.
 CLASSES = ("absent", "present")
@@ -186,12 +186,6 @@ class Background(abc.ABC):
         )
 
     @property
-    def test_streams(self) -> tuple[str, ...] | None:
-        """Whether the source has a test part, as callers written for the earlier stream
-        interface ask it (not ``None``: it has one). Read :attr:`parts` instead."""
-        return ("test",) if "test" in (self.parts or ()) else None
-
-    @property
     def shape(self) -> tuple[int, int, int]:
         """Volume shape ``(D, H, W)`` = ``(z, y, x)``."""
         return self._shape
@@ -323,3 +317,9 @@ class Background(abc.ABC):
 
     def _config(self) -> dict:
         return {"size": self._shape}
+
+
+def has_part(background, name: str) -> bool:
+    """Whether ``background`` is a source with a part ``name`` (given images with ``"test"``
+    images); any object with or without :attr:`Background.parts`."""
+    return name in (getattr(background, "parts", None) or ())
