@@ -79,15 +79,15 @@ def run(
                 return _summary(out, finished)
         from torchstereo.engine.checks import run_summary
 
-        log.info(run_summary(cfg, points, out))
+        settings = RunSettings.from_config(cfg)
+        log.info(run_summary(settings, cfg.get("fabric") or {}, points, out))
         if not points[0].estimator.classes:
             from torchstereo.engine.analytic import run_analytic
 
-            return _summary(out, [run_analytic(point, swept) for point in points])
+            return _summary(out, [run_analytic(point, settings, swept) for point in points])
         from torchstereo.engine.worker import RunPlan, stream_points
 
         fabric = instantiate_node(cfg.fabric)
-        settings = RunSettings.from_config(cfg)
         run_key = fingerprint(cfg, points[0].observer.content_fingerprint)
         plan = RunPlan(points, settings, out, log_files(), swept=swept, run_fingerprint=run_key)
         with interruptible(out):

@@ -10,11 +10,15 @@ import torch
 from torchstereo.engine import outputs
 from torchstereo.io.results import COVARIANCE_MAX_P
 from torchstereo.io.tensorboard import RunLogger
+from torchstereo.settings import RunSettings
 
 
-def run_analytic(point, swept: dict[str, str] | None = None) -> outputs.RunResult:
+def run_analytic(
+    point, settings: RunSettings, swept: dict[str, str] | None = None
+) -> outputs.RunResult:
     """SNR = sqrt(Δᵀ K⁺ Δ) (docs/design.md, Statistics 1) for one point, written out
-    (``swept``: the other keys its log line names)."""
+    (``settings``: the run's, of which TensorBoard is read; ``swept``: the other keys its log
+    line names)."""
     from torchstereo.stats import kprime_stereo, snr_theoretical
 
     observer = point.observer
@@ -52,7 +56,7 @@ def run_analytic(point, swept: dict[str, str] | None = None) -> outputs.RunResul
     timing = {"estimate_s": seconds, "total_s": seconds}
     path = outputs.write_point(point, result, datasets=datasets, timing=timing)
     outputs.log_result(outputs.point_label(point.cfg, swept), result, estimate_s=seconds)
-    with RunLogger(point.out / "tensorboard", enabled=bool(point.cfg.tensorboard)) as logger:
+    with RunLogger(point.out / "tensorboard", enabled=bool(settings.tensorboard)) as logger:
         logger.snr(result, 0)
         outputs.log_tensorboard(logger, point, result, datasets)
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)

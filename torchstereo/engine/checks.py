@@ -20,7 +20,7 @@ def check_counts(cfg: DictConfig) -> RunSettings:
     switches, budgets, blocks: :class:`~torchstereo.settings.RunSettings` checks each field as
     it is made), the geometry and the running points; returns the settings."""
     settings = RunSettings.from_config(cfg)
-    check_geometry(cfg)
+    check_geometry(cfg, settings)
     _check_running_points(settings)
     return settings
 
@@ -47,13 +47,13 @@ def _check_running_points(settings: RunSettings) -> None:
         )
 
 
-def check_geometry(cfg: DictConfig) -> None:
+def check_geometry(cfg: DictConfig, settings: RunSettings) -> None:
     """``size`` (an edge, or [D, H, W]) and ``roi`` (null, an edge, or a list of them) are
     positive integers, and one volume fits the memory budget, before any stage is built
     (``size: null``: given images or volumes, whose shape is their own)."""
     size = cfg.get("size")
     if size is not None:
-        _check_size(cfg, size)
+        _check_size(settings, size)
     roi = cfg.get("roi")
     if roi is None:
         return
@@ -65,19 +65,19 @@ def check_geometry(cfg: DictConfig) -> None:
         )
 
 
-def _check_size(cfg: DictConfig, size) -> None:
+def _check_size(settings: RunSettings, size) -> None:
     edges = list(size) if isinstance(size, list | tuple) or hasattr(size, "__len__") else [size]
     if len(edges) not in (1, 3) or not all(_positive_int(e) for e in edges):
         raise ConfigError(f"size must be a positive integer or [D, H, W] of them, got {size!r}")
     voxels = math.prod(edges) ** (3 if len(edges) == 1 else 1)
-    limit = cfg.get("max_memory_gb")
+    limit = settings.max_memory_gb
     budget = float(limit) * 1e9 if limit is not None else _default_budget()
     if 4 * voxels > budget:
         raise ConfigError(
             f"size={size}: one float32 volume needs {4 * voxels / 1e9:.3g} GB, more than the "
             f"memory budget of {budget / 1e9:.3g} GB (max_memory_gb); choose a smaller size"
         )
-    batch = cfg.get("batch_size")
+    batch = settings.batch_size
     if _positive_int(batch) and 2 * 4 * batch * voxels > budget:
         # the volume batch of torchstereo.engine.memory.memory_items, weighed from the numbers
         # before any stage is built (a signal volume of size=700 alone takes seconds)
@@ -302,11 +302,11 @@ def check_given_images(settings, spell=command_line_spelling) -> None:
 
 
 # ------------------------------------------------------------------------ what runs
-def run_summary(cfg: DictConfig, points: list, out) -> str:
+def run_summary(settings: RunSettings, fabric, points: list, out) -> str:
     """One line, logged before the work starts, that says what is about to run: the observer,
-    the images per class, p, the estimator, the device and the run folder."""
+    the images per class, p, the estimator, the device (``fabric``: the run's fabric node)
+    and the run folder."""
     point = points[0]
-    fabric = cfg.get("fabric") or {}
     accelerator, devices = str(fabric.get("accelerator", "auto")), fabric.get("devices", 1)
     if accelerator == "auto":
         import torch
@@ -314,7 +314,7 @@ def run_summary(cfg: DictConfig, points: list, out) -> str:
         accelerator = "cuda" if torch.cuda.is_available() else "cpu"
     device = accelerator if str(devices) in ("1", "None") else f"{devices} × {accelerator}"
     count = (
-        f"{cfg.n_images:,} images per class"
+        f"{settings.n_images:,} images per class"
         if point.estimator.classes
         else "no images (analytic moments)"
     )
