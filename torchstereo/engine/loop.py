@@ -74,23 +74,22 @@ class StreamingLoop:
         leave_out_of: dict[str, Any] | None = None,
         sample_rows: int = 0,
     ) -> None:
-        self.fabric, self.points, self.cfg = fabric, points, settings
-        cfg = settings
+        self.fabric, self.points, self.settings = fabric, points, settings
         self.rank, world = fabric.global_rank, fabric.world_size
         self.device = fabric.device
         self.classes = points[0].estimator.classes
-        self.schedule = Schedule(cfg.n_images, cfg.batch_size, world)
-        n_blocks = int(cfg.paired_blocks or 0)
+        self.schedule = Schedule(settings.n_images, settings.batch_size, world)
+        n_blocks = int(settings.paired_blocks or 0)
         self.block_ends = block_end_steps(self.schedule, n_blocks)
         single = len(points) == 1
         self.evaluations = {}
         if single and not n_blocks and evaluate:
-            marks = {"report_at": cfg.report_at, "log_every": cfg.log_every}
+            marks = {"report_at": settings.report_at, "log_every": settings.log_every}
             self.evaluations = evaluation_steps(self.schedule, **marks)
         self.state = StreamState.create(
             stream_sizes(points),
             device=self.device,
-            max_bytes=int(cfg.max_covariance_gb * 1e9),
+            max_bytes=int(settings.max_covariance_gb * 1e9),
             paired_blocks=bool(n_blocks),
             points=tuple(point.name for point in points),
             totals=leave_out_of is None,
@@ -102,7 +101,7 @@ class StreamingLoop:
         self.key = f"{run_fingerprint}{tag}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
         background = points[0].observer.background
-        shape = (cfg.batch_size, *background.shape)
+        shape = (settings.batch_size, *background.shape)
         dtype = getattr(background, "dtype", torch.float32)  # given float64 images stay so
         self.buffer = torch.empty(shape, dtype=dtype, device=self.device)  # reused: fresh
         # pages cost faults
@@ -122,7 +121,7 @@ class StreamingLoop:
             if not len(batch):
                 continue
             t0 = time.perf_counter()
-            volumes = first.sample(batch, self.cfg.seed, cls, out=self.buffer[: len(batch)])
+            volumes = first.sample(batch, self.settings.seed, cls, out=self.buffer[: len(batch)])
             self._tick("generate_s", t0)
             if cls == "absent":  # the signal-absent views depend on S only: one per angle
                 for point in self._one_point_per_angle():
@@ -161,9 +160,9 @@ class StreamingLoop:
         def hook(stage: str, tensor: torch.Tensor) -> None:
             clock["since"] = self._tick(timers[stage], clock["since"])
             if stage == "display" and indices[0] == 0 and key not in self.state.samples:
-                self.state.samples[key] = tensor[: self.cfg.samples_to_save].detach().clone()
+                self.state.samples[key] = tensor[: self.settings.samples_to_save].detach().clone()
 
-        observer, seed = point.observer, self.cfg.seed
+        observer, seed = point.observer, self.settings.seed
         vectors = observer.vectors(volumes, indices, seed, cls, out=out, hook=hook)
         self.state.current[key].update(vectors)
         self.state.keep_readout(key, indices, vectors)
@@ -200,7 +199,7 @@ class StreamingLoop:
         merged = self.merged()
         readout_sample = self._merged_readout_sample()
         self.state.timing["total_s"] = self.elapsed()
-        keep = self.keep_final or self.cfg.keep_checkpoints or self.fabric.world_size > 1
+        keep = self.keep_final or self.settings.keep_checkpoints or self.fabric.world_size > 1
         if keep and self.checkpoint is not None:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
             # only from checkpoints of one step; one process saves only if its finish fails
@@ -251,7 +250,7 @@ class StreamingLoop:
             self._evaluate(self.schedule.images_after(step), keep=kind == "report")
         if self.checkpoint is None:
             return
-        if (step + 1) % self.cfg.checkpoint_every == 0 and step + 1 < self.schedule.n_steps:
+        if (step + 1) % self.settings.checkpoint_every == 0 and step + 1 < self.schedule.n_steps:
             self._save(step + 1)
 
     def merged(self, which: dict | None = None) -> dict[str, Any]:
@@ -360,7 +359,7 @@ class StreamingLoop:
         return state
 
     def _resume(self) -> None:
-        if self.checkpoint is None or not self.cfg.resume or self.cfg.force:
+        if self.checkpoint is None or not self.settings.resume or self.settings.force:
             return
         state = self._agreed(load_checkpoint(self.checkpoint, fingerprint=self.key))
         if state is not None:
@@ -380,7 +379,7 @@ class StreamingLoop:
         save_checkpoint(self.checkpoint, self.state.state_dict(), fingerprint=self.key)
 
     def _progress(self):
-        if self.rank != 0 or not self.cfg.progress:
+        if self.rank != 0 or not self.settings.progress:
             return None
         from tqdm.auto import tqdm
 

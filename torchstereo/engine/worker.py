@@ -49,7 +49,7 @@ class RunPlan:
 def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     """The streaming pass of this rank over every point; rank 0 returns the result (a sweep's
     holds the per-point SNRs), other ranks ``None``."""
-    points, cfg, out = plan.points, plan.settings, plan.out
+    points, settings, out = plan.points, plan.settings, plan.out
     outputs.attach_logs(plan.log_files, fabric.global_rank)
     guard = DeferredInterrupt()  # a Ctrl-C before the loop starts ends this rank cleanly too
     try:
@@ -64,12 +64,12 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
     finally:
         guard.restore()
     single = len(points) == 1
-    enabled = fabric.global_rank == 0 and single and bool(cfg.tensorboard)
+    enabled = fabric.global_rank == 0 and single and bool(settings.tensorboard)
     logger = RunLogger(out / "tensorboard", enabled=enabled)
     try:
-        rows = sample_rows(points, cfg.n_images)
+        rows = sample_rows(points, settings.n_images)
         loop = StreamingLoop(
-            fabric, points, cfg, out, run_fingerprint=plan.run_fingerprint, logger=logger,
+            fabric, points, settings, out, run_fingerprint=plan.run_fingerprint, logger=logger,
             sample_rows=rows,
         )  # fmt: skip
         streamed = loop.run()
@@ -77,7 +77,7 @@ def stream_points(fabric: Any, plan: RunPlan) -> outputs.RunResult | None:
             jackknife = jackknife_pass(fabric, plan, streamed.moments)
             started = time.perf_counter()
             results = (
-                [finish_point(point, streamed, cfg, jackknife, swept=plan.swept, single=single)
+                [finish_point(point, streamed, settings, jackknife, swept=plan.swept, single=single)
                  for point in points]
                 if loop.rank == 0
                 else []
