@@ -172,3 +172,23 @@ def test_a_plain_array_is_not_hashed_in_memory(monkeypatch):
     absent, present = _classes(10)
     result = observe(absent, present)
     assert hashed == [] and np.isfinite(result.snr["snr"])
+
+
+def test_a_torch_tensor_over_a_memmap_is_checked_like_the_memmap(tmp_path, monkeypatch):
+    # torch.from_numpy keeps the bytes of the map but not the .base chain: the file is found
+    # from the address of the bytes (the process's table of mapped regions)
+    torch = pytest.importorskip("torch")
+    if not os.path.exists("/proc/self/maps"):
+        pytest.skip("no table of mapped regions on this platform")
+    absent, present = _classes(11)
+    path = tmp_path / "absent.npy"
+    mapped = _mapped(path, absent)
+    region = stacks_module._mapped_region(np.asarray(mapped))
+    assert region is not None and os.path.samefile(region.filename, path)
+    assert region.offset == mapped.offset and region.nbytes == mapped.nbytes
+    assert stacks_module._mapped_region(absent.copy()) is None  # anonymous memory
+    tensor = torch.from_numpy(np.array(mapped, copy=False))
+    calls = _edit_after_decisions(monkeypatch, lambda: _add_through_a_second_map(path))
+    with pytest.raises(ConfigError) as error:
+        observe(tensor, present)
+    assert calls == [1] and "changed during the run" in _one_line(error)

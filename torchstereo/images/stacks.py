@@ -38,9 +38,10 @@ only: a folder, FIFO or device named ``*.png`` is skipped with one warning, neve
 The files read are hashed whole during the scan (``torchstereo.volumes.from_file.InputFiles``):
 :attr:`ImageStack.fingerprint` covers every byte, and :meth:`ImageStack.verify_unchanged`
 refuses files edited since. An array given in memory is held as given; one that maps a file
-(an ``np.memmap``, ``np.load(..., mmap_mode=...)``, or any array whose ``.base`` chain reaches
-a memory map), whose file another process can edit during the run, has its values hashed
-before the scan and again by :meth:`ImageStack.verify_unchanged`. A plain in-memory array is
+(an ``np.memmap``, ``np.load(..., mmap_mode=...)``, any array whose ``.base`` chain reaches a
+memory map, or on Linux any array or tensor whose bytes a mapped file holds, such as
+``torch.from_numpy(memmap)``), whose file another process can edit during the run, has its
+values hashed before the scan and again by :meth:`ImageStack.verify_unchanged`. A plain in-memory array is
 not hashed: two SHA-256 passes over every image cost about as much as the observer itself,
 and only the caller's own code can change it.
 """
@@ -54,6 +55,7 @@ import math
 import mmap
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -116,6 +118,8 @@ class _ArraySource:
         #: The memory map under the array (``np.memmap`` or ``mmap.mmap``), ``None`` for an
         #: array held in memory only.
         self.mapping = _mapping(array)
+        if self.mapping is None:
+            self.mapping = _mapped_region(self._array)
 
     @property
     def mapped_file(self) -> str:
@@ -131,6 +135,8 @@ class _ArraySource:
             if isinstance(root, np.memmap):
                 if not root.filename:
                     return None
+                size, needed = os.stat(root.filename).st_size, root.offset + root.nbytes
+            elif isinstance(root, MappedRegion):
                 size, needed = os.stat(root.filename).st_size, root.offset + root.nbytes
             else:
                 size, needed = root.size(), len(root)
@@ -178,6 +184,43 @@ def _mapping(array) -> np.memmap | mmap.mmap | None:
             array = array.obj if isinstance(array, memoryview) else None
         seen += 1
     return found
+
+
+@dataclass(frozen=True)
+class MappedRegion:
+    """A file mapped into this process that holds an array's bytes, found by their address:
+    ``filename``, the file ``offset`` of the first byte, and ``nbytes``."""
+
+    filename: str
+    offset: int
+    nbytes: int
+
+
+def _mapped_region(array: np.ndarray, maps: str = "/proc/self/maps") -> MappedRegion | None:
+    """The file whose map holds the bytes of ``array``, where the ``.base`` chain does not say
+    (a torch tensor over an ``np.memmap``, ``torch.from_numpy(np.load(..., mmap_mode="r"))``):
+    the region of this process's address space (Linux ``/proc/self/maps``) that contains the
+    array's first byte, if a regular file backs it; ``None`` for anonymous memory, a deleted
+    file, or where the platform has no such table."""
+    if array.size == 0:
+        return None
+    start = int(array.__array_interface__["data"][0])
+    try:
+        with open(maps, encoding="ascii", errors="replace") as table:
+            for line in table:
+                fields = line.split(maxsplit=5)
+                low, high = (int(bound, 16) for bound in fields[0].split("-"))
+                if not low <= start < high:
+                    continue
+                path = fields[5].strip() if len(fields) == 6 else ""
+                if not path.startswith("/") or path.endswith("(deleted)"):
+                    return None
+                if not os.path.isfile(path):
+                    return None
+                return MappedRegion(path, int(fields[2], 16) + start - low, int(array.nbytes))
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
 
 
 def _tensor_values(tensor: torch.Tensor) -> np.ndarray:
