@@ -106,7 +106,7 @@ class Experiment:
         )  # fmt: skip
         loop = StreamingLoop(
             SingleProcess.on(self.observer.device), [self.point], settings, None,
-            run_fingerprint="", evaluate=False, sample_rows=sample_rows([self.point], n),
+            run_fingerprint="", sample_rows=sample_rows([self.point], n),
         )  # fmt: skip
         return loop.run().moments_of(self.point)
 

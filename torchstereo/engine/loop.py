@@ -15,7 +15,7 @@ import math
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,50 @@ from torchstereo.stats.jackknife import unmerge_moments
 log = logging.getLogger("torchstereo")
 
 
+@dataclass(frozen=True)
+class PassKind:
+    """What tells one pass over the images from another: the prefix of its checkpoints (a
+    checkpoint resumes only a pass of its own kind), whether its finished moments are
+    checkpointed (a training pass, which the main pass follows), whether it estimates at
+    ``report_at``/``log_every`` on the way, and whether it keeps the totals of its images."""
+
+    prefix: str = ""
+    keep_final: bool = False
+    evaluates: bool = True
+    keeps_totals: bool = True
+
+    def block_moments(self, blocks: dict[str, Any]) -> dict[str, Any]:
+        """The moments a block end estimates: the block's own (paired blocks)."""
+        return blocks
+
+    def label(self, observer: str, *, announce: bool = False) -> str:
+        """How the progress bar and the log name the pass."""
+        return observer
+
+
+@dataclass(frozen=True)
+class JackknifePass(PassKind):
+    """The delete-one-block jackknife's second pass (``jackknife_blocks``): each block end
+    estimates every point on the ``totals`` of the first pass without the block
+    (:func:`~torchstereo.stats.jackknife.unmerge_moments`), so the pass keeps no totals."""
+
+    totals: dict[str, Any] = field(default_factory=dict, repr=False)
+    prefix: str = "jackknife-"
+    evaluates: bool = False
+    keeps_totals: bool = False
+
+    def block_moments(self, blocks: dict[str, Any]) -> dict[str, Any]:
+        return {name: unmerge_moments(self.totals[name], block) for name, block in blocks.items()}
+
+    def label(self, observer: str, *, announce: bool = False) -> str:
+        return "jackknife pass" if announce else f"{observer} jackknife"
+
+
+#: The run's own pass; the training pass of a two-stage readout.
+MAIN_PASS = PassKind()
+TRAINING_PASS = PassKind(prefix="train-", keep_final=True, evaluates=False)
+
+
 class StreamingLoop:
     """Generate, render, display, read out and accumulate every batch of one rank.
 
@@ -42,19 +86,15 @@ class StreamingLoop:
         settings: the run's settings (:class:`~torchstereo.settings.RunSettings`: ``n_images``,
             ``batch_size``, ``seed``, checkpointing,
             ``paired_blocks``, ``report_at``/``log_every``, ``samples_to_save``).
-        out: the run folder; checkpoints go to ``out/checkpoints/<tag>rank<r>.pt``. ``None``:
+        out: the run folder; checkpoints go to ``out/checkpoints/<prefix>rank<r>.pt``. ``None``:
             a pass in memory (:class:`~torchstereo.experiment.Experiment`), which neither
             resumes nor saves, and which Ctrl-C stops as it stops any call.
         run_fingerprint: what decides the run's numbers (its configuration and input data);
-            a checkpoint resumes only a pass of the same fingerprint, tag and world size.
-        tag: distinguishes the checkpoints of a training or jackknife pass from the run's.
-        keep_final: checkpoint the finished pass (a training pass, whose moments the main pass
-            follows).
+            a checkpoint resumes only a pass of the same fingerprint, kind and world size.
+        kind: which pass this is (:data:`MAIN_PASS`, :data:`TRAINING_PASS` or a
+            :class:`JackknifePass`): its checkpoints' prefix, whether its end is checkpointed,
+            whether it estimates along the way, and what a block end estimates.
         logger: running estimates go there (rank 0 of a single point only).
-        evaluate: estimate at ``report_at``/``log_every`` (single points, no paired blocks).
-        leave_out_of: the merged totals of a finished pass: then this is a jackknife pass over
-            ``settings.paired_blocks`` blocks, whose block ends estimate every point on the totals
-            without the block (:func:`~torchstereo.stats.jackknife.unmerge_moments`).
         sample_rows: keep the readout vectors of the first this many images of each stream
             (the decision-variable sample of the interval, :attr:`readout_sample`).
     """
@@ -67,14 +107,12 @@ class StreamingLoop:
         out: Path | None,
         *,
         run_fingerprint: str,
-        tag: str = "",
-        keep_final: bool = False,
+        kind: PassKind | None = None,
         logger: RunLogger | None = None,
-        evaluate: bool = True,
-        leave_out_of: dict[str, Any] | None = None,
         sample_rows: int = 0,
     ) -> None:
         self.fabric, self.points, self.settings = fabric, points, settings
+        self.kind = kind = MAIN_PASS if kind is None else kind
         self.rank, world = fabric.global_rank, fabric.world_size
         self.device = fabric.device
         self.classes = points[0].estimator.classes
@@ -83,7 +121,7 @@ class StreamingLoop:
         self.block_ends = block_end_steps(self.schedule, n_blocks)
         single = len(points) == 1
         self.evaluations = {}
-        if single and not n_blocks and evaluate:
+        if single and not n_blocks and kind.evaluates:
             marks = {"report_at": settings.report_at, "log_every": settings.log_every}
             self.evaluations = evaluation_steps(self.schedule, **marks)
         self.state = StreamState.create(
@@ -92,13 +130,11 @@ class StreamingLoop:
             max_bytes=int(settings.max_covariance_gb * 1e9),
             paired_blocks=bool(n_blocks),
             points=tuple(point.name for point in points),
-            totals=leave_out_of is None,
+            totals=kind.keeps_totals,
             sample_rows=sample_rows,
         )
-        self.leave_out_of = leave_out_of
-        self.keep_final = bool(keep_final)
-        self.checkpoint = None if out is None else checkpoint_path(out, self.rank, tag)
-        self.key = f"{run_fingerprint}{tag}-world{world}"
+        self.checkpoint = None if out is None else checkpoint_path(out, self.rank, kind.prefix)
+        self.key = f"{run_fingerprint}{kind.prefix}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
         background = points[0].observer.background
         shape = (settings.batch_size, *background.shape)
@@ -199,7 +235,7 @@ class StreamingLoop:
         merged = self.merged()
         readout_sample = self._merged_readout_sample()
         self.state.timing["total_s"] = self.elapsed()
-        keep = self.keep_final or self.settings.keep_checkpoints or self.fabric.world_size > 1
+        keep = self.kind.keep_final or self.settings.keep_checkpoints or self.fabric.world_size > 1
         if keep and self.checkpoint is not None:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
             # only from checkpoints of one step; one process saves only if its finish fails
@@ -228,7 +264,7 @@ class StreamingLoop:
             return
         loop_s = self.elapsed()
         images = self.images(self.schedule.n_images)
-        what = "jackknife pass" if self.leave_out_of is not None else self.points[0].observer.name
+        what = self.kind.label(self.points[0].observer.name, announce=True)
         log.info(
             "%s: %s images streamed in %.1f s (loop only: %s images/s); estimating %d point%s",
             what,
@@ -281,14 +317,9 @@ class StreamingLoop:
 
     def _close_block(self) -> None:
         """Paired blocks (batch means): each block's moments are estimated alone, for every
-        point from the same images, then merged into the totals (which are unchanged). In a
-        jackknife pass the estimate is of the totals without the block instead."""
-        merged = self.merged(self.state.blocks)
-        if self.leave_out_of is not None:
-            merged = {
-                name: unmerge_moments(self.leave_out_of[name], block)
-                for name, block in merged.items()
-            }
+        point from the same images, then merged into the totals (which are unchanged); what a
+        block end estimates is the pass kind's (:meth:`PassKind.block_moments`)."""
+        merged = self.kind.block_moments(self.merged(self.state.blocks))
         if self.rank == 0:
             for point in self.points:
                 result = estimate(point, *self.moments_of(point, merged), final=False)
@@ -384,9 +415,7 @@ class StreamingLoop:
         from tqdm.auto import tqdm
 
         start = self.state.next_step
-        first = self.points[0].observer.name
-        if self.leave_out_of is not None:
-            first = f"{first} jackknife"
+        first = self.kind.label(self.points[0].observer.name)
         return tqdm(  # counts images of both classes, as the log and TensorBoard do
             total=self.images(self.schedule.n_images),
             initial=self.images(self.schedule.images_after(start - 1)) if start else 0,

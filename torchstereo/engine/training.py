@@ -62,7 +62,7 @@ def fit_streamed(fabric: Any, point: Any, out: Path | None) -> None:
     """Fit ``point``'s readout from first-stage moments streamed on the training images
     (checkpointed as ``train-rank<r>.pt``, so an interrupted training resumes too; ``out``
     ``None``: in memory, with no checkpoint)."""
-    from torchstereo.engine.loop import StreamingLoop
+    from torchstereo.engine.loop import TRAINING_PASS, StreamingLoop
     from torchstereo.settings import RunSettings
     from torchstereo.stats.estimators import pooled_covariance
     from torchstereo.stats.moments import mean_difference
@@ -73,7 +73,7 @@ def fit_streamed(fabric: Any, point: Any, out: Path | None) -> None:
         log.info("fitting the slice templates on %d images per class", train.cfg.n_images)
     loop = StreamingLoop(
         fabric, [train], RunSettings.from_config(train.cfg), out,
-        run_fingerprint=train.fingerprint, tag="train-", keep_final=True, evaluate=False,
+        run_fingerprint=train.fingerprint, kind=TRAINING_PASS,
     )  # fmt: skip
     moments = loop.run().moments_of(train)
     absent, present = moments.absent, moments.present

@@ -11,6 +11,7 @@ from torchstereo.engine import outputs
 from torchstereo.engine.estimate import sample_rows
 from torchstereo.engine.loop import (
     DeferredInterrupt,
+    JackknifePass,
     StepsInterrupted,
     StreamedPass,
     StreamingLoop,
@@ -109,7 +110,7 @@ def jackknife_pass(fabric: Any, plan: RunPlan, merged: dict) -> StreamedPass | N
     settings = plan.settings.replace(paired_blocks=blocks, report_at=())
     second = StreamingLoop(
         fabric, plan.points, settings, plan.out, run_fingerprint=plan.run_fingerprint,
-        tag="jackknife-", evaluate=False, leave_out_of=merged,
+        kind=JackknifePass(totals=merged),
     )  # fmt: skip
     return second.run()
 

@@ -41,9 +41,9 @@ refuses files edited since. An array given in memory is held as given; one that 
 (an ``np.memmap``, ``np.load(..., mmap_mode=...)``, any array whose ``.base`` chain reaches a
 memory map, or on Linux any array or tensor whose bytes a mapped file holds, such as
 ``torch.from_numpy(memmap)``), whose file another process can edit during the run, has its
-values hashed before the scan and again by :meth:`ImageStack.verify_unchanged`. A plain in-memory array is
-not hashed: two SHA-256 passes over every image cost about as much as the observer itself,
-and only the caller's own code can change it.
+values hashed before the scan and again by :meth:`ImageStack.verify_unchanged`. A plain
+in-memory array is not hashed: two SHA-256 passes over every image cost about as much as the
+observer itself, and only the caller's own code can change it.
 """
 
 from __future__ import annotations
