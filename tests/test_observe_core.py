@@ -278,3 +278,20 @@ def test_a_two_stage_design_is_trained_in_memory_as_in_the_run_folder(tmp_path):
     folder = observe(absent, present, output_dir=tmp_path / "run", **design)
     assert memory.snr["snr"] == folder.snr["snr"] and memory.auc == folder.auc
     assert memory.snr["p"] == folder.snr["p"] == 4 and 0.5 < memory.auc < 1
+
+
+def test_the_loop_in_memory_writes_nothing_and_leaves_the_signal_handlers_alone(
+    tmp_path, monkeypatch
+):
+    import signal
+
+    monkeypatch.chdir(tmp_path)
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    seen = []
+
+    monkeypatch.setattr(signal, "signal", lambda number, handler: seen.append(number))
+    rng = np.random.default_rng(13)
+    r = observe(*classes(rng, 200, 200, (6, 6)))
+    assert np.isfinite(r.snr["snr"]) and seen == []  # no handler was set, none restored
+    assert list(tmp_path.iterdir()) == []  # no run folder, checkpoint or log
+    assert {n: signal.getsignal(n) for n in handlers} == handlers
