@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from torchstereo._validate import check_images
+from torchstereo.stats.threads import one_thread
 
 
 class Channelizer(nn.Module):
@@ -131,16 +132,36 @@ class Channelizer(nn.Module):
         return f"channels={tuple(self.channels.shape)}, layout={layout}"
 
 
-#: Rows of images converted to float64 at a time by :func:`_project`.
-PROJECT_ROWS = 64
+#: Elements of the float64 block that :func:`_project` converts at a time (4 MiB): large
+#: enough that each matrix product amortises its call, small enough to stay in the L3 cache.
+PROJECT_BLOCK = 1 << 19
+
+#: Projections onto at most this many channels run on one CPU thread (:func:`_project`).
+THIN_CHANNELS = 32
 
 
 def _project(rows: Tensor, channels: Tensor) -> Tensor:
-    """``rows @ channelsᵀ`` in float64, ``(R, n)``: the rows converted to float64 a block of
-    :data:`PROJECT_ROWS` at a time, so that the float64 copy stays small (in the CPU's cache)
-    instead of doubling the batch in memory."""
-    out = torch.empty((rows.shape[0], channels.shape[0]), dtype=torch.float64, device=rows.device)
-    for start in range(0, rows.shape[0], PROJECT_ROWS):
-        block = rows[start : start + PROJECT_ROWS].to(torch.float64)
-        out[start : start + PROJECT_ROWS] = torch.nn.functional.linear(block, channels)
+    """``rows @ channelsᵀ`` in float64, ``(R, n)``.
+
+    The rows are converted to float64 a block of :data:`PROJECT_BLOCK` elements at a time into
+    one reused buffer, so that the float64 copy stays small instead of doubling the batch in
+    memory, and each block is projected as ``channels @ blockᵀ`` (the layout in which a matrix
+    product with few channels runs fastest). A projection onto few channels
+    (:data:`THIN_CHANNELS`) reads memory more than it computes: on the CPU it runs on one
+    intra-op thread (:func:`torchstereo.stats.threads.one_thread`): two threads gain little,
+    and on a machine where another process holds a core they wait on each other at every call.
+    """
+    n_rows, cols = rows.shape
+    out = torch.empty((n_rows, channels.shape[0]), dtype=torch.float64, device=rows.device)
+    if n_rows == 0:
+        return out
+    step = max(1, min(n_rows, PROJECT_BLOCK // max(1, cols)))
+    convert = rows.dtype != torch.float64
+    buffer = torch.empty((step, cols), dtype=torch.float64, device=rows.device) if convert else None
+    with one_thread(rows.device.type == "cpu" and channels.shape[0] <= THIN_CHANNELS):
+        for start in range(0, n_rows, step):
+            block = rows[start : start + step]
+            if convert:
+                block = buffer[: len(block)].copy_(block)
+            out[start : start + step] = torch.mm(channels, block.T).T
     return out

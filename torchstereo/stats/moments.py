@@ -54,6 +54,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchstereo.stats.threads import one_thread
+
 __all__ = [
     "DEFAULT_MAX_BYTES",
     "Moments",
@@ -250,7 +252,9 @@ def chan_update_(
     ``chunk_rows`` rows, each one Chan update of its own: the chunk is centred on its own mean
     x̄_c, and the cross term √(n·c/(n + c))·(x̄_c − μ) rides along as one extra row of the same
     GEMM. The chunk's mean is summed from its float64 copy (a float32 batch summed with a float64
-    accumulator directly is ten times slower on the CPU). Returns the new ``(n, mean)``.
+    accumulator directly is ten times slower on the CPU). A batch of at most
+    :data:`SMALL_SCATTER_P` columns is folded on one CPU thread
+    (:func:`torchstereo.stats.threads.one_thread`). Returns the new ``(n, mean)``.
 
     Without ``first_bad``, raises ``ValueError``, before any GEMM and with the state unchanged, if
     ``x`` contains NaN or
@@ -268,11 +272,24 @@ def chan_update_(
     b = int(x.shape[0])
     if b == 0:
         return n, mean
-    device = scatter.device
-    if first_bad is not None:
-        _flag_bad_batch_(first_bad, x, n, mean, scatter)
-    else:
-        _refuse_unusable(scatter, n, mean, x, name)
+    with one_thread(scatter.device.type == "cpu" and x.shape[1] <= SMALL_SCATTER_P):
+        if first_bad is not None:
+            _flag_bad_batch_(first_bad, x, n, mean, scatter)
+        else:
+            _refuse_unusable(scatter, n, mean, x, name)
+        return _fold_chunks_(scatter, n, mean, x, chunk_rows=chunk_rows, shift=shift)
+
+
+#: A scatter up to this side is updated on one CPU thread (:mod:`torchstereo.stats.threads`):
+#: its rank updates take microseconds, less than waking a second thread on a shared core.
+SMALL_SCATTER_P = 128
+
+
+def _fold_chunks_(
+    scatter: Tensor, n: int, mean: Tensor, x: Tensor, *, chunk_rows: int, shift: Tensor | None
+) -> tuple[int, Tensor]:
+    """The Chan updates of :func:`chan_update_`, one per chunk of at most ``chunk_rows`` rows."""
+    b, device = int(x.shape[0]), scatter.device
     for first in range(0, b, chunk_rows):
         rows = x[first : first + chunk_rows]
         c = int(rows.shape[0])

@@ -1,0 +1,34 @@
+"""One intra-op CPU thread for the small operations of a streaming pass.
+
+On a CPU with few cores that other processes share, an operator that PyTorch runs on two
+threads waits until the second thread is scheduled: after an idle spell that thread sleeps,
+and waking it while another process holds the core can cost milliseconds. A projection onto a
+few channels or the rank update of a small scatter takes microseconds to a few milliseconds
+on one thread, so for them the wake-up dominates. :func:`one_thread` runs a block on one
+thread and restores the count afterwards; nested uses cost nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import torch
+
+__all__ = ["one_thread"]
+
+
+@contextlib.contextmanager
+def one_thread(enabled: bool = True) -> Iterator[None]:
+    """Within: ``torch.set_num_threads(1)`` when ``enabled``, the previous count restored on
+    exit (also on an exception). Thread counts do not change any value computed on one
+    thread; a reduction split between threads may differ from it by round-off."""
+    threads = torch.get_num_threads()
+    if not enabled or threads == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
