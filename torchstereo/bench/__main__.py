@@ -24,6 +24,7 @@ BENCHMARKS = (
     "peer",
     "gpu",
     "observe",
+    "startup",
 )
 
 

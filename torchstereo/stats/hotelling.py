@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchstereo.stats.threads import one_thread
+
 __all__ = [
     "EPS",
     "OUTSIDE_RTOL",
@@ -233,7 +235,20 @@ def hotelling_form(
     rule = as_pinv_rule(pinv, rtol=rtol, atol=atol)
     delta = as_vector(delta)
     p = delta.numel()
-    covariance = as_covariance(covariance, p)
+    with one_thread(delta.device.type == "cpu" and p <= SMALL_FACTOR_P):
+        return _scaled_form(delta, as_covariance(covariance, p), rule, second_moment)
+
+
+#: Covariances up to this side are checked and factorised on one CPU thread
+#: (:func:`torchstereo.stats.threads.one_thread`): the eigenvalues of a 2048 × 2048 matrix took
+#: about 1 s on one thread and 4–8 s on two while other processes kept the cores busy
+#: (docs/RESULTS.md, "Measurements behind the code's choices").
+SMALL_FACTOR_P = 4096
+
+
+def _scaled_form(delta: Tensor, covariance: Tensor, rule: PinvRule, second_moment) -> HotellingForm:
+    """:func:`hotelling_form` after its checks: the structural rule on the correlation-scaled
+    matrix, a truncating rule on ``covariance`` itself."""
     if rule.truncates:
         return _eigen_form(delta, covariance, rule)
     variance = covariance.diagonal()

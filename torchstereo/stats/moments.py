@@ -382,7 +382,8 @@ def symmetric_from_upper(m: Tensor) -> Tensor:
     # a broadcast comparison, not torch.triu: triu costs milliseconds even on tiny matrices
     # when the cores are oversubscribed
     index = torch.arange(m.shape[0], device=m.device)
-    return torch.where(index[:, None] <= index[None, :], m, m.T)
+    with one_thread(m.device.type == "cpu"):  # a single pass over memory: one thread suffices
+        return torch.where(index[:, None] <= index[None, :], m, m.T)
 
 
 def mean_difference(absent: CovarianceAccumulator, present: CovarianceAccumulator) -> Tensor:
