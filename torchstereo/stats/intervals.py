@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 import torch
-from scipy import linalg, optimize, special
+from scipy import special  # linalg and optimize: imported where used, slow to load
 
 __all__ = [
     "gamma_unbiased",
@@ -103,7 +103,7 @@ def chi2_interval_rootfind(t: float, k: int, r: int, level: float = 0.95) -> tup
         raise ValueError(f"chi2 interval needs k - r > 0; got k = {k}, r = {r}")
     if t <= 0:
         return 0.0, 0.0
-    from scipy import stats
+    from scipy import optimize, stats
 
     alpha = 1.0 - level
     nu = k - r + 1
@@ -134,6 +134,8 @@ def _normal_rule(nodes: int) -> tuple[np.ndarray, np.ndarray]:
     off-diagonal sqrt(k)); the weights are the squared first eigenvector components. Nodes of
     weight below 1e-18 are dropped (their sum bounds the error, the integrand lying in [0, 1]).
     """
+    from scipy import linalg
+
     k = np.arange(1, nodes, dtype=np.float64)
     roots, vectors = linalg.eigh_tridiagonal(np.zeros(nodes), np.sqrt(k))
     weights = vectors[0] ** 2
@@ -155,6 +157,8 @@ def _chi2_rule(dof: int, nodes: int) -> tuple[np.ndarray, np.ndarray]:
     k = np.arange(nodes, dtype=np.float64)
     diagonal = 2.0 * k + alpha + 1.0
     off = np.sqrt(k[1:] * (k[1:] + alpha))
+    from scipy import linalg
+
     roots, vectors = linalg.eigh_tridiagonal(diagonal, off)
     return 2.0 * roots, vectors[0] ** 2
 
@@ -218,6 +222,8 @@ def ncf_interval(
     t = float(t)
     if not (math.isfinite(t) and t >= 0.0):
         raise ValueError(f"ncf interval needs a finite T >= 0; got {t}")
+    from scipy import optimize
+
     alpha = 1.0 - level
     d1, d2 = r, total - r - 1
     x = t * d2 * m * n / (r * (total - 2) * total)
