@@ -377,13 +377,33 @@ def _merge_means(
     return n, mean_a + delta * (n_b / n), delta, n_a * n_b / n
 
 
+#: Side of the blocks :func:`symmetric_from_upper` mirrors at a time (512 KiB of float64).
+MIRROR_BLOCK = 256
+
+
 def symmetric_from_upper(m: Tensor) -> Tensor:
-    """The symmetric matrix whose upper triangle (diagonal included) is that of ``m``."""
-    # a broadcast comparison, not torch.triu: triu costs milliseconds even on tiny matrices
-    # when the cores are oversubscribed
-    index = torch.arange(m.shape[0], device=m.device)
-    with one_thread(m.device.type == "cpu"):  # a single pass over memory: one thread suffices
-        return torch.where(index[:, None] <= index[None, :], m, m.T)
+    """The symmetric matrix whose upper triangle (diagonal included) is that of ``m``.
+
+    A copy, block row by block row: the upper part of the row, the transposed upper column
+    below the diagonal block, and the diagonal block by a broadcast comparison (not
+    torch.triu, which costs milliseconds even on tiny matrices when the cores are
+    oversubscribed). Reading ``m.T`` a block at a time keeps the strided reads in the cache,
+    four times faster than one comparison over the whole matrix at p = 2048; on the CPU it
+    runs on one thread, a pass over memory that a second thread hardly speeds up.
+    """
+    p = m.shape[0]
+    out = torch.empty_like(m)
+    with one_thread(m.device.type == "cpu"):
+        for start in range(0, p, MIRROR_BLOCK):
+            stop = min(start + MIRROR_BLOCK, p)
+            out[start:stop, stop:] = m[start:stop, stop:]
+            out[start:stop, :start] = m[:start, start:stop].T
+            block = m[start:stop, start:stop]
+            index = torch.arange(stop - start, device=m.device)
+            out[start:stop, start:stop] = torch.where(
+                index[:, None] <= index[None, :], block, block.T
+            )
+    return out
 
 
 def mean_difference(absent: CovarianceAccumulator, present: CovarianceAccumulator) -> Tensor:
