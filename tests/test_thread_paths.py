@@ -15,6 +15,7 @@ import torch
 
 from torchstereo.channels import Channelizer, channelizer
 from torchstereo.stats import CovarianceAccumulator
+from torchstereo.stats.hotelling import as_covariance
 from torchstereo.stats.moments import MIRROR_BLOCK, symmetric_from_upper
 from torchstereo.stats.threads import one_thread
 
@@ -70,3 +71,20 @@ def test_small_scatter_on_one_thread_matches_the_two_pass_covariance():
     centred = x.numpy() - x.numpy().mean(axis=0)
     want = centred.T @ centred / 699
     assert np.allclose(acc.covariance.numpy(), want, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("where", [(0, 299), (299, 0), (130, 129), (5, 6)])
+def test_as_covariance_finds_an_asymmetry_in_any_block(where):
+    k = torch.eye(300, dtype=torch.float64)
+    as_covariance(k, 300)  # symmetric: accepted
+    k[where] = 1e-6  # above 1e-8 · max|K| = 1e-8
+    with pytest.raises(ValueError, match="must be symmetric; max \\|K - Kᵀ\\| = 1e-06"):
+        as_covariance(k, 300)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_as_covariance_refuses_non_finite_values(bad):
+    k = torch.eye(4, dtype=torch.float64)
+    k[2, 1] = bad
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        as_covariance(k, 4)
