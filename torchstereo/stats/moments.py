@@ -463,9 +463,10 @@ class CovarianceAccumulator:
         self.chunk_rows = chunk_rows
         self.device = torch.device("cpu") if device is None else torch.device(device)
         self._n = 0
-        self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)  # about _shift
-        self._m = torch.zeros(p, p, dtype=torch.float64, device=self.device)  # upper triangle valid
-        self._shift = torch.zeros(p, dtype=torch.float64, device=self.device)
+        with self._small_on_one_thread():
+            self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)  # about _shift
+            self._m = torch.zeros(p, p, dtype=torch.float64, device=self.device)  # upper valid
+            self._shift = torch.zeros(p, dtype=torch.float64, device=self.device)
         self._first_bad = self._no_bad_batch()
 
     def _no_bad_batch(self) -> Tensor | None:
@@ -543,21 +544,27 @@ class CovarianceAccumulator:
         """
         x = _check_batch(x, self.p)
         shift = self._shift
-        if self._n == 0 and x.shape[0]:
-            # the first batch's mean: the moments are kept about it (module docstring, Offsets)
-            shift = x[: self.chunk_rows].to(self.device, torch.float64).mean(dim=0)
-        self._n, self._mean = chan_update_(
-            self._m,
-            self._n,
-            self._mean,
-            x,
-            chunk_rows=self.chunk_rows,
-            name=name,
-            first_bad=self._first_bad,
-            shift=shift,
-        )
+        with self._small_on_one_thread():
+            if self._n == 0 and x.shape[0]:
+                # the first batch's mean: the moments are kept about it (module docstring,
+                # Offsets)
+                shift = x[: self.chunk_rows].to(self.device, torch.float64).mean(dim=0)
+            self._n, self._mean = chan_update_(
+                self._m,
+                self._n,
+                self._mean,
+                x,
+                chunk_rows=self.chunk_rows,
+                name=name,
+                first_bad=self._first_bad,
+                shift=shift,
+            )
         self._shift = shift
         return self
+
+    def _small_on_one_thread(self):
+        """One CPU thread for the state of a small accumulator (:data:`SMALL_SCATTER_P`)."""
+        return one_thread(self.device.type == "cpu" and self.p <= SMALL_SCATTER_P)
 
     def merge(self, other: CovarianceAccumulator) -> CovarianceAccumulator:
         """Fold ``other`` into ``self`` by the exact Chan merge; returns ``self``."""
