@@ -198,8 +198,8 @@ def as_covariance(covariance, p: int, name: str = "covariance") -> Tensor:
 
 def _asymmetry(covariance: Tensor, block: int = 128) -> float:
     """``max |K − Kᵀ|``: |K − Kᵀ| is symmetric, so its upper part is compared, a block row at
-    a time against the block column below it (the transposed reads stay in the cache; four
-    times faster than the whole difference at p = 2048)."""
+    a time against the block column below it, so that the transposed reads stay in the cache
+    (docs/RESULTS.md, "Measurements behind the code's choices")."""
     p = covariance.shape[0]
     largest = 0.0
     for start in range(0, p, block):
@@ -253,9 +253,9 @@ def hotelling_form(
 
 
 #: Covariances up to this side are checked and factorised on one CPU thread
-#: (:func:`torchstereo.stats.threads.one_thread`): the eigenvalues of a 2048 × 2048 matrix took
-#: about 1 s on one thread and 4–8 s on two while other processes kept the cores busy
-#: (docs/RESULTS.md, "Measurements behind the code's choices").
+#: (:func:`torchstereo.stats.threads.one_thread`): on two threads the eigenvalues took several
+#: times longer while other processes kept the cores busy, and a fixed count keeps the numbers
+#: independent of the load (docs/RESULTS.md, "Measurements behind the code's choices").
 SMALL_FACTOR_P = 4096
 
 

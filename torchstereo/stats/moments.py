@@ -389,9 +389,9 @@ def symmetric_from_upper(m: Tensor) -> Tensor:
     A copy, block row by block row: the upper part of the row, the transposed upper column
     below the diagonal block, and the diagonal block by a broadcast comparison (not
     torch.triu, which costs milliseconds even on tiny matrices when the cores are
-    oversubscribed). Reading ``m.T`` a block at a time keeps the strided reads in the cache,
-    four times faster than one comparison over the whole matrix at p = 2048; on the CPU it
-    runs on one thread, a pass over memory that a second thread hardly speeds up.
+    oversubscribed). Reading ``m.T`` a block at a time keeps the strided reads in the cache
+    (docs/RESULTS.md, "Measurements behind the code's choices"); on the CPU it runs on one
+    thread, a pass over memory that a second thread hardly speeds up.
     """
     p = m.shape[0]
     out = torch.empty_like(m)
