@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchstereo.stats.threads import one_thread
+
 __all__ = [
     "EPS",
     "OUTSIDE_RTOL",
@@ -183,15 +185,28 @@ def as_covariance(covariance, p: int, name: str = "covariance") -> Tensor:
             f"{name} must be a real ({p}, {p}) matrix; got shape {tuple(covariance.shape)}"
         )
     covariance = covariance.to(torch.float64)
-    if not bool(torch.isfinite(covariance).all()):
+    scale = float(covariance.abs().amax()) if p else 0.0  # NaN propagates into the maximum
+    if not math.isfinite(scale):
         raise ValueError(f"{name} contains NaN or infinite values")
-    scale = float(covariance.abs().max())
-    asymmetry = float((covariance - covariance.T).abs().max())
+    asymmetry = _asymmetry(covariance)
     if asymmetry > 1e-8 * scale:
         raise ValueError(
             f"{name} must be symmetric; max |K - Kᵀ| = {asymmetry:.3g} (max |K| = {scale:.3g})"
         )
     return covariance
+
+
+def _asymmetry(covariance: Tensor, block: int = 128) -> float:
+    """``max |K − Kᵀ|``: |K − Kᵀ| is symmetric, so its upper part is compared, a block row at
+    a time against the block column below it, so that the transposed reads stay in the cache
+    (docs/RESULTS.md, "Measurements behind the code's choices")."""
+    p = covariance.shape[0]
+    largest = 0.0
+    for start in range(0, p, block):
+        stop = min(start + block, p)
+        rows, columns = covariance[start:stop, start:], covariance[start:, start:stop].T
+        largest = max(largest, float((rows - columns).abs().amax()))
+    return largest
 
 
 def hotelling_form(
@@ -233,7 +248,20 @@ def hotelling_form(
     rule = as_pinv_rule(pinv, rtol=rtol, atol=atol)
     delta = as_vector(delta)
     p = delta.numel()
-    covariance = as_covariance(covariance, p)
+    with one_thread(delta.device.type == "cpu" and p <= SMALL_FACTOR_P):
+        return _scaled_form(delta, as_covariance(covariance, p), rule, second_moment)
+
+
+#: Covariances up to this side are checked and factorised on one CPU thread
+#: (:func:`torchstereo.stats.threads.one_thread`): on two threads the eigenvalues took several
+#: times longer while other processes kept the cores busy, and a fixed count keeps the numbers
+#: independent of the load (docs/RESULTS.md, "Measurements behind the code's choices").
+SMALL_FACTOR_P = 4096
+
+
+def _scaled_form(delta: Tensor, covariance: Tensor, rule: PinvRule, second_moment) -> HotellingForm:
+    """:func:`hotelling_form` after its checks: the structural rule on the correlation-scaled
+    matrix, a truncating rule on ``covariance`` itself."""
     if rule.truncates:
         return _eigen_form(delta, covariance, rule)
     variance = covariance.diagonal()

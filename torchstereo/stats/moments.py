@@ -54,6 +54,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchstereo.stats.threads import one_thread
+
 __all__ = [
     "DEFAULT_MAX_BYTES",
     "Moments",
@@ -250,7 +252,9 @@ def chan_update_(
     ``chunk_rows`` rows, each one Chan update of its own: the chunk is centred on its own mean
     x̄_c, and the cross term √(n·c/(n + c))·(x̄_c − μ) rides along as one extra row of the same
     GEMM. The chunk's mean is summed from its float64 copy (a float32 batch summed with a float64
-    accumulator directly is ten times slower on the CPU). Returns the new ``(n, mean)``.
+    accumulator directly is ten times slower on the CPU). A batch of at most
+    :data:`SMALL_SCATTER_P` columns is folded on one CPU thread
+    (:func:`torchstereo.stats.threads.one_thread`). Returns the new ``(n, mean)``.
 
     Without ``first_bad``, raises ``ValueError``, before any GEMM and with the state unchanged, if
     ``x`` contains NaN or
@@ -268,11 +272,26 @@ def chan_update_(
     b = int(x.shape[0])
     if b == 0:
         return n, mean
-    device = scatter.device
-    if first_bad is not None:
-        _flag_bad_batch_(first_bad, x, n, mean, scatter)
-    else:
-        _refuse_unusable(scatter, n, mean, x, name)
+    with one_thread(scatter.device.type == "cpu" and x.shape[1] <= SMALL_SCATTER_P):
+        if first_bad is not None:
+            _flag_bad_batch_(first_bad, x, n, mean, scatter)
+        else:
+            _refuse_unusable(scatter, n, mean, x, name)
+        return _fold_chunks_(scatter, n, mean, x, chunk_rows=chunk_rows, shift=shift)
+
+
+#: A scatter up to this side is updated on one CPU thread (:mod:`torchstereo.stats.threads`):
+#: its rank updates take at most tens of milliseconds, which a second thread on a shared core
+#: slows more than it speeds up (as :data:`torchstereo.experiment.SMALL_LINALG_P` for the
+#: factorisations).
+SMALL_SCATTER_P = 1024
+
+
+def _fold_chunks_(
+    scatter: Tensor, n: int, mean: Tensor, x: Tensor, *, chunk_rows: int, shift: Tensor | None
+) -> tuple[int, Tensor]:
+    """The Chan updates of :func:`chan_update_`, one per chunk of at most ``chunk_rows`` rows."""
+    b, device = int(x.shape[0]), scatter.device
     for first in range(0, b, chunk_rows):
         rows = x[first : first + chunk_rows]
         c = int(rows.shape[0])
@@ -360,12 +379,33 @@ def _merge_means(
     return n, mean_a + delta * (n_b / n), delta, n_a * n_b / n
 
 
+#: Side of the blocks :func:`symmetric_from_upper` mirrors at a time (512 KiB of float64).
+MIRROR_BLOCK = 256
+
+
 def symmetric_from_upper(m: Tensor) -> Tensor:
-    """The symmetric matrix whose upper triangle (diagonal included) is that of ``m``."""
-    # a broadcast comparison, not torch.triu: triu costs milliseconds even on tiny matrices
-    # when the cores are oversubscribed
-    index = torch.arange(m.shape[0], device=m.device)
-    return torch.where(index[:, None] <= index[None, :], m, m.T)
+    """The symmetric matrix whose upper triangle (diagonal included) is that of ``m``.
+
+    A copy, block row by block row: the upper part of the row, the transposed upper column
+    below the diagonal block, and the diagonal block by a broadcast comparison (not
+    torch.triu, which costs milliseconds even on tiny matrices when the cores are
+    oversubscribed). Reading ``m.T`` a block at a time keeps the strided reads in the cache
+    (docs/RESULTS.md, "Measurements behind the code's choices"); on the CPU it runs on one
+    thread, a pass over memory that a second thread hardly speeds up.
+    """
+    p = m.shape[0]
+    out = torch.empty_like(m)
+    with one_thread(m.device.type == "cpu"):
+        for start in range(0, p, MIRROR_BLOCK):
+            stop = min(start + MIRROR_BLOCK, p)
+            out[start:stop, stop:] = m[start:stop, stop:]
+            out[start:stop, :start] = m[:start, start:stop].T
+            block = m[start:stop, start:stop]
+            index = torch.arange(stop - start, device=m.device)
+            out[start:stop, start:stop] = torch.where(
+                index[:, None] <= index[None, :], block, block.T
+            )
+    return out
 
 
 def mean_difference(absent: CovarianceAccumulator, present: CovarianceAccumulator) -> Tensor:
@@ -423,9 +463,10 @@ class CovarianceAccumulator:
         self.chunk_rows = chunk_rows
         self.device = torch.device("cpu") if device is None else torch.device(device)
         self._n = 0
-        self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)  # about _shift
-        self._m = torch.zeros(p, p, dtype=torch.float64, device=self.device)  # upper triangle valid
-        self._shift = torch.zeros(p, dtype=torch.float64, device=self.device)
+        with self._small_on_one_thread():
+            self._mean = torch.zeros(p, dtype=torch.float64, device=self.device)  # about _shift
+            self._m = torch.zeros(p, p, dtype=torch.float64, device=self.device)  # upper valid
+            self._shift = torch.zeros(p, dtype=torch.float64, device=self.device)
         self._first_bad = self._no_bad_batch()
 
     def _no_bad_batch(self) -> Tensor | None:
@@ -503,21 +544,27 @@ class CovarianceAccumulator:
         """
         x = _check_batch(x, self.p)
         shift = self._shift
-        if self._n == 0 and x.shape[0]:
-            # the first batch's mean: the moments are kept about it (module docstring, Offsets)
-            shift = x[: self.chunk_rows].to(self.device, torch.float64).mean(dim=0)
-        self._n, self._mean = chan_update_(
-            self._m,
-            self._n,
-            self._mean,
-            x,
-            chunk_rows=self.chunk_rows,
-            name=name,
-            first_bad=self._first_bad,
-            shift=shift,
-        )
+        with self._small_on_one_thread():
+            if self._n == 0 and x.shape[0]:
+                # the first batch's mean: the moments are kept about it (module docstring,
+                # Offsets)
+                shift = x[: self.chunk_rows].to(self.device, torch.float64).mean(dim=0)
+            self._n, self._mean = chan_update_(
+                self._m,
+                self._n,
+                self._mean,
+                x,
+                chunk_rows=self.chunk_rows,
+                name=name,
+                first_bad=self._first_bad,
+                shift=shift,
+            )
         self._shift = shift
         return self
+
+    def _small_on_one_thread(self):
+        """One CPU thread for the state of a small accumulator (:data:`SMALL_SCATTER_P`)."""
+        return one_thread(self.device.type == "cpu" and self.p <= SMALL_SCATTER_P)
 
     def merge(self, other: CovarianceAccumulator) -> CovarianceAccumulator:
         """Fold ``other`` into ``self`` by the exact Chan merge; returns ``self``."""
