@@ -27,7 +27,6 @@ TensorBoard, ``results.h5``, the log lines; :func:`torchstereo.engine.worker.fin
 
 from __future__ import annotations
 
-import contextlib
 from typing import Any
 
 import numpy as np
@@ -35,29 +34,7 @@ import torch
 
 from torchstereo.engine.points import Moments
 
-__all__ = ["Experiment", "Moments", "single_thread_linalg"]
-
-#: Matrices up to this side are factorised with one CPU thread (:func:`single_thread_linalg`).
-SMALL_LINALG_P = 1024
-
-
-@contextlib.contextmanager
-def single_thread_linalg(p: int):
-    """One intra-op thread for the factorisations of a ``p × p`` matrix on the CPU.
-
-    A small eigendecomposition is a few milliseconds on one thread, but with two threads on a
-    machine where another process keeps one core busy, the threads wait on each other at every
-    barrier and the same call can take seconds. Above :data:`SMALL_LINALG_P` the threads pay.
-    """
-    if p > SMALL_LINALG_P:
-        yield
-        return
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(threads)
+__all__ = ["Experiment", "Moments"]
 
 
 class Experiment:
@@ -126,7 +103,7 @@ class Experiment:
         from torchstereo.engine.estimate import estimate
 
         samples = moments.samples if moments.absent_sample is not None else None
-        with single_thread_linalg(self.observer.p_accumulated):
+        with self._small_on_one_thread():
             return estimate(
                 self.point, moments.absent, moments.present, final=True, samples=samples
             )
@@ -139,11 +116,22 @@ class Experiment:
 
         if moments.absent_sample is None:
             return None
-        with single_thread_linalg(self.observer.p_accumulated):
+        with self._small_on_one_thread():
             values = influence_per_image(result, moments.absent, moments.present, *moments.samples)
         if values is None:
             return None
         return tuple(None if v is None else v.cpu().numpy() for v in values)
+
+    def _small_on_one_thread(self):
+        """The estimate's factorisations on one CPU thread up to the size where the Hotelling
+        form runs on one (:data:`torchstereo.stats.hotelling.SMALL_FACTOR_P`): with two
+        threads on a machine another process keeps busy, the threads wait on each other at
+        every barrier, and a fixed count keeps the numbers independent of the load."""
+        from torchstereo.stats.hotelling import SMALL_FACTOR_P
+        from torchstereo.stats.threads import one_thread
+
+        small = self.observer.p_accumulated <= SMALL_FACTOR_P
+        return one_thread(self.observer.device.type == "cpu" and small)
 
     # ------------------------------------------------------------------ 3. test decisions
     def decide(self, template: torch.Tensor, *, level: float, interval: str) -> dict[str, Any]:

@@ -110,15 +110,18 @@ class _ArraySource:
     inputs = None  # no file to hash or check again
 
     def __init__(self, array) -> None:
-        if isinstance(array, torch.Tensor):
+        tensor = isinstance(array, torch.Tensor)
+        if tensor:
             array = _tensor_values(array)
         self._array = np.asarray(array)
         self.raw_shape = tuple(self._array.shape)
         self.dtypes = {self._array.dtype}
-        #: The memory map under the array (``np.memmap`` or ``mmap.mmap``), ``None`` for an
-        #: array held in memory only.
+        #: The memory map under the array (``np.memmap`` or ``mmap.mmap``, or the mapped
+        #: region of a tensor's bytes), ``None`` for an array held in memory only. A NumPy
+        #: array's ``.base`` chain names its map; a tensor's does not, so its bytes are looked
+        #: up among the process's mapped regions (about a millisecond).
         self.mapping = _mapping(array)
-        if self.mapping is None:
+        if self.mapping is None and tensor:
             self.mapping = _mapped_region(self._array)
 
     @property

@@ -282,7 +282,7 @@ def chan_update_(
 
 #: A scatter up to this side is updated on one CPU thread (:mod:`torchstereo.stats.threads`):
 #: its rank updates take at most tens of milliseconds, which a second thread on a shared core
-#: slows more than it speeds up (as :data:`torchstereo.experiment.SMALL_LINALG_P` for the
+#: slows more than it speeds up (as :data:`torchstereo.stats.hotelling.SMALL_FACTOR_P` for the
 #: factorisations).
 SMALL_SCATTER_P = 1024
 
