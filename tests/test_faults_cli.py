@@ -372,7 +372,15 @@ def _imports(*args: str) -> tuple[int, set[str]]:
 
 
 @pytest.mark.parametrize(
-    "args", [("--help",), ("render.bta=10",), ("+n_image=3",), ("roi=nan",), ("n_images=x",)]
+    "args",
+    [
+        ("--help",),
+        ("render.bta=10",),
+        ("+n_image=3",),
+        ("roi=nan",),
+        ("n_images=x",),
+        ("experiment=stereo_v_white", "render.beta=400"),
+    ],
 )
 def test_help_and_a_refused_configuration_do_not_load_torch(args):
     code, names = _imports(*args)

@@ -277,6 +277,22 @@ def conf_files():
         ) from None
 
 
+def check_stereo_angle(beta: Any, key: str = "render.beta") -> None:
+    """``beta`` is an observer's stereo angle in degrees, |β| ≤ :data:`~torchstereo.limits
+    .MAX_BETA` (checked before torch is loaded, and again when the renderer is built)."""
+    from torchstereo.limits import MAX_BETA
+
+    try:
+        angle = float(beta)
+    except (TypeError, ValueError):
+        angle = math.nan
+    if isinstance(beta, bool) or not (math.isfinite(angle) and abs(angle) <= MAX_BETA):
+        raise ConfigError(
+            f"{key} must be a stereo angle in degrees in [-{MAX_BETA:g}, {MAX_BETA:g}] "
+            f"(beyond it the views no longer form a stereo pair), got {beta!r}"
+        )
+
+
 def make_renderer(
     *,
     method: str = "mip",
@@ -302,17 +318,8 @@ def make_renderer(
     command line can say ``render.beta=10``.
     """
     from torchstereo.render import Renderer, Rig
-    from torchstereo.render.rig import MAX_BETA
 
-    try:
-        angle = float(beta)
-    except (TypeError, ValueError):
-        angle = math.nan
-    if not (math.isfinite(angle) and abs(angle) <= MAX_BETA):
-        raise ConfigError(
-            f"render.beta must be a stereo angle in degrees in [-{MAX_BETA:g}, {MAX_BETA:g}] "
-            f"(beyond it the views no longer form a stereo pair), got {beta!r}"
-        )
+    check_stereo_angle(beta)
     rig_kwargs: dict[str, Any] = dict(
         n_cameras=int(n_cameras),
         beta=float(beta),

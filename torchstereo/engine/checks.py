@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 from omegaconf import DictConfig
 
-from torchstereo.config import ConfigError, EstimatorSpec
+from torchstereo.config import ConfigError, EstimatorSpec, check_stereo_angle
 from torchstereo.settings import RunSettings
 
 if TYPE_CHECKING:  # check_counts runs before torch is loaded: a refused value answers at once
@@ -49,11 +49,15 @@ def _check_running_points(settings: RunSettings) -> None:
 
 def check_geometry(cfg: DictConfig, settings: RunSettings) -> None:
     """``size`` (an edge, or [D, H, W]) and ``roi`` (null, an edge, or a list of them) are
-    positive integers, and one volume fits the memory budget, before any stage is built
-    (``size: null``: given images or volumes, whose shape is their own)."""
+    positive integers, one volume fits the memory budget, and ``render.beta`` is a stereo
+    angle, before any stage is built (``size: null``: given images or volumes, whose shape is
+    their own)."""
     size = cfg.get("size")
     if size is not None:
         _check_size(settings, size)
+    render = cfg.get("render")
+    if render is not None and render.get("beta") is not None:
+        check_stereo_angle(render.get("beta"))
     roi = cfg.get("roi")
     if roi is None:
         return

@@ -4,7 +4,8 @@ A :class:`Rig` fixes everything that decides *where* each pixel's ray goes:
 
 - Ω1, ``pixel_ratio``: output pixels per voxel edge (1 in the paper; above and below 1 allowed);
 - Ω2, ``n_cameras``: number of software cameras (1, 2, or more);
-- Ω3, ``beta``: the stereo angle β in degrees (|β| ≤ 180°; an observer's ≤ :data:`MAX_BETA`).
+- Ω3, ``beta``: the stereo angle β in degrees (|β| ≤ 180°; an observer's ≤
+  :data:`torchstereo.limits.MAX_BETA`).
   Camera c of Ω2 ≥ 2 sits at
   θ_c = β/2 − c·β/(Ω2 − 1), so the left camera (c = 0) is rotated by +β/2 and the right one
   (c = Ω2 − 1) by −β/2, with the others evenly spread between them;
@@ -52,12 +53,6 @@ from torch import Tensor
 from torchstereo._validate import as_int, as_size
 
 PROJECTIONS = ("orthographic", "perspective")
-#: Largest stereo angle |β| in degrees of an observer (``render.beta``). The cameras converge
-#: on the cube centre from ±β/2, so at 90° the outer views look at the volume from directions
-#: a right angle apart, the limit of what fuses as one stereo pair (human stereo angles are
-#: 6–10°, the paper sweeps 0–30°). Beyond it, and at 360° (β = 0 again), an angle is far more
-#: likely a typo than a display. The :class:`Rig` itself takes any |β| ≤ 180° (geometry).
-MAX_BETA = 90.0
 
 #: Default eye distance of perspective cameras, in units of the longest cube edge.
 DEFAULT_DISTANCE_FACTOR = 4.0
