@@ -7,18 +7,15 @@ edge at ``--size-images`` images per class (voxels grow as D³, p as 2·D² up t
 interest ``--roi-above``). Each row gives the median wall time of ``--repeats`` runs, the
 stages of the last one, the peak resident memory and the wall time of the floor measured in this
 process beside it (``torch.randn`` for every volume and the float64 XᵀX of every data vector,
-:func:`torchstereo.bench.e2e.floor_seconds`). ``--startup`` first times
-``python -c "import torch, scipy, h5py"`` against the command line with 1,026 images per class.
+:func:`torchstereo.bench.e2e.floor_seconds`). The start-up beside the bare imports is
+``python -m torchstereo.bench startup``.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 from torchstereo.bench._common import header
@@ -47,30 +44,6 @@ def _row(args: list[str], run_dir: Path, repeats: int, images: int, p: int, nume
     return f"{wall:.2f} | {floor:.2f} | {wall / floor:.2f} | {stages} | {max(peaks):,.0f}"
 
 
-def _startup(repeats: int, tmp: Path) -> None:
-    floors, clis = [], []
-    for repeat in range(repeats):
-        start = time.perf_counter()
-        subprocess.run([sys.executable, "-c", "import torch, scipy, h5py"], check=True)
-        floors.append(time.perf_counter() - start)
-        args = [
-            "n_images=1026",
-            "progress=false",
-            "tensorboard=false",
-            f"hydra.run.dir={tmp}/s{repeat}",
-        ]
-        wall, _, code, output = _run_child(args)
-        if code != 0:
-            print(output)
-            raise SystemExit(f"start-up run failed with exit code {code}")
-        clis.append(wall)
-    floor, cli = statistics.median(floors), statistics.median(clis)
-    print(
-        f"start-up: `import torch, scipy, h5py` {floor:.2f} s, n_images=1026 {cli:.2f} s "
-        f"(medians of {repeats}): {cli / floor:.2f}×"
-    )
-
-
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="python -m torchstereo.bench scaling")
     parser.add_argument("--n-images", type=int, nargs="*", default=[1100, 3000, 10000, 30000])
@@ -78,11 +51,6 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--size-images", type=int, default=5000, help="images per class")
     parser.add_argument("--roi-above", type=int, default=48, help="edges above it get roi=32")
     parser.add_argument("--repeats", type=int, default=3, help="runs per row (median)")
-    parser.add_argument(
-        "--startup",
-        action="store_true",
-        help="time the start-up first (with an empty --n-images and --sizes, only that)",
-    )
     options = parser.parse_args(argv)
 
     header("scaling: Stereo_V white noise, β = 30°")
@@ -92,8 +60,6 @@ def main(argv: list[str]) -> None:
     )
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        if options.startup:
-            _startup(options.repeats, tmp)
         base = ["experiment=stereo_v_white", "progress=false", "tensorboard=false"]
         print(f"| n_images per class | p | {columns} |")
         for n in options.n_images:

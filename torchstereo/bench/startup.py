@@ -7,9 +7,9 @@ rounds it prints each command's median wall time and the median of its ratios to
 run just before it. Targets (docs/RESULTS.md, "One core under both front doors"):
 
 - ``help``: ``python -m torchstereo --help``, ≤ 1.3×;
-- ``refused``: configurations that cannot run, each ≤ 1.3×: a misspelt key (``render.bta=10``),
-  a value refused before torch is loaded (``roi=nan``) and one refused while the stages are
-  built (``render.beta=400``);
+- ``refused``: configurations that cannot run, each ≤ 1.3×: a misspelt key (``render.bta=10``)
+  and values refused before torch is loaded (``roi=nan``, a stereo angle out of range:
+  ``render.beta=400``);
 - ``minimum run``: ``experiment=stereo_v_white n_images=1026`` (the smallest run the paper's
   rank allows) into a fresh folder, ≤ 2.5×.
 
