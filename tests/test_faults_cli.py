@@ -84,6 +84,16 @@ def test_a_locked_out_sweep_writes_nothing_in_a_job_folder_the_first_sweep_runs(
     assert not (tmp_path / "multirun.yaml").exists()
 
 
+def test_a_sweep_with_its_own_subfolder_names_locks_the_folders_its_jobs_run_in(tmp_path):
+    sweep = subprocess.run([sys.executable, "-m", "torchstereo", "-m", *TINY, "render.beta=0",
+                            "seed=0,1", f"hydra.sweep.dir={tmp_path}",
+                            "hydra.sweep.subdir=${hydra.job.num}"], capture_output=True,
+                           text=True, timeout=120, cwd=ROOT)  # fmt: skip
+    assert sweep.returncode == 0, sweep.stderr
+    assert sorted(p.parent.name for p in tmp_path.glob("*/.torchstereo.lock")) == ["0", "1"]
+    assert sorted(p.parent.name for p in tmp_path.glob("*/results.h5")) == ["0", "1"]
+
+
 @pytest.mark.parametrize(
     "folder", ["/tmp/a'b$c", "/tmp/x=1,2 y", "/tmp/${x}", r"C:\tmp\d", "/tmp/a\\'b", "/tmp/e\\"]
 )

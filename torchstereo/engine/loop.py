@@ -133,6 +133,7 @@ class StreamingLoop:
             totals=kind.keeps_totals,
             sample_rows=sample_rows,
         )
+        self.in_memory = out is None  # no resume, no checkpoint, no logs, no rank merge
         self.checkpoint = None if out is None else checkpoint_path(out, self.rank, kind.prefix)
         self.key = f"{run_fingerprint}{kind.prefix}-world{world}"
         self.logger = logger or RunLogger(out, enabled=False)
@@ -215,7 +216,7 @@ class StreamingLoop:
         the merged moments, the readout sample, its timing and records)."""
         self._resume()
         progress = self._progress()
-        interrupt = DeferredInterrupt() if self.checkpoint is not None else _NoDeferral()
+        interrupt = _NoDeferral() if self.in_memory else DeferredInterrupt()
         self._wall = (time.perf_counter(), self.state.timing["total_s"])
         try:
             for step in range(self.state.next_step, self.schedule.n_steps):
@@ -236,7 +237,7 @@ class StreamingLoop:
         readout_sample = self._merged_readout_sample()
         self.state.timing["total_s"] = self.elapsed()
         keep = self.kind.keep_final or self.settings.keep_checkpoints or self.fabric.world_size > 1
-        if keep and self.checkpoint is not None:
+        if keep and not self.in_memory:
             # the training pass's moments outlive it (the main pass follows), and ranks resume
             # only from checkpoints of one step; one process saves only if its finish fails
             self.save_final()
@@ -253,14 +254,13 @@ class StreamingLoop:
     def images(self, per_class: int) -> int:
         """Images of both classes after ``per_class`` per class (every throughput counts them
         so): ``per_class`` for each class, or all a smaller class of given images holds."""
-        sizes = (self.class_sizes.get(cls) for cls in self.classes)
-        return sum(per_class if size is None else min(per_class, size) for size in sizes)
+        return images_of_both(self.class_sizes, per_class)
 
     def _announce_estimates(self) -> None:
         """One line when the images are streamed and the silent part (merge, estimates,
         files) begins; each point's SNR line then gives its estimate's seconds. A pass in
         memory is a library call, and logs nothing."""
-        if self.rank != 0 or self.checkpoint is None:
+        if self.rank != 0 or self.in_memory:
             return
         loop_s = self.elapsed()
         images = self.images(self.schedule.n_images)
@@ -284,7 +284,7 @@ class StreamingLoop:
         kind = self.evaluations.get(step)
         if kind is not None:
             self._evaluate(self.schedule.images_after(step), keep=kind == "report")
-        if self.checkpoint is None:
+        if self.in_memory:
             return
         if (step + 1) % self.settings.checkpoint_every == 0 and step + 1 < self.schedule.n_steps:
             self._save(step + 1)
@@ -292,7 +292,7 @@ class StreamingLoop:
     def merged(self, which: dict | None = None) -> dict[str, Any]:
         """The accumulators merged over all ranks (collective)."""
         which = self.state.accumulators if which is None else which
-        if self.checkpoint is None and self.fabric.world_size == 1:
+        if self.in_memory and self.fabric.world_size == 1:
             return dict(which)  # a pass in memory: no rank to merge, no state to keep intact
         return {name: acc.sync(self.fabric) for name, acc in which.items()}
 
@@ -390,7 +390,7 @@ class StreamingLoop:
         return state
 
     def _resume(self) -> None:
-        if self.checkpoint is None or not self.settings.resume or self.settings.force:
+        if self.in_memory or not self.settings.resume or self.settings.force:
             return
         state = self._agreed(load_checkpoint(self.checkpoint, fingerprint=self.key))
         if state is not None:
@@ -452,14 +452,19 @@ class StreamedPass:
     def images(self, per_class: int | None = None) -> int:
         """Images of both classes after ``per_class`` per class (all of the pass's by
         default), counted as the loop counts them."""
-        per_class = self.n_images if per_class is None else per_class
-        sizes = (self.class_sizes.get(cls) for cls in self.class_sizes)
-        return sum(per_class if size is None else min(per_class, size) for size in sizes)
+        return images_of_both(self.class_sizes, self.n_images if per_class is None else per_class)
 
     def record(self, result, *, keep: bool, wall_s: float) -> None:
         """The final estimate as the last running one (TensorBoard, ``/convergence``)."""
         record_estimate(self.logger, self.state.history, result, self.n_images,
                         images=self.images(), wall_s=wall_s, keep=keep)  # fmt: skip
+
+
+def images_of_both(class_sizes: dict[str, int | None], per_class: int) -> int:
+    """Images of the classes of ``class_sizes`` after ``per_class`` per class (every
+    throughput counts them so): ``per_class`` of each, or all a smaller class holds."""
+    sizes = class_sizes.values()
+    return sum(per_class if size is None else min(per_class, size) for size in sizes)
 
 
 def record_estimate(

@@ -27,16 +27,29 @@ def sweep_jobs(config: DictConfig) -> list[list[str]] | None:
     return [list(job) for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
 
 
-def check_job(overrides: list[str]) -> None:
-    """Compose one job's configuration and make every check a run makes before any work."""
+def check_job(config: DictConfig, number: int, overrides: list[str]) -> str:
+    """Compose job ``number`` of the sweep once, make every check a run makes before any work,
+    and return its run folder, as the launcher will name it (the sweep's folder and the job's
+    ``hydra.sweep.subdir``, with the job's number set)."""
+    import os
+
     from hydra import compose
+    from omegaconf import OmegaConf, open_dict
 
     from torchstereo.config import check_added_keys
     from torchstereo.engine.grid import build_points
 
-    cfg = compose(config_name="config", overrides=overrides)
+    hydra_overrides = OmegaConf.to_container(config.hydra.overrides.hydra, resolve=False)
+    cfg = compose(config_name="config", overrides=hydra_overrides + list(overrides),
+                  return_hydra_config=True)  # fmt: skip
+    with open_dict(cfg):
+        cfg.hydra.job.id = number
+        cfg.hydra.job.num = number
+        folder = os.path.join(str(config.hydra.sweep.dir), str(cfg.hydra.sweep.subdir))
+        del cfg["hydra"]  # what the job's task function gets
     check_added_keys(cfg, overrides)
     build_points(cfg)
+    return folder
 
 
 class CheckSweep(Callback):
@@ -59,9 +72,10 @@ class CheckSweep(Callback):
         jobs = sweep_jobs(config)
         if jobs is None:
             return
+        folders = []
         for number, overrides in enumerate(jobs):
             try:
-                check_job(overrides)
+                folders.append(check_job(config, number, overrides))
             except Exception as error:  # whatever a job's check raises, no job has run yet
                 what = "" if isinstance(error, ConfigError) else f"{type(error).__name__}: "
                 print(
@@ -70,8 +84,8 @@ class CheckSweep(Callback):
                     file=sys.stderr,
                 )
                 raise SystemExit(2) from None
-        for number, overrides in enumerate(jobs):
-            claim_or_exit(job_folder(config, number, overrides))
+        for folder in folders:  # once every job has passed: a refused sweep makes no folder
+            claim_or_exit(folder)
         log.info("checked the %d jobs of the sweep", len(jobs))
 
 
@@ -96,19 +110,3 @@ def quoted_value(text: str) -> str:
     escaped = re.sub(r"(\\*)(\$\{|')", lambda m: m.group(1) * 2 + "\\" + m.group(2), text)
     escaped = re.sub(r"(\\+)$", lambda m: m.group(1) * 2, escaped)
     return f"'{escaped}'"
-
-
-def job_folder(config: DictConfig, number: int, overrides: list[str]) -> str:
-    """The run folder of sweep job ``number``, as the launcher will name it."""
-    import os
-
-    from hydra import compose
-    from omegaconf import open_dict
-
-    hydra_overrides = list(config.hydra.overrides.hydra)
-    job = compose(config_name="config", overrides=hydra_overrides + list(overrides),
-                  return_hydra_config=True)  # fmt: skip
-    with open_dict(job):
-        job.hydra.job.id = number
-        job.hydra.job.num = number
-    return os.path.join(str(config.hydra.sweep.dir), str(job.hydra.sweep.subdir))
