@@ -11,6 +11,7 @@ image is generated.
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -275,6 +276,26 @@ def conf_files():
             f"the configuration package {CONF_PACKAGE} is not installed; reinstall torchstereo "
             "(`pip install .` or `pip install -e .` from a checkout)"
         ) from None
+
+
+def load_stage(group: str, name: str):
+    """One option of a config group as its own file gives it (``conf/<group>/<name>.yaml``),
+    read with OmegaConf and not composed: no defaults list, no overrides, no Hydra. For the
+    front doors that build their stages without a run configuration (``observe()``), so that
+    a stage's defaults have one home, its YAML file. An option whose file interpolates other
+    keys of a run (``${images.layout}``) cannot be read alone and is refused."""
+    from omegaconf import OmegaConf
+
+    source = conf_files() / group / f"{name}.yaml"
+    if not source.is_file():
+        raise ConfigError(f"there is no {group} option {name!r} (conf/{group}/{name}.yaml)")
+    node = OmegaConf.create(source.read_text(encoding="utf-8"))
+    text = OmegaConf.to_yaml(node)
+    if "${" in text:
+        raise ConfigError(
+            f"conf/{group}/{name}.yaml reads other keys of a run configuration; compose it"
+        )
+    return node
 
 
 def check_stereo_angle(beta: Any, key: str = "render.beta") -> None:
@@ -817,14 +838,15 @@ def instantiate_node(node: Any) -> Any:
 
     A flat node (a ``_target_`` and plain values, the form of every stage config) is resolved
     and its target called directly, which is what ``instantiate(node, _convert_="all")`` does
-    for it, at a tenth of the cost; anything else goes through Hydra."""
-    from hydra.utils import instantiate
-
+    for it, at a tenth of the cost and without importing Hydra; anything else goes through
+    Hydra."""
     try:
         flat = _flat_call(node)
         if flat is not None:
             target, kwargs = flat
             return target(**kwargs)
+        from hydra.utils import instantiate
+
         return instantiate(node, _convert_="all")
     except ConfigError:
         raise
@@ -849,9 +871,14 @@ def _flat_call(node: Any) -> tuple[Any, dict] | None:
             return any(str(k).startswith("_") for k in value) or any(map(nested, value.values()))
         return isinstance(value, list) and any(map(nested, value))
 
-    target = values.pop("_target_")
+    target = str(values.pop("_target_"))
     if any(str(key).startswith("_") for key in values) or any(map(nested, values.values())):
         return None
-    from hydra.utils import get_method
-
-    return get_method(str(target)), values
+    module, _, attribute = target.rpartition(".")
+    try:
+        found = getattr(importlib.import_module(module), attribute) if module else None
+    except (ImportError, AttributeError):
+        found = None
+    if not callable(found):
+        return None  # Hydra resolves it, or says why it cannot
+    return found, values

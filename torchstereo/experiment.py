@@ -41,7 +41,7 @@ class Experiment:
     """The statistics of one built grid point, in memory.
 
     Args:
-        point: a :class:`~torchstereo.engine.grid.GridPoint` (observer, estimator, config).
+        point: a :class:`~torchstereo.engine.grid.GridPoint` (observer, estimator, settings).
         seed: the run seed (display and internal noise are reproducible per image).
         batch_size: images per batch, as the streaming loop takes them.
     """
@@ -71,12 +71,11 @@ class Experiment:
         from torchstereo.engine.estimate import sample_rows
         from torchstereo.engine.loop import StreamingLoop
         from torchstereo.engine.single import SingleProcess
-        from torchstereo.settings import RunSettings
 
         if self.observer.needs_training:
             self.train()
         n = max(self.class_sizes(n_images).values())
-        settings = RunSettings.from_config(self.point.cfg).replace(
+        settings = self.point.settings.replace(
             n_images=n, seed=self.seed, batch_size=self.batch_size, samples_to_save=0,
             log_every=0, report_at=(), paired_blocks=0, jackknife_blocks=0, progress=False,
             tensorboard=False,

@@ -116,6 +116,9 @@ class Observer(nn.Module):
         self._distinct_voxels: bool | None = None
         #: The fitted slice templates of a two-stage readout (``None`` otherwise).
         self.slice_templates: Tensor | None = None
+        #: The channel spec the readout was built from (``None``: the pixels, or a readout
+        #: built beforehand); a two-stage design's training pass reads its ``n_train``.
+        self.readout_spec: Any = None
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -133,24 +136,68 @@ class Observer(nn.Module):
             "display": lambda: instantiate_node(cfg.display),
         }
         built = {key: stage_overrides.get(key) or make() for key, make in stages.items()}
-        if hasattr(built["signal"], "bind"):  # a signal shaped like the given images
-            built["signal"] = built["signal"].bind(tuple(built["background"].shape))
-        full = built["renderer"].output_shape(tuple(built["background"].shape))
-        roi = region_of_interest(cfg.get("roi"), full, built["renderer"].views_are_slices)
-        given = stage_overrides.get("channels")  # a readout fitted beforehand (NPWE)
-        readout = (
-            {"channels": given}
-            if given is not None
-            else _readout(cfg, built["renderer"], roi or full)
-        )
-        return cls(
+        readout = stage_overrides.get("channels")  # a readout fitted beforehand (NPWE)
+        if readout is None and cfg.get("channels") is not None:
+            readout = instantiate_node(cfg.channels)
+            if getattr(readout, "width", None) == "auto":
+                readout = readout.for_signal(variance=_signal_variance(cfg))
+        return cls.from_stages(
             name=str(cfg.observer.name),
-            roi=roi,
-            roi_center=_roi_center(cfg.get("roi_center")),
+            roi=cfg.get("roi"),
+            roi_center=cfg.get("roi_center"),
             class_streams=class_streams(cfg),
+            readout=readout,
             **built,
-            **readout,
         )
+
+    @classmethod
+    def from_stages(
+        cls,
+        *,
+        name: str,
+        background: Any,
+        signal: Any,
+        renderer: nn.Module,
+        display: nn.Module,
+        readout: Any = None,
+        roi: Any = None,
+        roi_center: Any = None,
+        class_streams: dict[str, int] | None = None,
+    ) -> Observer:
+        """The observer of built stages and a typed readout, checked to fit together: what
+        :meth:`from_config` makes of a configuration's nodes, and what ``observe()`` builds
+        from its arguments without one.
+
+        ``readout``: ``None`` (the pixels), a channel spec (:class:`~torchstereo.config.
+        ChannelSpec`, :class:`~torchstereo.config.PlatisaSpec`; built here for the region of
+        interest, a two-stage design left to train) or a built readout module (a fitted
+        template such as the NPWE's). ``roi``: ``None``, ``n`` or ``[rows, cols]`` (``[slices,
+        rows, cols]`` when the views are slices); ``roi_center``: ``None`` or ``(row, col)``.
+        Raises :class:`ConfigError` before any work.
+        """
+        if hasattr(signal, "bind"):  # a signal shaped like the given images
+            signal = signal.bind(tuple(background.shape))
+        full = renderer.output_shape(tuple(background.shape))
+        region = region_of_interest(roi, full, renderer.views_are_slices)
+        if readout is None:
+            stages: dict[str, Any] = {}
+        elif isinstance(readout, nn.Module):
+            stages = {"channels": readout}
+        else:
+            stages = _readout(readout, renderer, region or full)
+        observer = cls(
+            name=name,
+            background=background,
+            signal=signal,
+            renderer=renderer,
+            display=display,
+            roi=region,
+            roi_center=_roi_center(roi_center),
+            class_streams=class_streams,
+            **stages,
+        )
+        observer.readout_spec = None if isinstance(readout, nn.Module) else readout
+        return observer
 
     def training_observer(self) -> Observer:
         """The first stage of a two-stage CHO on the training streams, sharing every stage."""
@@ -174,7 +221,7 @@ class Observer(nn.Module):
     def _sharing(
         self, streams: tuple[int, int], *, part: str | None, internal_noise: bool = True
     ) -> Observer:
-        return Observer(
+        sharing = Observer(
             name=self.name,
             background=self.background,
             signal=self.signal,
@@ -187,6 +234,8 @@ class Observer(nn.Module):
             class_streams=dict(zip(CLASS_STREAMS, streams)),
             part=part,
         ).to(self.device)
+        sharing.readout_spec = self.readout_spec
+        return sharing
 
     def fit_readout(self, delta: Tensor, covariance: Tensor, *, pinv=None) -> Tensor:
         """Fit the final stage of a two-stage CHO from first-stage moments; returns the slice
@@ -482,13 +531,8 @@ def class_streams(cfg: DictConfig) -> dict[str, int]:
     return dict(zip(CLASS_STREAMS, values))
 
 
-def _readout(cfg: DictConfig, renderer: Any, shape: tuple[int, int, int]) -> dict[str, Any]:
-    """The channels (or the untrained two-stage CHO) and internal noise of ``cfg.channels``."""
-    if cfg.get("channels") is None:
-        return {}
-    spec = instantiate_node(cfg.channels)
-    if getattr(spec, "width", None) == "auto":
-        spec = spec.for_signal(variance=_signal_variance(cfg))
+def _readout(spec: Any, renderer: Any, shape: tuple[int, int, int]) -> dict[str, Any]:
+    """The channels (or the untrained two-stage CHO) and internal noise of a channel spec."""
     if spec.reads_slices and not renderer.views_are_slices:
         raise ConfigError(
             f"channels.design={spec.design} (Platiša et al.) reads the volume slice by slice: "
@@ -514,6 +558,12 @@ def _signal_variance(cfg: DictConfig) -> float:
     given = (cfg.get("images") or {}).get("signal") if cfg.get("images") else None
     if variance is None and hasattr(given, "get"):
         variance = given.get("variance")
+    return auto_width_variance(variance)
+
+
+def auto_width_variance(variance: Any) -> float:
+    """``variance`` as the signal size ``channels.width=auto`` needs, or one line saying why
+    this run has none."""
     if variance is None:
         raise ConfigError(
             "channels.width=auto takes the width from the signal's size, but this run's signal "

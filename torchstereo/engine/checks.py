@@ -21,7 +21,7 @@ def check_counts(cfg: DictConfig) -> RunSettings:
     it is made), the geometry and the running points; returns the settings."""
     settings = RunSettings.from_config(cfg)
     check_geometry(cfg, settings)
-    _check_running_points(settings)
+    check_running_points(settings)
     return settings
 
 
@@ -31,7 +31,7 @@ MAX_IMAGES = 2**63 - 1
 MAX_RUNNING_POINTS = 10_000
 
 
-def _check_running_points(settings: RunSettings) -> None:
+def check_running_points(settings: RunSettings) -> None:
     """``n_images`` within the index range, and ``log_every`` leaving at most
     :data:`MAX_RUNNING_POINTS` running estimates (``n_images=10**12`` with the default
     ``log_every`` would list 10⁸ of them before the first image)."""

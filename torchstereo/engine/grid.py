@@ -82,7 +82,16 @@ def build_points(
         renderers.setdefault(beta, observer.renderer)
         estimator = instantiate_node(point_cfg.estimator)
         checks.check_point(settings, observer, estimator)
-        points.append(GridPoint(name, point_cfg, observer, estimator, out / name if name else out))
+        folder = out / name if name else out
+        points.append(GridPoint(name, point_cfg, observer, estimator, folder, settings, beta))
+    check_points(settings, points)
+    return points
+
+
+def check_points(settings, points: list[GridPoint]) -> None:
+    """What every built run checks before its first image, whichever front door built it:
+    one configuration for a two-stage design, its training pass, the memory budget of every
+    buffer of every point, and then (the sizes passed) every given image read once."""
     if points[0].observer.needs_training and len(points) > 1:
         raise ConfigError(
             "a two-stage channels.design fits its templates for one configuration; run the "
@@ -93,10 +102,9 @@ def build_points(
 
         training_point(points[0])  # checked now, built again (cheaply) by the rank that trains
     check_memory_budget(settings, points)  # every buffer of every point
-    background = shared["background"]
+    background = points[0].observer.background
     if getattr(background, "scanned", True) is False:  # given images: read once the sizes pass
         try:
             background.scan()
         except ValueError as error:
             raise ConfigError(str(error)) from None
-    return points

@@ -1,4 +1,4 @@
-"""A point of a run: its config, its Observer and estimator, its results folder, its moments.
+"""A point of a run: its settings, its Observer and estimator, its results folder, its moments.
 
 The engine's modules share these two pieces; they live apart from the grid that builds the
 points (:mod:`torchstereo.engine.grid`), so that nothing the grid imports imports it back.
@@ -15,30 +15,39 @@ from omegaconf import DictConfig
 
 from torchstereo.config import EstimatorSpec
 from torchstereo.observer import Observer
+from torchstereo.settings import RunSettings
 
 __all__ = ["GridPoint", "Moments", "stream_sizes"]
 
 
 @dataclass
 class GridPoint:
-    """One point of a run: its own config, Observer and estimator, and its results folder."""
+    """One point of a run: its settings, Observer and estimator, its stereo angle and its results
+    folder.
+
+    ``cfg`` is the point's configuration where a run folder records it (its fingerprint, the
+    stored config, the log labels and the TensorBoard hyperparameters); a point built in memory
+    from typed stages (``observe()``) has none, and nothing below the sinks reads it.
+    """
 
     name: str
-    cfg: DictConfig
+    cfg: DictConfig | None
     observer: Observer
     estimator: EstimatorSpec
-    out: Path
+    out: Path | None
+    settings: RunSettings
+    #: The stereo angle β of the point's renderer, degrees (0 for given views).
+    beta: float = 0.0
 
     @property
     def fingerprint(self) -> str:
-        """What decides this point's numbers: its config and the data its background reads."""
+        """What decides this point's numbers: its config and the data its background reads
+        (``""`` for a point without a config: nothing stores or resumes it)."""
         from torchstereo.engine.outputs import fingerprint
 
+        if self.cfg is None:
+            return ""
         return fingerprint(self.cfg, self.observer.content_fingerprint)
-
-    @property
-    def beta(self) -> float:
-        return float(self.cfg.render.get("beta", 0.0))
 
     @property
     def absent_key(self) -> str:

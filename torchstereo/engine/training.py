@@ -9,6 +9,7 @@ memory: the run's configuration is unchanged, and the templates are stored in it
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any
@@ -21,8 +22,9 @@ log = logging.getLogger("torchstereo")
 
 
 def training_config(cfg: DictConfig) -> DictConfig:
-    """The settings of the training pass: ``n_train`` images per class, no paired blocks or
-    report points, Δ estimated from the classes unless the moments are analytic."""
+    """The configuration of the training pass (what its checkpoints are fingerprinted by):
+    ``n_train`` images per class, no paired blocks or report points, Δ estimated from the
+    classes unless the moments are analytic."""
     train = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     train.n_images = int(instantiate_node(cfg.channels).n_train)
     train.paired_blocks = 0
@@ -33,22 +35,26 @@ def training_config(cfg: DictConfig) -> DictConfig:
 
 
 def training_point(point: Any):
-    """The GridPoint of ``point``'s training pass, checked like a run."""
+    """The GridPoint of ``point``'s training pass, checked like a run: the settings of
+    :func:`training_config` made from ``point``'s typed settings and readout spec."""
     from torchstereo.engine import checks
     from torchstereo.engine.points import GridPoint
 
-    cfg = training_config(point.cfg)
+    spec = point.observer.readout_spec
+    settings = point.settings.replace(n_images=int(spec.n_train), paired_blocks=0, report_at=())
+    estimator = point.estimator
+    if estimator.name != "theoretical":
+        estimator = dataclasses.replace(estimator, name="unknown_means")
     observer = point.observer.training_observer()
-    estimator = instantiate_node(cfg.estimator)
     try:
-        checks.check_point(checks.check_counts(cfg), observer, estimator)
+        checks.check_point(settings, observer, estimator)
     except ConfigError as error:
-        design = point.cfg.channels.design
         raise ConfigError(
-            f"training the {design} slice templates on channels.n_train = {cfg.n_images} images "
-            f"per class: {error}"
+            f"training the {spec.design} slice templates on channels.n_train = "
+            f"{settings.n_images} images per class: {error}"
         ) from error
-    return GridPoint("", cfg, observer, estimator, point.out)
+    cfg = None if point.cfg is None else training_config(point.cfg)
+    return GridPoint("", cfg, observer, estimator, point.out, settings, point.beta)
 
 
 def fit_analytic(point: Any) -> None:
@@ -63,16 +69,15 @@ def fit_streamed(fabric: Any, point: Any, out: Path | None) -> None:
     (checkpointed as ``train-rank<r>.pt``, so an interrupted training resumes too; ``out``
     ``None``: in memory, with no checkpoint)."""
     from torchstereo.engine.loop import TRAINING_PASS, StreamingLoop
-    from torchstereo.settings import RunSettings
     from torchstereo.stats.estimators import pooled_covariance
     from torchstereo.stats.moments import mean_difference
 
     train = training_point(point)
     train.observer.to(fabric.device)
     if fabric.global_rank == 0:
-        log.info("fitting the slice templates on %d images per class", train.cfg.n_images)
+        log.info("fitting the slice templates on %d images per class", train.settings.n_images)
     loop = StreamingLoop(
-        fabric, [train], RunSettings.from_config(train.cfg), out,
+        fabric, [train], train.settings, out,
         run_fingerprint=train.fingerprint, kind=TRAINING_PASS,
     )  # fmt: skip
     moments = loop.run().moments_of(train)

@@ -3,9 +3,9 @@
 The same observer, moments, estimator and decision pass as ``python -m torchstereo
 experiment=user_images images.absent=… images.present=…``, with the images given as arrays,
 tensors or paths. Without ``output_dir`` everything stays in memory
-(:class:`~torchstereo.experiment.Experiment`): no run folder, no ``results.h5``, no TensorBoard;
-with it, the run folder of the command line is written and read back. Both give the same
-numbers.
+(:class:`~torchstereo.experiment.Experiment`): the stages are built from the arguments and the
+stages' own files, with no run configuration (no Hydra), and nothing is written; with it, the
+run folder of the command line is written and read back. Both give the same numbers.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import os
 import pickle
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -165,7 +166,9 @@ def observe(
         output_dir: write the run folder (results.h5, roc.csv) there, as the command line does
             (``split-<k>`` subfolders for repeated splits); ``None``: everything in memory.
         overrides: further config overrides (``"display=quantize"``,
-            ``"estimator.pinv.atol=1e-4"``).
+            ``"estimator.pinv.atol=1e-4"``). Overrides, like ``output_dir``, are the command
+            line's vocabulary: with them the run's configuration is composed (Hydra, once per
+            set of choices and overrides per process); without them nothing is composed.
 
     Precision: float64 images (and integers wider than 16 bits) are read and processed in
     float64 up to the channel outputs or the pixel moments; every other type is exact in
@@ -198,11 +201,17 @@ def observe(
         auc_interval=auc_interval, seed=seed, batch_size=batch_size, n_images=n_images,
         overrides=overrides,
     )  # fmt: skip
-    cfg = _config(
-        options, absent=absent, present=present, test=test, layout=layout, dataset=dataset,
-        test_fraction=test_fraction, level=level, signal=signal, n_images=options["n_images"],
-        roi=roi, center=center,
-    )  # fmt: skip
+    # the run folder records its configuration, and overrides are its vocabulary: composed;
+    # otherwise the stages are built from the arguments and the stages' own files
+    composed = output_dir is not None or bool(options["overrides"])
+    if composed:
+        cfg = _config(
+            options, absent=absent, present=present, test=test, layout=layout,
+            dataset=dataset, test_fraction=test_fraction, level=level, signal=signal,
+            n_images=options["n_images"], roi=roi, center=center,
+        )  # fmt: skip
+    else:
+        roi_value = None if roi is None else _roi_value(roi)
     background = _background(
         absent, present, test=test, layout=layout, dataset=dataset, split=options["split"],
         test_fraction=test_fraction, seed=options["seed"],
@@ -215,14 +224,20 @@ def observe(
     results = []
     for index in range(options["n_splits"]):
         images = background if index == 0 else background.with_split(index)
+        if not composed:
+            point = _typed_point(
+                options, images, signal=signal, layout=layout, level=level, roi=roi_value,
+                center=center,
+            )  # fmt: skip
+            results.append(_in_memory(point, level=level, interval=auc_interval, paired=_paired))
+            continue
         stages = _stages(images, signal)
         if options["observer"] != "hotelling":
             stages["channels"] = _npwe_readout(images, options)
         point_cfg = _copy(cfg) if index < options["n_splits"] - 1 else cfg
         if output_dir is None:
-            results.append(
-                _in_memory(point_cfg, stages, level=level, interval=auc_interval, paired=_paired)
-            )
+            point = _built_point(point_cfg, stages)
+            results.append(_in_memory(point, level=level, interval=auc_interval, paired=_paired))
         else:
             out = Path(output_dir) if options["n_splits"] == 1 else Path(output_dir)
             if options["n_splits"] > 1:
@@ -276,21 +291,18 @@ def _roi_value(roi) -> int | list[int]:
 
 
 # ---------------------------------------------------------------------- the two sinks
-def _in_memory(
-    cfg, stages: dict, *, level: float, interval: str, paired: bool = False
-) -> ObserveResult:
+def _in_memory(point, *, level: float, interval: str, paired: bool = False) -> ObserveResult:
     """The observer on the images in memory (:class:`~torchstereo.experiment.Experiment`);
     ``paired``: keep the per-image influence values that pair it with another modality."""
-    from torchstereo.engine.grid import build_points
     from torchstereo.engine.loop import verify_inputs
     from torchstereo.engine.outputs import expand_identical_views, snr_attrs
     from torchstereo.experiment import Experiment, plain_attrs
     from torchstereo.images.decision import decision_attrs
     from torchstereo.stats.roc import roc_curve
 
-    point = build_points(cfg, stages=stages)[0]
-    experiment = Experiment(point, seed=int(cfg.seed), batch_size=int(cfg.batch_size))
-    moments = experiment.moments(int(cfg.n_images))
+    settings = point.settings
+    experiment = Experiment(point, seed=settings.seed, batch_size=settings.batch_size)
+    moments = experiment.moments(settings.n_images)
     result = experiment.estimate(moments)
     decided = experiment.decide(result.template, level=float(level), interval=interval)
     background = point.observer.background
@@ -592,15 +604,99 @@ def _background(absent, present, **keys):
 
 
 def _stages(background, signal) -> dict[str, Any]:
-    from omegaconf import OmegaConf
-
     stages: dict[str, Any] = {"background": background}
     if signal is not None:
-        from torchstereo.images.stages import InDataSignal
-
-        given = OmegaConf.to_container(signal) if OmegaConf.is_config(signal) else signal
-        stages["signal"] = InDataSignal(given)
+        stages["signal"] = _in_data_signal(signal)
     return stages
+
+
+def _built_point(cfg, stages: dict):
+    """The one point of a composed configuration (the command line's path)."""
+    from torchstereo.engine.grid import build_points
+
+    return build_points(cfg, stages=stages)[0]
+
+
+def _typed_point(options: dict, background, *, signal, layout, level, roi, center):
+    """The point of observe()'s arguments, built without a run configuration: the given
+    images, S = the identity, T from ``conf/display/identity.yaml``, the readout and the
+    estimator from their own files (:func:`torchstereo.config.load_stage`), the run-level
+    values from ``conf/experiment/user_images.yaml``; checked as a run checks its points."""
+    from torchstereo.config import ConfigError, instantiate_node, load_stage
+    from torchstereo.engine import checks
+    from torchstereo.engine.grid import check_points
+    from torchstereo.engine.points import GridPoint
+    from torchstereo.images.stages import GivenViews
+    from torchstereo.observer import Observer
+    from torchstereo.settings import RunSettings
+
+    experiment = _user_images_experiment()
+    n_images = options["n_images"]
+    settings = RunSettings.from_config(experiment).replace(
+        n_images=background.n_per_stream if n_images is None else n_images,
+        seed=options["seed"], batch_size=options["batch_size"],
+        auc_interval=options["auc_interval"], tensorboard=False, progress=False,
+    )  # fmt: skip
+    checks.check_running_points(settings)
+    known = signal is not None
+    estimator_node = load_stage("estimator", "known_difference" if known else "unknown_means")
+    estimator_node.level = float(level)
+    estimator = instantiate_node(estimator_node)
+    name = str(experiment.observer.name)
+    if options["observer"] != "hotelling":
+        name, readout = options["observer"].upper(), _npwe_readout(background, options)
+    else:
+        readout = _channel_spec(options, signal)
+    try:
+        observer = Observer.from_stages(
+            name=name, background=background, signal=_in_data_signal(signal),
+            renderer=GivenViews(layout=layout),
+            display=instantiate_node(load_stage("display", "identity")),
+            readout=readout, roi=roi, roi_center=center,
+        )  # fmt: skip
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    checks.check_point(settings, observer, estimator)
+    point = GridPoint("", None, observer, estimator, None, settings)
+    check_points(settings, [point])
+    return point
+
+
+def _channel_spec(options: dict, signal):
+    """The readout spec of ``channels=``: its set's file with the given keys set."""
+    from torchstereo.config import instantiate_node, load_stage
+    from torchstereo.observer import auto_width_variance
+
+    if options["channel_kind"] is None:
+        return None
+    node = load_stage("channels", options["channel_kind"])
+    for key, value in options["channel_keys"].items():
+        node[key] = value
+    spec = instantiate_node(node)
+    if getattr(spec, "width", None) == "auto":
+        variance = signal.get("variance") if isinstance(signal, Mapping) else None
+        spec = spec.for_signal(variance=auto_width_variance(variance))
+    return spec
+
+
+def _in_data_signal(signal):
+    from omegaconf import OmegaConf
+
+    from torchstereo.images.stages import InDataSignal
+
+    return InDataSignal(OmegaConf.to_container(signal) if OmegaConf.is_config(signal) else signal)
+
+
+@functools.lru_cache(maxsize=1)
+def _user_images_file():
+    from torchstereo.config import load_stage
+
+    return load_stage("experiment", "user_images")
+
+
+def _user_images_experiment():
+    """``conf/experiment/user_images.yaml`` as written (read once per process)."""
+    return _copy(_user_images_file())
 
 
 #: Config keys that observe() sets from its own arguments: an override of one would be
