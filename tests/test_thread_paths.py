@@ -88,3 +88,81 @@ def test_as_covariance_refuses_non_finite_values(bad):
     k[2, 1] = bad
     with pytest.raises(ValueError, match="NaN or infinite"):
         as_covariance(k, 4)
+
+
+def _spd(p: int, seed: int, *, deficient: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(p + 8, p - deficient, dtype=torch.float64, generator=g)
+    if deficient:  # the last columns repeat the first: exactly rank p - deficient
+        x = torch.cat([x, x[:, :deficient]], dim=1)
+    return x.T @ x / (p + 8)
+
+
+def test_the_cholesky_beside_the_eigenvalues_is_the_one_computed_after_them(monkeypatch):
+    """Started on a second thread, the factor is bit for bit the one-thread factor; a matrix
+    that is not positive definite reports its failure through ``info`` in both."""
+    import torchstereo.stats.hotelling as hotelling
+
+    k = _spd(520, 1)
+    with one_thread():
+        beside = hotelling.CholeskyBeside(k)
+        assert beside._thread is not None  # it did start on the second thread
+        factor, info = beside.result()
+        direct, direct_info = torch.linalg.cholesky_ex(k)
+    assert int(info) == int(direct_info) == 0 and torch.equal(factor, direct)
+    indefinite = k - 2.0 * torch.eye(520, dtype=torch.float64) * float(k.diagonal().max())
+    with one_thread():
+        assert int(hotelling.CholeskyBeside(indefinite).result()[1]) > 0
+    with one_thread():  # a small matrix is factorised where it is needed
+        assert hotelling.CholeskyBeside(_spd(100, 3))._thread is None
+    if torch.get_num_threads() > 1:  # a caller on two threads keeps both cores busy itself
+        assert hotelling.CholeskyBeside(k)._thread is None
+
+
+@pytest.mark.parametrize("deficient", [0, 7], ids=["full-rank", "rank-deficient"])
+def test_the_hotelling_form_is_the_same_with_and_without_the_cholesky_beside(
+    monkeypatch, deficient
+):
+    import torchstereo.stats.hotelling as hotelling
+
+    k = _spd(530, 2, deficient=deficient)
+    delta = k[:, 0] + 0.5 * k[:, 1]  # inside the range of K
+    beside = hotelling.hotelling_form(delta, k)
+    monkeypatch.setattr(hotelling, "CHOLESKY_BESIDE_P", 10**9)
+    after = hotelling.hotelling_form(delta, k)
+    assert beside.rank == after.rank == 530 - deficient
+    assert beside.t == after.t and torch.equal(beside.template, after.template)
+    assert beside.threshold == after.threshold
+
+
+def test_the_pooled_scatter_mirrors_once_and_gives_the_two_scatters_summed():
+    g = torch.Generator().manual_seed(5)
+    a, b = CovarianceAccumulator(300), CovarianceAccumulator(300)
+    rows = {"a": [], "b": []}
+    for _ in range(3):
+        x = torch.randn(50, 300, generator=g, dtype=torch.float64)
+        y = torch.randn(40, 300, generator=g, dtype=torch.float64) + 1.0
+        a.update(x), b.update(y)
+        rows["a"].append(x.numpy()), rows["b"].append(y.numpy())
+    summed = a.scatter_plus(b)
+    assert torch.equal(summed, a.scatter + b.scatter)  # entry by entry, the same bits
+    reference = sum(
+        (c - c.mean(0)).T @ (c - c.mean(0)) for c in (np.concatenate(rows[k]) for k in "ab")
+    )
+    np.testing.assert_allclose(summed.numpy(), reference, rtol=1e-12, atol=1e-10)
+
+
+def test_import_beside_imports_on_a_second_thread_and_leaves_errors_to_the_caller():
+    import sys
+
+    from torchstereo.stats.threads import import_beside
+
+    sys.modules.pop("colorsys", None)
+    pending = import_beside("colorsys")
+    assert pending._thread is not None
+    pending.join()
+    assert "colorsys" in sys.modules
+    assert import_beside("colorsys")._thread is None  # already there: no thread
+    import_beside("torchstereo_no_such_module").join()  # no error here: the caller's import
+    with pytest.raises(ModuleNotFoundError):
+        __import__("torchstereo_no_such_module")

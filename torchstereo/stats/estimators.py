@@ -48,6 +48,7 @@ from .influence import (
 )
 from .intervals import auc_from_snr, chi2_interval, gamma_unbiased, ncf_interval
 from .moments import CovarianceAccumulator, mean_difference
+from .threads import import_beside
 
 __all__ = [
     "ESTIMATORS",
@@ -339,7 +340,9 @@ def snr_unknown_means(
     delta = mean_difference(absent, present)
     covariance = pooled_covariance(absent, present)
     scale = _second_moment(covariance, absent, present)
+    root_finder = import_beside("scipy.optimize")  # ncf_interval's, loaded beside the eigenvalues
     form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale)
+    root_finder.join()
     r, structural = form.rank, form.rank_structural
     if total - structural - 3 <= 0:
         raise ValueError(
@@ -497,7 +500,7 @@ def min_images(estimator: str, rank: int) -> int:
 def pooled_covariance(absent: CovarianceAccumulator, present: CovarianceAccumulator) -> Tensor:
     """``S = (M_absent + M_present)/(m + n − 2)``: the covariance of two classes pooled about
     their own means (docs/design.md, Statistics 3), float64 ``(p, p)``."""
-    return absent.scatter.add_(present.scatter).div_(absent.n + present.n - 2)
+    return absent.scatter_plus(present).div_(absent.n + present.n - 2)
 
 
 class Estimator:

@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -285,10 +287,55 @@ def _scaled_form(delta: Tensor, covariance: Tensor, rule: PinvRule, second_momen
     return dataclasses.replace(form, template=form.template / scale)
 
 
+#: From this side on, a CPU covariance that is factorised on one thread has its Cholesky factor
+#: computed on a second thread while the eigenvalues are computed on the first
+#: (:class:`CholeskyBeside`).
+CHOLESKY_BESIDE_P = 512
+
+
+class CholeskyBeside:
+    """``torch.linalg.cholesky_ex(covariance)``, started on a second thread when it is made.
+
+    The eigenvalues decide whether the factor is used (every eigenvalue kept); on one thread
+    (:data:`SMALL_FACTOR_P`) they leave the second core idle, so the factor is computed there
+    at the same time, on one thread as well: the same bits as when it follows them, and its
+    time (a quarter of the eigenvalues' at p = 2048) leaves the critical path. It starts only
+    for a CPU matrix of side :data:`CHOLESKY_BESIDE_P` or more, on a machine with two cores or
+    more, when the caller runs on one thread; otherwise :meth:`result` computes it then.
+    """
+
+    def __init__(self, covariance: Tensor) -> None:
+        self.covariance = covariance
+        self._factor: tuple[Tensor, Tensor] | None = None
+        self._thread: threading.Thread | None = None
+        if (
+            covariance.device.type == "cpu"
+            and covariance.shape[-1] >= CHOLESKY_BESIDE_P
+            and torch.get_num_threads() == 1
+            and (os.cpu_count() or 1) > 1
+        ):
+            self._thread = threading.Thread(target=self._factorise, daemon=True)
+            self._thread.start()
+
+    def _factorise(self) -> None:
+        with one_thread():  # (a new thread starts with torch's default count)
+            self._factor = tuple(torch.linalg.cholesky_ex(self.covariance))
+
+    def result(self) -> tuple[Tensor, Tensor]:
+        """``(factor, info)`` as ``cholesky_ex`` returns them."""
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._factor is None:  # not started, or it failed there: here, with its error
+            self._factor = tuple(torch.linalg.cholesky_ex(self.covariance))
+        return self._factor
+
+
 def _eigen_form(delta: Tensor, covariance: Tensor, rule: PinvRule) -> HotellingForm:
     """:func:`hotelling_form` on one matrix: Cholesky when every eigenvalue is kept, else the
     eigendecomposition."""
     p = delta.numel()
+    cholesky = CholeskyBeside(covariance)
     eigenvalues = torch.linalg.eigvalsh(covariance)
     top, bottom = float(eigenvalues[-1]), float(eigenvalues[0])
     if top <= 0.0:
@@ -302,13 +349,14 @@ def _eigen_form(delta: Tensor, covariance: Tensor, rule: PinvRule) -> HotellingF
     if bottom > cut:
         # every eigenvalue kept: K⁺ = K⁻¹, and a Cholesky solve gives it to round-off (relative
         # error about κ·eps, as by eigh) at a fraction of the cost of the eigenvectors
-        factor, info = torch.linalg.cholesky_ex(covariance)
+        factor, info = cholesky.result()
         if int(info) == 0:
             template = torch.cholesky_solve(delta[:, None], factor)[:, 0]
             return HotellingForm(
                 t=float(delta @ template), template=template, rank=p, rank_structural=p,
                 threshold=cut,
             )  # fmt: skip
+    cholesky.result()  # (its thread done before eigh takes the cores)
     eigenvalues, vectors = torch.linalg.eigh(covariance)
     top = float(eigenvalues[-1])
     structural = eigenvalues > PinvRule.structural_threshold(top, p)

@@ -527,6 +527,14 @@ class CovarianceAccumulator:
         self._check_usable()
         return symmetric_from_upper(self._m)
 
+    def scatter_plus(self, other: CovarianceAccumulator) -> Tensor:
+        """``M + M_other``, float64 ``(p, p)``, exactly symmetric: the upper triangles added,
+        then mirrored once (the same values as ``self.scatter + other.scatter``, entry by
+        entry, at half the passes over memory)."""
+        self._check_usable()
+        other._check_usable()
+        return symmetric_from_upper(self._m + other._m.to(self.device))
+
     @property
     def covariance(self) -> Tensor:
         """Unbiased sample covariance ``M / (n − 1)`` (Eq. 24), float64 ``(p, p)``."""

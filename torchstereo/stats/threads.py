@@ -11,11 +11,14 @@ thread and restores the count afterwards; nested uses cost nothing.
 from __future__ import annotations
 
 import contextlib
+import importlib
+import sys
+import threading
 from collections.abc import Iterator
 
 import torch
 
-__all__ = ["one_thread"]
+__all__ = ["import_beside", "one_thread"]
 
 
 @contextlib.contextmanager
@@ -32,3 +35,31 @@ def one_thread(enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(threads)
+
+
+class import_beside:  # noqa: N801 (used as a call: ``import_beside("scipy.optimize").join()``)
+    """Import the module ``name`` on a second thread, started now, while the calling thread
+    computes something that releases the interpreter (a factorisation on one core).
+
+    :meth:`join` waits for it; call it before the calling thread imports anything, so that two
+    threads never import at once. A module already imported starts no thread, and an import
+    that fails there is left to the calling thread's own import, which raises where it is.
+    """
+
+    def __init__(self, name: str) -> None:
+        self._thread: threading.Thread | None = None
+        if name not in sys.modules:
+            self._thread = threading.Thread(target=self._load, args=(name,), daemon=True)
+            self._thread.start()
+
+    @staticmethod
+    def _load(name: str) -> None:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 (the caller's own import reports it)
+            pass
+
+    def join(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
