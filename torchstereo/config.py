@@ -11,6 +11,7 @@ image is generated.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import math
 from collections.abc import Sequence
@@ -283,19 +284,28 @@ def load_stage(group: str, name: str):
     read with OmegaConf and not composed: no defaults list, no overrides, no Hydra. For the
     front doors that build their stages without a run configuration (``observe()``), so that
     a stage's defaults have one home, its YAML file. An option whose file interpolates other
-    keys of a run (``${images.layout}``) cannot be read alone and is refused."""
+    keys of a run (``${images.layout}``) cannot be read alone and is refused. Each call returns
+    a fresh node (the file is parsed once per process)."""
+    import pickle
+
+    return pickle.loads(_stage_bytes(group, name))
+
+
+@functools.lru_cache(maxsize=64)
+def _stage_bytes(group: str, name: str) -> bytes:
+    import pickle
+
     from omegaconf import OmegaConf
 
     source = conf_files() / group / f"{name}.yaml"
     if not source.is_file():
         raise ConfigError(f"there is no {group} option {name!r} (conf/{group}/{name}.yaml)")
     node = OmegaConf.create(source.read_text(encoding="utf-8"))
-    text = OmegaConf.to_yaml(node)
-    if "${" in text:
+    if "${" in OmegaConf.to_yaml(node):
         raise ConfigError(
             f"conf/{group}/{name}.yaml reads other keys of a run configuration; compose it"
         )
-    return node
+    return pickle.dumps(node)
 
 
 def check_stereo_angle(beta: Any, key: str = "render.beta") -> None:

@@ -171,7 +171,7 @@ def write_point(point, result, *, datasets, timing, groups=None) -> Path:
         "config": OmegaConf.to_yaml(point.cfg, resolve=True),
         "torchstereo_version": __version__,
         "observer": point.observer.name,
-        "seed": int(point.cfg.seed),
+        "seed": int(point.settings.seed),
         "fingerprint": point.fingerprint,
         **provenance(point.observer),
     }

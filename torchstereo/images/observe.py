@@ -687,16 +687,11 @@ def _in_data_signal(signal):
     return InDataSignal(OmegaConf.to_container(signal) if OmegaConf.is_config(signal) else signal)
 
 
-@functools.lru_cache(maxsize=1)
-def _user_images_file():
+def _user_images_experiment():
+    """``conf/experiment/user_images.yaml`` as written."""
     from torchstereo.config import load_stage
 
     return load_stage("experiment", "user_images")
-
-
-def _user_images_experiment():
-    """``conf/experiment/user_images.yaml`` as written (read once per process)."""
-    return _copy(_user_images_file())
 
 
 #: Config keys that observe() sets from its own arguments: an override of one would be
