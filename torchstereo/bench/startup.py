@@ -63,6 +63,9 @@ def main(argv: list[str] | None = None) -> dict:
     )
     options = ap.parse_args(argv)
     groups = {g.strip() for g in options.only.split(",")}
+    known = {c[0] for c in COMMANDS}
+    if not groups <= known:
+        ap.error(f"--only: unknown group(s) {sorted(groups - known)}; choose from {sorted(known)}")
     commands = [c for c in COMMANDS if c[0] in groups]
     header(f"start-up: {len(commands)} commands, {options.repeats} rounds beside the imports")
     base: list[float] = []
