@@ -14,11 +14,15 @@ defaults:
   - override hydra/help: torchstereo   # `--help`, conf/hydra/help/torchstereo.yaml
 
 size: 32                 # volume edge in voxels (int or [D, H, W])
+                         #   unit: voxels; allowed: integer ≥ 1, or [D, H, W] of integers ≥ 1
 n_images: 30000          # images per class (the paper: 30,000 signal-absent + 30,000 signal-present)
 seed: 0                  # volume i of class c depends only on (seed, c, i)
 batch_size: 500          # volumes per batch and rank (changes round-off only)
 roi: null                # central region of interest: n, [rows, cols] or [slices, rows, cols]
+                         #   unit: pixels or voxels; allowed: null, or integers ≥ 1 within the views
 roi_center: null         # [row, col]: centre the region of interest (and its channels) there
+                         #   unit: pixels; allowed: null, or [row, col] that keeps the roi inside
+                         #     the views
 max_covariance_gb: 2.0   # refuse, before any work, to build covariances larger than this in all
 max_memory_gb: null      # refuse runs whose buffers need more (null: 80% of physical memory)
 samples_to_save: 4       # rendered images of each class kept in results.h5 and TensorBoard
@@ -31,7 +35,10 @@ resume: true             # continue from the run folder's checkpoint when the co
 force: false             # recompute even when the run folder holds a finished run
 keep_checkpoints: false  # keep <run dir>/checkpoints once the results are written
 output_dir: null         # run folder when called as run(cfg) outside the command line
+                         #   unit: path; allowed: null (derived from the configuration) or a folder
 sweep: null              # {beta: [...], amplitude: [...]}: a grid in one pass over the images
+                         #   unit: degrees; display scale; allowed: null, or lists under the keys
+                         #     beta, amplitude
 paired_blocks: 0         # > 1: also estimate each of this many blocks of images alone (paired gains)
 jackknife_blocks: 0      # >= 20: a second pass leaves each of this many blocks out (gain intervals)
 

@@ -4,6 +4,7 @@ argparse command line."""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -75,20 +76,38 @@ def test_config_reference_is_up_to_date():
 
 def test_config_reference_documents_every_key_with_unit_and_range():
     text = docs.config_markdown()
-    for key in docs.KEYS:
-        assert f"| `{key}` |" in text, key
+    for _, doc in docs.all_key_docs():
+        assert f"| `{doc.key}` |" in text, doc.key
     row = next(line for line in text.splitlines() if line.startswith("| `render.beta` |"))
     meaning = "Ω3, stereo angle in degrees (cameras at ±β/2)"
     assert row == f"| `render.beta` | `0.0` | {meaning} | degrees | [-90, 90] |"
 
 
-def test_a_key_without_documentation_is_reported(monkeypatch):
-    keys = dict(docs.KEYS)
-    del keys["render.beta"]
-    monkeypatch.setattr(docs, "KEYS", keys | {"render.beta": (None, "", "")})
-    assert docs.undocumented_keys() == []  # the file's comment gives the meaning
-    monkeypatch.setattr(docs, "KEYS", {k: v for k, v in keys.items() if k != "seed"})
-    assert "render.beta" in docs.undocumented_keys() and "seed" in docs.undocumented_keys()
+def _config_text() -> str:
+    return (ROOT / "conf" / "config.yaml").read_text(encoding="utf-8")
+
+
+def test_a_key_without_documentation_is_reported(tmp_path, monkeypatch):
+    conf = tmp_path / "conf"
+    shutil.copytree(ROOT / "conf", conf)
+    monkeypatch.setattr(docs, "conf_root", lambda: conf)
+    assert docs.undocumented_keys() == []
+    mip = conf / "render" / "mip.yaml"
+    text = mip.read_text(encoding="utf-8")
+    beta = "beta: 0.0                # Ω3, stereo angle in degrees (cameras at ±β/2)\n"
+    assert beta in text
+    mip.write_text(text.replace(beta, "beta: 0.0\n"), encoding="utf-8")  # and its annotation
+    config = conf / "config.yaml"  # a run setting takes its meaning from the file's comment
+    config.write_text(_config_text().replace("seed: 0                  # volume", "seed: 0\n# "))
+    rtol = conf / "estimator" / "theoretical.yaml"
+    rtol.write_text(
+        rtol.read_text(encoding="utf-8").replace("#   allowed: null or number ≥ 0\n", "")
+    )
+    missing = docs.undocumented_keys()
+    assert "render/mip.yaml: render.beta" in missing and "config.yaml: seed" in missing
+    assert "estimator/theoretical.yaml: estimator.pinv.rtol" in missing
+    assert "estimator/theoretical.yaml: estimator.pinv.atol" not in missing  # (its unit stays)
+    assert docs.main(["--output", str(tmp_path / "config.md")]) == 1
 
 
 def test_docs_check_fails_on_a_stale_file(tmp_path, capsys):

@@ -62,9 +62,14 @@ def test_a_null_count_of_images_waits_for_the_source_but_is_checked_when_given()
 
 
 def test_the_configuration_reference_takes_the_settings_declarations():
-    from torchstereo.docs import KEYS
+    from torchstereo.config import conf_files
+    from torchstereo.docs import documented_keys
 
     docs = setting_docs()
     assert "n_images" in docs and "auc_interval" not in docs  # (an images key, documented there)
-    for name, declared in docs.items():
-        assert KEYS[name] == declared, name
+    text = (conf_files() / "config.yaml").read_text(encoding="utf-8")
+    reference = {doc.key: doc for doc in documented_keys(text, None)}
+    for name, (meaning, unit, allowed) in docs.items():
+        doc = reference[name]
+        assert (doc.unit, doc.allowed) == (unit, allowed), name
+        assert doc.meaning and doc.meaning == (meaning or doc.meaning), name

@@ -1,15 +1,26 @@
 """``python -m torchstereo.docs``: the configuration reference, generated from the configs.
 
-Every file of ``conf/`` opens with a comment that says what it is, and most keys carry an
-inline comment that says what they mean. :data:`KEYS` adds, for every key, what a comment
-does not hold: its unit and allowed range (those the constructors and
-``torchstereo.engine.checks`` enforce), and its meaning where the file has no comment. From
-these and the files' defaults this module writes ``docs/config.md`` and the lists of the
-command line's ``--help`` (``conf/hydra/help/torchstereo.yaml``, through the ``torchstereo_help``
-resolver).
+Every file of ``conf/`` opens with a comment that says what it is, and documents each of its
+keys where it sets it: the key's inline comment says what it means, and a continuation comment
+line directly below it holds its unit and allowed values (those the constructors and
+``torchstereo.engine.checks`` enforce)::
+
+    std: 1.0                 # standard deviation σ of the noise
+                             #   unit: data units; allowed: number > 0
+
+A continuation line is a comment-only line right below the key (or below its previous
+continuation line) whose ``#`` stands at or right of the column of the key's own comment. Those
+that come first carry the rest of a long meaning; the one that starts with ``unit:`` or
+``allowed:`` begins the annotation, ``unit: …; allowed: …``, either part left out when empty,
+and the lines below it continue the annotation. The run-level keys of config.yaml
+(``n_images``, ``seed``, …) take their unit and allowed values, and their meaning where they
+declare one, from :class:`torchstereo.settings.RunSettings` (:func:`setting_docs`): the file
+gives them only a comment. From these and the files' defaults this module writes
+``docs/config.md`` and the lists of the command line's ``--help``
+(``conf/hydra/help/torchstereo.yaml``, through the ``torchstereo_help`` resolver).
 
 ``python -m torchstereo.docs`` rewrites docs/config.md; ``--check`` exits 1 when it is out of
-date. A key added to a config without an entry in :data:`KEYS` fails the tests.
+date, or when a key of a config has no meaning or no allowed values (:func:`undocumented_keys`).
 """
 
 from __future__ import annotations
@@ -19,364 +30,11 @@ import re
 import sys
 import textwrap
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from torchstereo.settings import setting_docs
-
-#: ``key: (meaning or None for the file's own comment, unit, allowed values)``. A key is
-#: ``group.key`` (``render.beta``), or a top-level key of config.yaml (``n_images``).
-KEYS: dict[str, tuple[str | None, str, str]] = {
-    # config.yaml (the run's own settings are declared in torchstereo.settings, added below)
-    "size": (None, "voxels", "integer ≥ 1, or [D, H, W] of integers ≥ 1"),
-    "roi": (None, "pixels or voxels", "null, or integers ≥ 1 within the views"),
-    "roi_center": (None, "pixels", "null, or [row, col] that keeps the roi inside the views"),
-    "output_dir": (None, "path", "null (derived from the configuration) or a folder"),
-    "sweep": (None, "degrees; display scale", "null, or lists under the keys beta, amplitude"),
-    # background
-    "background._target_": ("the volume class Hydra instantiates", "", "a class name"),
-    "background.size": ("volume edge (the run's `size`)", "voxels", "as `size`"),
-    "background.mean": ("mean of the noise", "data units", "finite number"),
-    "background.std": ("standard deviation σ of the noise", "data units", "number > 0"),
-    "background.rng": (
-        "white noise: mt19937 (per-volume generators on the CPU, the published streams) or "
-        "philox (counter-based Philox4x32-10 normals made on the device)",
-        "—",
-        "mt19937, philox",
-    ),
-    "background.n_lumps": (
-        "mean number of lumps in the padded volume",
-        "lumps",
-        "number ≥ 0 (an integer when poisson is false)",
-    ),
-    "background.lump_variance": ("variance σ² of each Gaussian lump", "voxels²", "number > 0"),
-    "background.lump_amplitude": (
-        "amplitude of each lump (the paper: 0.03 on the display scale, 0.239 data units)",
-        "data units",
-        "finite number",
-    ),
-    "background.padding": (
-        "margin around the cube where lump centres may fall (null: 12 × the lump variance)",
-        "voxels",
-        "null or number ≥ 0",
-    ),
-    "background.poisson": (
-        "draw the lump count from a Poisson law (true) or fix it (false)",
-        "",
-        "true | false",
-    ),
-    "background.k_bar": ("mean number of clusters K̄", "clusters", "number ≥ 0"),
-    "background.n_bar": ("mean number of blobs per cluster N̄", "blobs", "number ≥ 0"),
-    "background.lx": ("blob length Lx", "voxels", "number > 0"),
-    "background.ly": ("blob length Ly", "voxels", "number > 0"),
-    "background.lz": ("blob length Lz", "voxels", "number > 0"),
-    "background.alpha": ("blob profile α of exp(−α·|r|^β / L)", "", "number > 0"),
-    "background.beta": ("blob profile exponent β", "", "number > 0"),
-    "background.sigma": (
-        "spread σ of the blobs around their cluster centre, per axis",
-        "voxels",
-        "number > 0",
-    ),
-    "background.amplitude": ("blob amplitude", "data units", "finite number"),
-    "background.absent": (
-        "the signal-absent images (images.absent of experiment=user_images)",
-        "path",
-        "a file (.npy, .npz, .h5, .nii, .tif), a folder or a glob of PNG/TIFF files",
-    ),
-    "background.present": (
-        "the signal-present images (images.present), the shape of the absent ones",
-        "path",
-        "as background.absent",
-    ),
-    "background.layout": (
-        "what a 4-D stack holds (images.layout)",
-        "",
-        "null (3-D stacks: images) | images | views | volumes",
-    ),
-    "background.split": (
-        "which images train the template and which test it (images.split)",
-        "",
-        "null (given with test images, else holdout) | holdout | resubstitution | given",
-    ),
-    "background.test_absent": (
-        "the signal-absent test images of a given split (images.test_absent)",
-        "",
-        "null, or a path like images.absent (with test_present)",
-    ),
-    "background.test_present": (
-        "the signal-present test images of a given split (images.test_present)",
-        "",
-        "null, or a path like images.present (with test_absent)",
-    ),
-    "background.scan": (
-        "check every image when the stage is built (false: the run does, after its size checks)",
-        "",
-        "true | false",
-    ),
-    "background.split_index": (
-        "which seeded holdout split (repeated splits; images.split_index)",
-        "",
-        "integer ≥ 0",
-    ),
-    "background.test_fraction": (
-        "fraction of each class held out for testing (images.test_fraction)",
-        "",
-        "number in (0, 1), leaving ≥ 1 test and ≥ 2 training images",
-    ),
-    "background.seed": ("the holdout permutation's seed (the run's `seed`)", "", "integer ≥ 0"),
-    # experiment=user_images: the images.* keys (the background, render and signal read them)
-    "images.absent": (
-        None,
-        "path",
-        "a file (.npy, .npz, .h5, .nii, .tif), a folder or a glob of PNG/TIFF files (required)",
-    ),
-    "images.present": (None, "path", "as images.absent, the same shape (required)"),
-    "images.layout": (None, "", "null (3-D stacks: images) | images | views | volumes"),
-    "images.dataset": (None, "", "null (the only one) or a name in both files"),
-    "images.test_absent": (None, "path", "null, or as images.absent (with test_present)"),
-    "images.test_present": (None, "path", "null, or as images.present (with test_absent)"),
-    "images.split": (None, "", "null | holdout | resubstitution | given"),
-    "images.test_fraction": (
-        None,
-        "",
-        "number in (0, 1), leaving ≥ 1 test and ≥ 2 training images",
-    ),
-    "images.split_index": (None, "", "integer ≥ 0"),
-    "images.signal": (None, "data units", "null, or a .npy image (H, W) or item"),
-    "images.auc_interval": (None, "", "delong | bootstrap"),
-    "render.layout": (
-        "volumes: the given views are slices (Platiša designs, 3-D roi)",
-        "",
-        "null | images | views | volumes",
-    ),
-    "signal.values": (
-        "the known Δ of given images (images.signal)",
-        "data units",
-        "null (estimated from the class means), or a .npy image (H, W) or item",
-    ),
-    "background.path": (
-        "the file of volumes (.npy, .npz, .h5, .nii)",
-        "path",
-        "an existing file (required)",
-    ),
-    "background.dataset": (
-        "the array or HDF5 dataset to read (null: the only one)",
-        "",
-        "null or a name in the file",
-    ),
-    "background.streams": (
-        "disjoint blocks the file is split into (one per class)",
-        "blocks",
-        "integer ≥ 1",
-    ),
-    "background.standardize": (
-        "subtract the file's grand mean, divide by its standard deviation",
-        "",
-        "true | false",
-    ),
-    # signal
-    "signal._target_": ("the factory Hydra calls", "", "torchstereo.config.make_signal"),
-    "signal.kind": (
-        "3D spot in the voxels (before S) or 2D spot in each view",
-        "",
-        "gaussian3d | gaussian2d",
-    ),
-    "signal.amplitude": (None, "display scale (0–1 of 8 bits) or data units", "finite number"),
-    "signal.units": (
-        "the scale of amplitude: display (a′ · 255 / 32 data units) or data",
-        "",
-        "display | data",
-    ),
-    "signal.variance": ("variance of the Gaussian spot", "voxels² (pixels² in 2D)", "number > 0"),
-    "signal.center": (
-        "centre of the spot (null: the centre of the volume or view)",
-        "voxels (pixels in 2D)",
-        "null or one coordinate per axis",
-    ),
-    "signal.size": ("volume edge (the run's `size`)", "voxels", "as `size`"),
-    # render
-    "render._target_": ("the factory Hydra calls", "", "torchstereo.config.make_renderer"),
-    "render.method": (
-        "the rendering x: maximum or minimum intensity projection, absorption, "
-        "one slice, every slice",
-        "",
-        "mip | minip | absorption | slice | volume",
-    ),
-    "render.n_cameras": ("Ω2, number of cameras", "cameras", "integer ≥ 1 (1 needs beta = 0)"),
-    "render.beta": (None, "degrees", "[-90, 90]"),
-    "render.axis": (
-        "Ω4, rotation axis of the cameras (x, y, z)",
-        "",
-        "3 finite numbers, not all 0 when beta ≠ 0",
-    ),
-    "render.projection": (None, "", "orthographic | perspective"),
-    "render.pixel_ratio": (None, "pixels per voxel", "number > 0"),
-    "render.size": ("volume edge (the run's `size`)", "voxels", "as `size`"),
-    "render.alpha": ("absorption opacity per voxel (1: the first voxel hit)", "", "(0, 1]"),
-    "render.backend": (
-        "how rays are read: a precomputed ray plan or torch grid_sample",
-        "",
-        "plan | grid_sample",
-    ),
-    "render.interpolation": (
-        "null: exact traversal (plan) or trilinear (grid_sample)",
-        "",
-        "null | exact (plan only) | nearest | trilinear",
-    ),
-    "render.samples_per_voxel": (
-        "samples per voxel along a ray (sampled interpolation only)",
-        "samples",
-        "integer ≥ 1",
-    ),
-    "render.slice_index": (None, "slice", "null or integer in [0, D)"),
-    "render.plan_cache": (
-        "where ray plans slow to build (a large or oblique rig) are kept across runs (null: "
-        "$TORCHSTEREO_PLAN_CACHE, else ~/.cache/torchstereo/plans). A cached plan equals the "
-        "built one, so the key is not in the run fingerprint",
-        "folder",
-        "null | a folder | false",
-    ),
-    # display
-    "display._target_": ("the display operator class Hydra instantiates", "", "a class name"),
-    "display.left_to_right": (
-        "leakage c of the left image into the right eye",
-        "fraction",
-        "[0, 1]",
-    ),
-    "display.right_to_left": (
-        "leakage of the right image into the left eye (null: as left_to_right)",
-        "fraction",
-        "null or [0, 1]",
-    ),
-    "display.map_path": (
-        "per-pixel crosstalk maps (.npy [H, W] or [2, H, W], .csv)",
-        "path",
-        "null or an existing file",
-    ),
-    "display.std": (
-        "absolute floor of the display noise standard deviation",
-        "data units",
-        "number ≥ 0",
-    ),
-    "display.relative": ("noise standard deviation per unit of |L|", "", "number ≥ 0"),
-    "display.bits": ("bit depth of the gray levels", "bits", "integer in [1, 16]"),
-    "display.gray_offset": (
-        "gray level of data value 0 (null: 128 at 8 bits)",
-        "gray levels",
-        "null or [0, 2^bits − 1]",
-    ),
-    "display.gray_scale": (
-        "gray levels per data unit (null: 32 at 8 bits)",
-        "gray levels",
-        "null or number > 0",
-    ),
-    "display.rounding": ("how data become integer levels", "", "nearest | truncate"),
-    "display.ops": (
-        "display operators applied in order (each a `_target_` node)",
-        "",
-        "list of display operators",
-    ),
-    # channels
-    "channels._target_": (
-        "the channel specification Hydra instantiates",
-        "",
-        "ChannelSpec | PlatisaSpec",
-    ),
-    "channels.kind": ("the channel family", "", "laguerre_gauss | dense_dog | gabor | sparse_dog"),
-    "channels.n_channels": (
-        "channels per view (per slice for the Platiša designs)",
-        "channels",
-        "integer ≥ 1",
-    ),
-    "channels.width": (
-        "Laguerre–Gauss width a (unused by the other kinds); auto: LCD_CT's rule a = 2/3 × the "
-        "signal's diameter (a Gaussian of variance v: diameter 4√v), ChannelSpec.for_signal",
-        "pixels",
-        "number > 0, or auto (laguerre_gauss)",
-    ),
-    "channels.n_bands": (None, "octave bands", "integer ≥ 1 (gabor)"),
-    "channels.n_orientations": (None, "orientations", "integer ≥ 1 (gabor)"),
-    "channels.phases": (None, "radians", "non-empty list of numbers (gabor)"),
-    "channels.f_max": (None, "cycles/pixel", "(0, 0.5] (gabor)"),
-    "channels.sigma0": (
-        "σ of the first channel's profiles (null: the kind's published value)",
-        "cycles/pixel",
-        "null or number > 0 (sparse_dog, dense_dog)",
-    ),
-    "channels.alpha": (None, "", "null or number > 1 (sparse_dog, dense_dog)"),
-    "channels.q": (None, "", "null or number > 1 (sparse_dog, dense_dog)"),
-    "channels.sampling": (None, "", "dft | analytic (sparse_dog)"),
-    "channels.internal_noise_std": (
-        "standard deviation of the internal noise added to every channel output",
-        "channel output units",
-        "number ≥ 0",
-    ),
-    "channels.design": ("the Platiša CHO design", "", "ss | msa | msb | msc | v"),
-    "channels.n_train": (
-        "training images per class for the slice templates",
-        "images",
-        "integer ≥ 2",
-    ),
-    "channels.templates": (None, "", "null or [slices, n_channels] numbers"),
-    "channels.n_depth_channels": (None, "channels", "null or integer ≥ 1 (design msc only)"),
-    # estimator
-    "estimator._target_": ("the estimator specification", "", "torchstereo.config.EstimatorSpec"),
-    "estimator.name": (
-        "which Hotelling SNR estimator",
-        "",
-        "theoretical | known_difference | unknown_means",
-    ),
-    "estimator.pooled": (
-        "known_difference: pool both classes with adjusted means",
-        "",
-        "true | false",
-    ),
-    "estimator.level": (None, "probability", "(0, 1)"),
-    "estimator.interval": (
-        "auto: exact for Gaussian data (white noise through a linear S and T), else "
-        "influence: the exact interval rescaled by the influence-function SE ratio of the "
-        "decision variable, valid for non-Gaussian images; exact: always the Gaussian theory",
-        "",
-        "auto | exact | influence",
-    ),
-    "estimator.interval_sample": (
-        "images per class (the first ones) whose decision variables wᵀg give the skewness "
-        "and kurtosis of the influence interval",
-        "images",
-        "0 (none: exact intervals only) or an integer >= 100 (at most n_images are used)",
-    ),
-    "estimator.pinv.atol": (
-        "keep eigenvalues λ > atol (Matlab's pinv(K, atol); the paper: "
-        "1e-4); null with rtol null: the structural rank",
-        "data units²",
-        "null or number ≥ 0",
-    ),
-    "estimator.pinv.rtol": ("keep eigenvalues λ > rtol·λmax", "", "null or number ≥ 0"),
-    # fabric (Lightning Fabric's own arguments)
-    "fabric._target_": (
-        "what launches the ranks",
-        "",
-        "torchstereo.engine.single.make_fabric (one process: no Lightning import) | "
-        "lightning_fabric.Fabric",
-    ),
-    "fabric.accelerator": ("device kind", "", "auto | cpu | gpu | cuda | mps"),
-    "fabric.devices": (
-        "devices (processes) per node; -1: every visible GPU",
-        "devices",
-        "integer ≥ 1 or -1",
-    ),
-    "fabric.strategy": ("how processes are launched", "", "auto | ddp | ddp_spawn"),
-    "fabric.num_nodes": ("nodes", "nodes", "integer ≥ 1"),
-    "fabric.precision": (
-        "Fabric precision plug-in; the moments are float64 whatever it is",
-        "",
-        "32-true",
-    ),
-    # observer (set by the observer and experiment files)
-    "observer.name": ("the observer's name in logs, results and folder names", "", "any string"),
-}
-KEYS.update(setting_docs())
 
 #: The keys the command line's ``--help`` lists: those that README.md, docs/ and the experiment
 #: files set most often besides the experiment and the groups (counted when this list was made:
@@ -392,6 +50,8 @@ MOST_USED_KEYS = (
 #: The default shown for a key that every option of a global group sets itself.
 PER_OPTION = "(each option's)"
 _KEY_LINE = re.compile(r"^(?P<indent> *)(?P<key>[A-Za-z_][\w]*):(?P<rest>.*)$")
+_COMMENT_LINE = re.compile(r"^(?P<indent> *)#(?P<body>.*)$")
+_ANNOTATION = ("unit:", "allowed:")
 
 
 @dataclass(frozen=True)
@@ -434,12 +94,26 @@ def summary(text: str, width: int = 76) -> str:
     return textwrap.shorten(first, width=width, placeholder=" …")
 
 
-def inline_comments(text: str) -> dict[str, str]:
-    """``{dotted key: its inline comment}`` of a YAML file (block mappings; list items and
-    their keys are not followed)."""
-    comments: dict[str, str] = {}
+def parse_annotation(text: str) -> tuple[str, str]:
+    """``(unit, allowed)`` of an annotation ``unit: …; allowed: …`` (either part may be absent;
+    a unit may itself hold ``;``, as ``degrees; display scale``)."""
+    text = " ".join(text.split())
+    if text.startswith("unit:"):
+        unit, _, allowed = text.removeprefix("unit:").partition("; allowed:")
+        return unit.strip(), allowed.strip()
+    if text.startswith("allowed:"):
+        return "", text.removeprefix("allowed:").strip()
+    raise ValueError(f"an annotation starts with 'unit:' or 'allowed:', got {text!r}")
+
+
+def key_comments(text: str) -> dict[str, tuple[str, str, str]]:
+    """``{dotted key: (meaning, unit, allowed)}`` of the commented keys of a YAML file, read from
+    each key's inline comment and its continuation lines (the module docstring says how).
+    Block mappings only: list items and their keys are not followed."""
+    docs: dict[str, tuple[str, str, str]] = {}
     stack: list[tuple[int, str]] = []
-    for line in text.splitlines():
+    lines = text.splitlines()
+    for number, line in enumerate(lines):
         match = _KEY_LINE.match(line)
         if match is None:
             continue
@@ -448,11 +122,37 @@ def inline_comments(text: str) -> dict[str, str]:
             stack.pop()
         path = ".".join([*(name for _, name in stack), key])
         value, _, comment = rest.partition("#")
-        if comment.strip() and "'" not in value and '"' not in value:
-            comments[path] = " ".join(comment.split())
         if not value.strip():
             stack.append((indent, key))
-    return comments
+        if not comment.strip() or "'" in value or '"' in value:
+            continue
+        column = len(line) - len(rest) + len(value)  # where the key's own `#` stands
+        meaning, annotation = [], []
+        for body in [comment, *_continuation(lines[number + 1 :], column)]:
+            body = body.strip()
+            if annotation or body.startswith(_ANNOTATION):
+                annotation.append(body)
+            else:
+                meaning.append(body)
+        unit, allowed = parse_annotation(" ".join(annotation)) if annotation else ("", "")
+        docs[path] = (" ".join(" ".join(meaning).split()), unit, allowed)
+    return docs
+
+
+def _continuation(lines: list[str], column: int) -> Iterator[str]:
+    """The bodies of the comment-only lines at the head of ``lines`` whose ``#`` stands at or
+    right of ``column``."""
+    for line in lines:
+        match = _COMMENT_LINE.match(line)
+        if match is None or len(match["indent"]) < column:
+            return
+        yield match["body"]
+
+
+def inline_comments(text: str) -> dict[str, str]:
+    """``{dotted key: its meaning}``: the inline comment with its continuation lines, without
+    the unit and allowed values (:func:`key_comments`)."""
+    return {key: meaning for key, (meaning, _, _) in key_comments(text).items() if meaning}
 
 
 def flatten(node: dict, prefix: str = "") -> Iterator[tuple[str, Any]]:
@@ -470,32 +170,41 @@ def _yaml(text: str) -> dict:
     return OmegaConf.to_container(OmegaConf.create(text), resolve=False) or {}
 
 
-def _file_keys(text: str, group: str | None) -> Iterator[tuple[str, Any, str]]:
-    """``(name, default, inline comment)`` of every key of one config file (``group``: None
-    for config.yaml, whose ``defaults`` and ``hydra`` sections are Hydra's)."""
+def _file_keys(text: str, group: str | None) -> Iterator[tuple[str, str, Any]]:
+    """``(name, key in the file, default)`` of every key of one config file (``group``: None
+    for config.yaml, whose ``defaults`` and ``hydra`` sections are Hydra's; ``observer``: a
+    global file, whose own keys are those of its ``observer`` node)."""
     content = _yaml(text)
     content.pop("defaults", None)
     if group is None:
         content.pop("hydra", None)
-    comments = inline_comments(text)
+    if group == "observer":
+        for key, default in flatten({"observer": content.get("observer") or {}}):
+            yield key, key, default
+        return
     for key, default in flatten(content):
-        yield (key if group is None else f"{group}.{key}"), default, comments.get(key, "")
+        yield (key if group is None else f"{group}.{key}"), key, default
 
 
 def documented_keys(text: str, group: str | None) -> list[KeyDoc]:
-    """Every key of one config file with its documentation."""
+    """Every key of one config file with its documentation: the file's comments, and for a run
+    setting of config.yaml the declaration in torchstereo.settings."""
+    comments = key_comments(text)
+    declared = setting_docs() if group is None else {}
     docs = []
-    for name, default, comment in _file_keys(text, group):
-        meaning, unit, allowed = KEYS[name]
-        docs.append(KeyDoc(name, default, meaning or comment, unit, allowed))
+    for name, key, default in _file_keys(text, group):
+        meaning, unit, allowed = comments.get(key, ("", "", ""))
+        if name in declared:
+            doc, unit, allowed = declared[name]
+            meaning = doc or meaning
+        docs.append(KeyDoc(name, default, meaning, unit, allowed))
     return docs
 
 
 def experiment_keys(option: str) -> list[KeyDoc]:
     """The keys of the nodes an experiment file defines for itself (``images.*`` of
     experiment=user_images): mappings that are neither a config group, ``observer`` nor a
-    key of config.yaml (``sweep``).
-    A key missing from :data:`KEYS` keeps its file comment as its meaning."""
+    key of config.yaml (``sweep``)."""
     if option in (None, "None", "null"):
         return []
     path = conf_root() / "experiment" / f"{option}.yaml"
@@ -506,31 +215,37 @@ def experiment_keys(option: str) -> list[KeyDoc]:
     groups = {group for group, _ in group_options()} | {"observer", "hydra", "defaults"}
     groups |= set(_yaml((conf_root() / "config.yaml").read_text(encoding="utf-8")))  # sweep
     own = {k for k, v in content.items() if isinstance(v, dict) and k not in groups}
-    comments = inline_comments(text)
-    docs = []
-    for key, default in flatten({k: content[k] for k in sorted(own)}):
-        meaning, unit, allowed = KEYS.get(key, (None, "", ""))
-        docs.append(KeyDoc(key, default, meaning or comments.get(key, ""), unit, allowed))
-    return docs
+    comments = key_comments(text)
+    return [
+        KeyDoc(key, default, *comments.get(key, ("", "", "")))
+        for key, default in flatten({k: content[k] for k in sorted(own)})
+    ]
+
+
+def all_key_docs() -> list[tuple[str, KeyDoc]]:
+    """``(file, documentation)`` of every key that a config file defines: config.yaml, every
+    option of a group, the ``observer`` node of the observer files and the experiments' own
+    nodes. ``file`` is the file's path under ``conf/``."""
+    root = conf_root()
+    out = [("config.yaml", d) for d in documented_keys(_read("config.yaml"), None)]
+    for group, option in group_options():
+        name = f"{group}/{option}.yaml"
+        if group == "experiment":
+            out += [(name, doc) for doc in experiment_keys(option)]
+        else:
+            out += [(name, doc) for doc in documented_keys(_read(name, root), group)]
+    return out
+
+
+def _read(name: str, root: Path | None = None) -> str:
+    return ((root or conf_root()) / name).read_text(encoding="utf-8")
 
 
 def undocumented_keys() -> list[str]:
-    """Keys of the configs that :data:`KEYS` lacks, or that have no meaning anywhere."""
-    root = conf_root()
-    sources = [(None, (root / "config.yaml").read_text(encoding="utf-8"))]
-    for group, option in group_options():
-        if group not in ("experiment", "observer"):
-            sources.append((group, (root / group / f"{option}.yaml").read_text(encoding="utf-8")))
-    missing = {
-        name
-        for group, text in sources
-        for name, _, comment in _file_keys(text, group)
-        if name not in KEYS or not (KEYS[name][0] or comment)
-    }
-    for group, option in group_options():
-        if group == "experiment":
-            missing |= {doc.key for doc in experiment_keys(option) if not doc.meaning}
-    return sorted(missing)
+    """Keys of the configs without a meaning or without allowed values, as ``file: key``."""
+    return sorted(
+        {f"{file}: {doc.key}" for file, doc in all_key_docs() if not (doc.meaning and doc.allowed)}
+    )
 
 
 def group_options() -> list[tuple[str, str]]:
@@ -715,12 +430,12 @@ def config_markdown() -> str:
         "# Configuration reference",
         "",
         "Generated by `python -m torchstereo.docs` from the files of `conf/` (each file's",
-        "opening comment, its keys, their defaults and comments) and the units and allowed",
-        "values in `torchstereo/docs.py`; do not edit by hand (a test fails when this page is",
-        "out of date). Set a key on the command line (`python -m torchstereo render.beta=10`),",
-        "choose a group's option with `group=option` (`background=lumpy`), or pass the same",
-        "overrides to `torchstereo.compose([...])`. `python -m torchstereo --cfg job` prints",
-        "the composed configuration.",
+        "opening comment, its keys, their defaults and comments: each key's meaning, unit and",
+        "allowed values) and the run settings of `torchstereo/settings.py`; do not edit by hand",
+        "(a test fails when this page is out of date). Set a key on the command line",
+        "(`python -m torchstereo render.beta=10`), choose a group's option with `group=option`",
+        "(`background=lumpy`), or pass the same overrides to `torchstereo.compose([...])`.",
+        "`python -m torchstereo --cfg job` prints the composed configuration.",
         "",
         "## Run settings (`config.yaml`)",
         "",
@@ -736,8 +451,11 @@ def config_markdown() -> str:
         out += [f"## `{group}`", ""]
         out += [f"Choose with `{group}=NAME`; default: `{_value(default)}`.", ""]
         if group == "observer":  # global files: their own keys, set by every option
-            own = [k for k in KEYS if k.startswith("observer.")]
-            out += _table([KeyDoc(k, PER_OPTION, *KEYS[k]) for k in own])
+            own: dict[str, KeyDoc] = {}  # each key as the first option documents it
+            for option in by_group[group]:
+                for doc in documented_keys(_read(f"{group}/{option}.yaml", root), group):
+                    own.setdefault(doc.key, replace(doc, default=PER_OPTION))
+            out += _table(list(own.values()))
         for option in by_group[group]:
             out += [f"### `{group}={option}`", "", describe(group, option), ""]
             if group in ("experiment", "observer"):
@@ -765,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
     options = parser.parse_args(argv)
     missing = undocumented_keys()
     if missing:
-        print(f"keys without units and ranges in torchstereo/docs.py: {missing}", file=sys.stderr)
+        print(f"keys without a meaning or allowed values in conf/: {missing}", file=sys.stderr)
         return 1
     text = config_markdown()
     if options.check:

@@ -1,7 +1,9 @@
 # A full emulated stereo display: 8-bit quantisation, DICOM GSDF luminance (cd/m², ambient light
 # included), 2% symmetric crosstalk, and luminance-dependent display noise.
-_target_: torchstereo.display.Compose
-ops:
+_target_: torchstereo.display.Compose  # the display operator class Hydra instantiates
+                                       #   allowed: a class name
+ops:                     # display operators applied in order (each a `_target_` node)
+                         #   allowed: list of display operators
   - _target_: torchstereo.display.Quantize
     bits: 8
   - _target_: torchstereo.display.GSDF

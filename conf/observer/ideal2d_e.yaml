@@ -8,4 +8,5 @@ defaults:
   - override /estimator: known_difference
 
 observer:
-  name: Ideal2D_E
+  name: Ideal2D_E        # the observer's name in logs, results and folder names
+                         #   allowed: any string

@@ -7,4 +7,5 @@ defaults:
   - override /estimator: theoretical
 
 observer:
-  name: Ideal2D_T
+  name: Ideal2D_T        # the observer's name in logs, results and folder names
+                         #   allowed: any string

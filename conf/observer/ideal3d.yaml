@@ -8,4 +8,5 @@ defaults:
   - override /estimator: known_difference
 
 observer:
-  name: Ideal3D
+  name: Ideal3D          # the observer's name in logs, results and folder names
+                         #   allowed: any string

@@ -7,7 +7,8 @@ defaults:
   - override /estimator: known_difference
 
 observer:
-  name: Stereo_2D
+  name: Stereo_2D        # the observer's name in logs, results and folder names
+                         #   allowed: any string
 render:
   n_cameras: 2
   beta: 0.0

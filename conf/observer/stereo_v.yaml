@@ -7,4 +7,5 @@ defaults:
   - override /estimator: unknown_means
 
 observer:
-  name: Stereo_V
+  name: Stereo_V         # the observer's name in logs, results and folder names
+                         #   allowed: any string

@@ -2,5 +2,8 @@
 defaults:
   - mip
   - _self_
-method: absorption
-alpha: 1.0
+method: absorption       # the rendering x: maximum or minimum intensity projection, absorption, one
+                         # slice, every slice
+                         #   allowed: mip | minip | absorption | slice | volume
+alpha: 1.0               # absorption opacity per voxel (1: the first voxel hit)
+                         #   allowed: (0, 1]

@@ -2,5 +2,8 @@
 defaults:
   - mip
   - _self_
-method: slice
-n_cameras: 1
+method: slice            # the rendering x: maximum or minimum intensity projection, absorption, one
+                         # slice, every slice
+                         #   allowed: mip | minip | absorption | slice | volume
+n_cameras: 1             # Ω2, number of cameras
+                         #   unit: cameras; allowed: integer ≥ 1 (1 needs beta = 0)
