@@ -13,6 +13,7 @@ import pytest
 
 from torchstereo import docs
 from torchstereo.bench import __main__ as bench
+from torchstereo.settings import setting_docs
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -83,6 +84,47 @@ def test_config_reference_documents_every_key_with_unit_and_range():
     assert row == f"| `render.beta` | `0.0` | {meaning} | degrees | [-90, 90] |"
 
 
+#: Keys that legitimately have no allowed values (none today: every key says what it takes).
+WITHOUT_ALLOWED: frozenset[str] = frozenset()
+
+
+def test_every_key_of_every_config_file_has_a_meaning_and_allowed_values():
+    found = docs.all_key_docs()
+    files = {file for file, _ in found}
+    assert {"config.yaml", "background/white.yaml", "observer/stereo_v.yaml"} <= files
+    assert "experiment/user_images.yaml" in files  # its own images.* node
+    assert len(found) > 200  # every option file's keys, not only the defaults
+    for file, doc in found:
+        assert doc.meaning, f"{file}: {doc.key} has no meaning"
+        assert doc.allowed or doc.key in WITHOUT_ALLOWED, f"{file}: {doc.key} has no allowed values"
+
+
+def test_a_key_of_several_options_of_a_group_has_one_unit_and_range():
+    seen: dict[str, tuple[str, str, str]] = {}
+    several = set()
+    for file, doc in docs.all_key_docs():
+        if file.startswith("experiment/"):
+            continue  # an experiment's own node is one file's
+        if doc.key in seen:
+            several.add(doc.key)
+            first, unit, allowed = seen[doc.key]
+            assert (doc.unit, doc.allowed) == (unit, allowed), f"{doc.key}: {file} vs {first}"
+        else:
+            seen[doc.key] = (file, doc.unit, doc.allowed)
+    assert {"background.size", "channels.width", "observer.name", "render.method"} <= several
+
+
+def test_run_settings_keep_their_unit_and_range_in_the_settings_only():
+    comments = docs.key_comments(_config_text())
+    declared = setting_docs()
+    assert "n_images" in comments and "n_images" in declared
+    for key, (_, unit, allowed) in comments.items():
+        if key in declared:
+            assert (unit, allowed) == ("", ""), f"{key}: its unit and range are in settings.py"
+    own = {doc.key: doc for doc in docs.documented_keys(_config_text(), None)}
+    assert own["roi"].unit == "pixels or voxels" and own["seed"].allowed == "integer ≥ 0"
+
+
 def _config_text() -> str:
     return (ROOT / "conf" / "config.yaml").read_text(encoding="utf-8")
 
@@ -121,6 +163,42 @@ def test_docs_check_fails_on_a_stale_file(tmp_path, capsys):
 def test_inline_comments_follow_nesting():
     text = "a: 1  # one\nb:\n  c: 2   # two\n  d: 3\ne: [1, 2]  # list\n"
     assert docs.inline_comments(text) == {"a": "one", "b.c": "two", "e": "list"}
+
+
+def test_a_key_comment_gives_the_meaning_then_the_unit_and_allowed_values():
+    text = (
+        "# a file\n"
+        "std: 1.0        # standard deviation σ\n"
+        "                # of the noise\n"
+        "                #   unit: data units; allowed: number > 0\n"
+        "bare: 2\n"
+        "sweep: null     # a grid\n"
+        "                #   unit: degrees; display scale; allowed: null, or lists under\n"
+        "                #     the keys beta, amplitude\n"
+        "# a comment about what follows, not a continuation\n"
+        "node:\n"
+        "  kind: a       # which one\n"
+        "                #   allowed: a | b\n"
+        "  # about size, left of the comment column: not kind's\n"
+        "  size: 3       # edge\n"
+        "                #   unit: voxels\n"
+    )
+    assert docs.key_comments(text) == {
+        "std": ("standard deviation σ of the noise", "data units", "number > 0"),
+        "sweep": (
+            "a grid",
+            "degrees; display scale",
+            "null, or lists under the keys beta, amplitude",
+        ),
+        "node.kind": ("which one", "", "a | b"),
+        "node.size": ("edge", "voxels", ""),
+    }
+    found = {doc.key: doc for doc in docs.documented_keys(text, "group")}
+    assert found["group.bare"] == docs.KeyDoc("group.bare", 2, "", "", "")  # undocumented
+    assert found["group.std"].default == 1.0 and found["group.node.size"].unit == "voxels"
+    assert docs.parse_annotation("allowed: x | y") == ("", "x | y")
+    with pytest.raises(ValueError, match="unit:"):
+        docs.parse_annotation("voxels")
 
 
 # ---------------------------------------------------------------------------- bench
