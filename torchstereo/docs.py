@@ -26,6 +26,8 @@ date, or when a key of a config has no meaning or no allowed values (:func:`undo
 from __future__ import annotations
 
 import argparse
+import copy
+import functools
 import re
 import sys
 import textwrap
@@ -165,6 +167,12 @@ def flatten(node: dict, prefix: str = "") -> Iterator[tuple[str, Any]]:
 
 
 def _yaml(text: str) -> dict:
+    """The content of a YAML text, unresolved (a copy: parsed once per text)."""
+    return copy.deepcopy(_parsed(text))
+
+
+@functools.cache
+def _parsed(text: str) -> dict:
     from omegaconf import OmegaConf
 
     return OmegaConf.to_container(OmegaConf.create(text), resolve=False) or {}
