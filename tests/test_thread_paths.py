@@ -166,3 +166,39 @@ def test_import_beside_imports_on_a_second_thread_and_leaves_errors_to_the_calle
     import_beside("torchstereo_no_such_module").join()  # no error here: the caller's import
     with pytest.raises(ModuleNotFoundError):
         __import__("torchstereo_no_such_module")
+
+
+@pytest.mark.parametrize("rows", [8, 9, 23])  # blocks of 3 rows: even, uneven and a short last
+def test_the_projection_shared_between_threads_is_the_one_thread_projection(monkeypatch, rows):
+    monkeypatch.setattr(channelizer, "PROJECT_BLOCK", 3 * 64)
+    g = torch.Generator().manual_seed(rows)
+    channels = torch.randn(5, 64, dtype=torch.float64, generator=g)
+    block_rows = torch.randn(rows, 64, generator=g)
+    shared = channelizer._project(block_rows, channels)
+    monkeypatch.setattr(channelizer, "PARALLEL_BLOCKS", 10**9)
+    alone = channelizer._project(block_rows, channels)
+    assert torch.equal(shared, alone)
+    reference = block_rows.double().numpy() @ channels.numpy().T
+    np.testing.assert_allclose(shared.numpy(), reference, rtol=1e-12, atol=1e-12)
+
+
+def test_a_split_inside_a_split_runs_in_its_worker_instead_of_waiting_for_the_lock():
+    import threading
+
+    from torchstereo.volumes._parallel import parallel_chunks, volume_threads
+
+    def inner(lo, hi):
+        with volume_threads():  # what a stage that splits its own work does
+            return sum(parallel_chunks(lambda a, b: b - a, 8, min_per_worker=1))
+
+    done = []
+
+    def outer():
+        with volume_threads():
+            done.append(parallel_chunks(inner, 8, min_per_worker=1))
+
+    thread = threading.Thread(target=outer, daemon=True)
+    thread.start()
+    thread.join(timeout=30)
+    assert not thread.is_alive(), "the nested split waited for the outer split's lock"
+    assert sum(done[0]) == 8 * len(done[0])

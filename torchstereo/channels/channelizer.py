@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from torchstereo._validate import check_images
 from torchstereo.stats.threads import one_thread
+from torchstereo.volumes._parallel import parallel_chunks, volume_threads
 
 
 class Channelizer(nn.Module):
@@ -144,24 +145,45 @@ def _project(rows: Tensor, channels: Tensor) -> Tensor:
     """``rows @ channelsᵀ`` in float64, ``(R, n)``.
 
     The rows are converted to float64 a block of :data:`PROJECT_BLOCK` elements at a time into
-    one reused buffer, so that the float64 copy stays small instead of doubling the batch in
+    a reused buffer, so that the float64 copy stays small instead of doubling the batch in
     memory, and each block is projected as ``channels @ blockᵀ`` (the layout in which a matrix
     product with few channels runs fastest). A projection onto few channels
-    (:data:`THIN_CHANNELS`) reads memory more than it computes: on the CPU it runs on one
-    intra-op thread (:func:`torchstereo.stats.threads.one_thread`): two threads gain little,
-    and on a machine where another process holds a core they wait on each other at every call.
+    (:data:`THIN_CHANNELS`) reads memory more than it computes: on the CPU each block runs on
+    one intra-op thread (:func:`torchstereo.stats.threads.one_thread`), since two threads gain
+    little on one block and, on a machine where another process holds a core, wait on each
+    other at every call. From :data:`PARALLEL_BLOCKS` blocks on, the blocks are shared between
+    the CPU threads instead, each thread projecting whole blocks of its own contiguous range
+    with one intra-op thread (:func:`torchstereo.volumes._parallel.parallel_chunks`): every
+    block is the same block as on one thread, so the values are the same bit for bit.
     """
     n_rows, cols = rows.shape
     out = torch.empty((n_rows, channels.shape[0]), dtype=torch.float64, device=rows.device)
     if n_rows == 0:
         return out
     step = max(1, min(n_rows, PROJECT_BLOCK // max(1, cols)))
+    n_blocks = -(-n_rows // step)
     convert = rows.dtype != torch.float64
-    buffer = torch.empty((step, cols), dtype=torch.float64, device=rows.device) if convert else None
-    with one_thread(rows.device.type == "cpu" and channels.shape[0] <= THIN_CHANNELS):
-        for start in range(0, n_rows, step):
+
+    def project_blocks(first: int, stop: int) -> None:
+        buffer = None
+        if convert:
+            buffer = torch.empty((step, cols), dtype=torch.float64, device=rows.device)
+        for start in range(first * step, min(stop * step, n_rows), step):
             block = rows[start : start + step]
             if convert:
                 block = buffer[: len(block)].copy_(block)
             out[start : start + step] = torch.mm(channels, block.T).T
+
+    thin = rows.device.type == "cpu" and channels.shape[0] <= THIN_CHANNELS
+    if thin and n_blocks >= PARALLEL_BLOCKS:
+        with volume_threads():
+            parallel_chunks(project_blocks, n_blocks, min_per_worker=PARALLEL_BLOCKS // 2)
+        return out
+    with one_thread(thin):
+        project_blocks(0, n_blocks)
     return out
+
+
+#: Blocks of :func:`_project` from which the CPU threads share them (two blocks per thread at
+#: least, so that each thread's call amortises its start).
+PARALLEL_BLOCKS = 4

@@ -67,6 +67,9 @@ def parallel_chunks(fn: Callable[[int, int], object], n: int, *, min_per_worker:
     def task(lo: int, hi: int):
         # OpenMP thread counts are per thread: 1 here too, or MKL/OpenMP would start a team.
         torch.set_num_threads(1)
+        # a stage that splits its own work inside this one (volume_threads, parallel_chunks)
+        # runs it here, in this worker, instead of waiting for the lock the caller holds
+        _STATE.workers = 1
         return fn(lo, hi)
 
     futures = [_pool(threads).submit(task, lo, hi) for lo, hi in bounds]
