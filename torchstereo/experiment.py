@@ -4,7 +4,7 @@ See docs/design.md, Observers on given images.
 
 ``Experiment(point)`` runs the statistics of one built grid point (an
 :class:`~torchstereo.observer.Observer` and an :class:`~torchstereo.config.EstimatorSpec`,
-checked by :func:`~torchstereo.engine.grid.build_points`). Both front doors call it:
+checked by :func:`~torchstereo.engine.grid.check_points`). Both front doors call it:
 
 1. :meth:`Experiment.moments`: the float64 moments of each class of training images
    (:class:`~torchstereo.stats.CovarianceAccumulator`) and the readout vectors of the first

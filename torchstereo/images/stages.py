@@ -78,7 +78,7 @@ class UserImages(Background):
             ``test_absent`` and ``test_present``, the config's spelling).
         split_index: which of the seeded holdout splits (repeated splits, 0 for one).
         scan: check every image now; ``False`` leaves it to the run, which scans after its
-            checks of the sizes (:func:`torchstereo.engine.grid.build_points`), so that a stack
+            checks of the sizes (:func:`torchstereo.engine.grid.check_points`), so that a stack
             too large for the run is refused from its headers before it is read.
     """
 
