@@ -98,11 +98,13 @@ def _spd(p: int, seed: int, *, deficient: int = 0) -> torch.Tensor:
     return x.T @ x / (p + 8)
 
 
-def test_the_cholesky_beside_the_eigenvalues_is_the_one_computed_after_them(monkeypatch):
+def test_the_cholesky_beside_the_eigenvalues_is_the_one_computed_after_them():
     """Started on a second thread, the factor is bit for bit the one-thread factor; a matrix
     that is not positive definite reports its failure through ``info`` in both."""
     import torchstereo.stats.hotelling as hotelling
 
+    if torch.get_num_threads() < 2:
+        pytest.skip("a second thread needs a process allowed two")
     k = _spd(520, 1)
     with one_thread():
         beside = hotelling.CholeskyBeside(k)
@@ -115,8 +117,16 @@ def test_the_cholesky_beside_the_eigenvalues_is_the_one_computed_after_them(monk
         assert int(hotelling.CholeskyBeside(indefinite).result()[1]) > 0
     with one_thread():  # a small matrix is factorised where it is needed
         assert hotelling.CholeskyBeside(_spd(100, 3))._thread is None
-    if torch.get_num_threads() > 1:  # a caller on two threads keeps both cores busy itself
-        assert hotelling.CholeskyBeside(k)._thread is None
+    # a caller on two threads keeps both cores busy itself; one limited to one thread keeps
+    # to one
+    assert hotelling.CholeskyBeside(k)._thread is None
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with one_thread():
+            assert hotelling.CholeskyBeside(k)._thread is None
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("deficient", [0, 7], ids=["full-rank", "rank-deficient"])

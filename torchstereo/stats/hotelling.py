@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torchstereo.stats.threads import one_thread
+from torchstereo.stats.threads import one_thread, threads_available
 
 __all__ = [
     "EPS",
@@ -300,8 +299,10 @@ class CholeskyBeside:
     (:data:`SMALL_FACTOR_P`) they leave the second core idle, so the factor is computed there
     at the same time, on one thread as well: the same bits as when it follows them, and its
     time (a quarter of the eigenvalues' at p = 2048) leaves the critical path. It starts only
-    for a CPU matrix of side :data:`CHOLESKY_BESIDE_P` or more, on a machine with two cores or
-    more, when the caller runs on one thread; otherwise :meth:`result` computes it then.
+    for a CPU matrix of side :data:`CHOLESKY_BESIDE_P` or more, when the caller runs on one
+    thread that :func:`~torchstereo.stats.threads.one_thread` lowered from two or more (a
+    process limited to one thread, ``OMP_NUM_THREADS=1``, keeps to one); otherwise
+    :meth:`result` computes it then.
     """
 
     def __init__(self, covariance: Tensor) -> None:
@@ -312,7 +313,7 @@ class CholeskyBeside:
             covariance.device.type == "cpu"
             and covariance.shape[-1] >= CHOLESKY_BESIDE_P
             and torch.get_num_threads() == 1
-            and (os.cpu_count() or 1) > 1
+            and threads_available() > 1
         ):
             self._thread = threading.Thread(target=self._factorise, daemon=True)
             self._thread.start()

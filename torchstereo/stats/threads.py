@@ -18,7 +18,9 @@ from collections.abc import Iterator
 
 import torch
 
-__all__ = ["import_beside", "one_thread"]
+__all__ = ["import_beside", "one_thread", "threads_available"]
+
+_STATE = threading.local()
 
 
 @contextlib.contextmanager
@@ -31,10 +33,18 @@ def one_thread(enabled: bool = True) -> Iterator[None]:
         yield
         return
     torch.set_num_threads(1)
+    _STATE.lowered_from = threads
     try:
         yield
     finally:
+        _STATE.lowered_from = None
         torch.set_num_threads(threads)
+
+
+def threads_available() -> int:
+    """The intra-op threads this thread may use: PyTorch's count, or inside :func:`one_thread`
+    the count it lowered (what a thread started beside the block may take the rest of)."""
+    return getattr(_STATE, "lowered_from", None) or torch.get_num_threads()
 
 
 class import_beside:  # noqa: N801 (used as a call: ``import_beside("scipy.optimize").join()``)
