@@ -7,9 +7,9 @@ design: msa              # the Platiša CHO design
                          #   allowed: ss | msa | msb | msc | v
 n_channels: 10           # channels per view (per slice for the Platiša designs)
                          #   unit: channels; allowed: integer ≥ 1
-width: 8.0               # Laguerre–Gauss width a (unused by the other kinds); auto: LCD_CT's rule a
-                         # = 2/3 × the signal's diameter (a Gaussian of variance v: diameter 4√v),
-                         # ChannelSpec.for_signal
+width: 8.0               # Laguerre–Gauss width a (unused by the other kinds); auto: LCD_CT's
+                         # rule a = 2/3 × the signal's diameter (a Gaussian of variance v:
+                         # diameter 4√v), ChannelSpec.for_signal
                          #   unit: pixels; allowed: number > 0, or auto (laguerre_gauss)
 n_train: 2000            # training images per class for the slice templates
                          #   unit: images; allowed: integer ≥ 2

@@ -14,8 +14,8 @@ interval: auto           # auto: exact for Gaussian data (white noise through a 
                          #   allowed: auto | exact | influence
 interval_sample: 4000    # images per class (the first ones) whose decision variables wᵀg give the
                          # skewness and kurtosis of the influence interval
-                         #   unit: images; allowed: 0 (none: exact intervals only) or an integer >=
-                         #     100 (at most n_images are used)
+                         #   unit: images; allowed: 0 (none: exact intervals only) or an
+                         #     integer ≥ 100 (at most n_images are used)
 pinv:                    # the pseudo-inverse rule of the covariance
   atol: null             # keep eigenvalues λ > atol (Matlab's pinv(K, atol); the paper: 1e-4); null
                          # with rtol null: the structural rank (eigenvalues above λmax·p·eps)
