@@ -322,11 +322,15 @@ class CholeskyBeside:
         with one_thread():  # (a new thread starts with torch's default count)
             self._factor = tuple(torch.linalg.cholesky_ex(self.covariance))
 
-    def result(self) -> tuple[Tensor, Tensor]:
-        """``(factor, info)`` as ``cholesky_ex`` returns them."""
+    def wait(self) -> None:
+        """Wait for the second thread, if one started (the factor is not computed here)."""
         if self._thread is not None:
             self._thread.join()
             self._thread = None
+
+    def result(self) -> tuple[Tensor, Tensor]:
+        """``(factor, info)`` as ``cholesky_ex`` returns them."""
+        self.wait()
         if self._factor is None:  # not started, or it failed there: here, with its error
             self._factor = tuple(torch.linalg.cholesky_ex(self.covariance))
         return self._factor
@@ -357,7 +361,7 @@ def _eigen_form(delta: Tensor, covariance: Tensor, rule: PinvRule) -> HotellingF
                 t=float(delta @ template), template=template, rank=p, rank_structural=p,
                 threshold=cut,
             )  # fmt: skip
-    cholesky.result()  # (its thread done before eigh takes the cores)
+    cholesky.wait()  # (its thread done before eigh takes the cores)
     eigenvalues, vectors = torch.linalg.eigh(covariance)
     top = float(eigenvalues[-1])
     structural = eigenvalues > PinvRule.structural_threshold(top, p)
