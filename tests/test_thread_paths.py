@@ -98,39 +98,48 @@ def _spd(p: int, seed: int, *, deficient: int = 0) -> torch.Tensor:
     return x.T @ x / (p + 8)
 
 
-def test_the_cholesky_beside_the_eigenvalues_is_the_one_computed_after_them():
+def test_a_factor_computed_beside_is_the_one_computed_where_it_is_needed():
     """Started on a second thread, the factor is bit for bit the one-thread factor; a matrix
-    that is not positive definite reports its failure through ``info`` in both."""
-    import torchstereo.stats.hotelling as hotelling
+    that is not positive definite reports its failure through ``info`` in both, and an error
+    raised there is raised where the value is asked for."""
+    from torchstereo.stats.threads import Beside
 
     if torch.get_num_threads() < 2:
         pytest.skip("a second thread needs a process allowed two")
     k = _spd(520, 1)
     with one_thread():
-        beside = hotelling.CholeskyBeside(k)
-        assert beside._thread is not None  # it did start on the second thread
+        beside = Beside(lambda: tuple(torch.linalg.cholesky_ex(k)))
+        assert beside.started  # it did start on the second thread
         factor, info = beside.result()
         direct, direct_info = torch.linalg.cholesky_ex(k)
     assert int(info) == int(direct_info) == 0 and torch.equal(factor, direct)
     indefinite = k - 2.0 * torch.eye(520, dtype=torch.float64) * float(k.diagonal().max())
     with one_thread():
-        assert int(hotelling.CholeskyBeside(indefinite).result()[1]) > 0
-    with one_thread():  # a small matrix is factorised where it is needed
-        assert hotelling.CholeskyBeside(_spd(100, 3))._thread is None
-    # a caller on two threads keeps both cores busy itself; one limited to one thread keeps
-    # to one
-    assert hotelling.CholeskyBeside(k)._thread is None
+        assert int(Beside(lambda: torch.linalg.cholesky_ex(indefinite)).result()[1]) > 0
+    calls = []
+
+    def failing():
+        calls.append(1)
+        raise ArithmeticError("here")
+
+    with one_thread(), pytest.raises(ArithmeticError, match="here"):
+        Beside(failing).result()
+    assert len(calls) == 2  # there, then again here
+    with one_thread():  # not asked to start: computed where it is needed
+        assert not Beside(lambda: 1, start=False).started
+    # a caller on two threads keeps both cores busy itself; one limited to one keeps to one
+    assert not Beside(lambda: 1).started
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         with one_thread():
-            assert hotelling.CholeskyBeside(k)._thread is None
+            assert not Beside(lambda: 1).started
     finally:
         torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("deficient", [0, 7], ids=["full-rank", "rank-deficient"])
-def test_the_hotelling_form_is_the_same_with_and_without_the_cholesky_beside(
+def test_the_hotelling_form_is_the_same_with_and_without_a_second_thread(
     monkeypatch, deficient
 ):
     import torchstereo.stats.hotelling as hotelling
@@ -138,7 +147,7 @@ def test_the_hotelling_form_is_the_same_with_and_without_the_cholesky_beside(
     k = _spd(530, 2, deficient=deficient)
     delta = k[:, 0] + 0.5 * k[:, 1]  # inside the range of K
     beside = hotelling.hotelling_form(delta, k)
-    monkeypatch.setattr(hotelling, "CHOLESKY_BESIDE_P", 10**9)
+    monkeypatch.setattr(hotelling, "BESIDE_P", 10**9)
     after = hotelling.hotelling_form(delta, k)
     assert beside.rank == after.rank == 530 - deficient
     assert beside.t == after.t and torch.equal(beside.template, after.template)

@@ -11,7 +11,11 @@ Prints, next to the float64 GEMM rate measured in the same process:
 - the time of K′ for the stacked stereo pair;
 - the time of one unknown-means interval (noncentral-F inversion) at paper size (m = n = 30,000,
   r = 2048) for SNR 0 to 1e4, and at p = 8192, N = 1e6; target <= 50 ms each
-  (``--only intervals`` runs this part alone).
+  (``--only intervals`` runs this part alone);
+- ``--only forms``: the Hotelling form of full-rank sample covariances (p = 512 to 4096, N − 2
+  = p + 2 and 4p white-noise images) when that every eigenvalue is kept is shown by the shifted
+  factorisation with λmax beside it, against the same form when ``eigvalsh`` decides
+  (``stats.hotelling.ALL_KEPT_PROOF_P`` raised), the two alternated in the same process.
 
 LAPACK's eigen-solvers are far slower when the cores are oversubscribed (threads waiting at
 barriers); on a shared machine compare ``--threads 1``.
@@ -22,12 +26,19 @@ All times are medians over ``--repeats`` runs.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 
 import torch
 
-from torchstereo.bench._common import gemm_flops, header, median_seconds, plain
+from torchstereo.bench._common import (
+    gemm_flops,
+    header,
+    interleaved_medians,
+    median_seconds,
+    plain,
+)
 from torchstereo.stats import (
     CovarianceAccumulator,
     kprime_stereo,
@@ -59,6 +70,41 @@ def _intervals(repeats: int) -> None:
             )
 
 
+FORM_SIZES = (512, 1024, 2048, 4096)
+
+
+def _forms(repeats: int) -> None:
+    """Median seconds of ``hotelling_form`` with and without the all-kept shortcut, alternated
+    (:func:`~torchstereo.bench._common.interleaved_medians`), and the largest differences of
+    T and of the cut between the two."""
+    import torchstereo.stats.hotelling as hotelling
+
+    proof_from = hotelling.ALL_KEPT_PROOF_P
+    g = torch.Generator().manual_seed(1)
+
+    def form(delta, covariance, shortcut: bool):
+        hotelling.ALL_KEPT_PROOF_P = proof_from if shortcut else 10**9
+        try:
+            return hotelling.hotelling_form(delta, covariance)
+        finally:
+            hotelling.ALL_KEPT_PROOF_P = proof_from
+
+    for p in FORM_SIZES:
+        for images in (p + 4, 4 * p + 2):
+            x = torch.randn(images, p, dtype=torch.float64, generator=g)
+            covariance = CovarianceAccumulator(p).update(x).covariance
+            delta = torch.full((p,), 0.05, dtype=torch.float64)
+            calls = [functools.partial(form, delta, covariance, s) for s in (True, False)]
+            shown, reference = (call() for call in calls)
+            fast, slow = interleaved_medians(calls, repeats=repeats, min_seconds=0.0)
+            print(
+                f"hotelling_form p = {p}, N = {images}: {fast:6.3f} s shown against {slow:6.3f} "
+                f"s by eigvalsh ({fast / slow:.2f}×); rank {shown.rank}/{reference.rank}, "
+                f"T rel. diff {abs(shown.t - reference.t) / reference.t:.1e}, cut rel. diff "
+                f"{abs(shown.threshold - reference.threshold) / reference.threshold:.1e}"
+            )
+
+
 def _accumulate(x: torch.Tensor, images: int, p: int) -> CovarianceAccumulator:
     acc = CovarianceAccumulator(p)
     done = 0
@@ -79,7 +125,10 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     parser.add_argument(
-        "--only", choices=("all", "intervals"), default="all", help="run one part of the benchmark"
+        "--only",
+        choices=("all", "intervals", "forms"),
+        default="all",
+        help="run one part of the benchmark",
     )
     args = parser.parse_args(argv)
     if args.threads is not None:
@@ -87,6 +136,10 @@ def main(argv: list[str]) -> None:
     if args.only == "intervals":
         header("stats: intervals")
         _intervals(args.repeats)
+        return
+    if args.only == "forms":
+        header("stats: Hotelling forms, every eigenvalue kept")
+        _forms(args.repeats)
         return
     p, images, batch = args.pixels, args.images, args.batch
     side = int(round((p // 2) ** 0.5))

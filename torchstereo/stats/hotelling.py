@@ -16,9 +16,12 @@ Then, over the kept eigenvalues,
 
     T = Δᵀ K⁺ Δ = Σ_{kept} (uᵢᵀΔ)² / λᵢ,   w = K⁺Δ = Σ_{kept} uᵢ (uᵢᵀΔ)/λᵢ  (Hotelling template).
 
-When the eigenvalues alone (``eigvalsh``) show that all p are kept, K⁺ = K⁻¹ and T, w come
-from a Cholesky solve instead (same result to round-off; about half the time of ``eigh`` at
-p = 2048).
+When every eigenvalue is kept, K⁺ = K⁻¹ and T, w come from a Cholesky solve instead (same
+result to round-off; about half the time of ``eigh`` at p = 2048). From p = 512 on, that every
+eigenvalue is kept is shown by a Cholesky factorisation of K shifted down by a little more than
+the cut, with λmax for the cut from a Lanczos iteration (:func:`_cut_if_all_kept`); where it
+cannot be shown (a rank deficiency, a smallest eigenvalue near the cut), and for smaller
+matrices, the eigenvalues (``eigvalsh``) decide.
 
 Stereo pairs at β = 0 are exactly rank deficient (left = right): only the r = p/2 directions
 ``[u; u]/√2`` carry variance and Δ = [d; d] lies in their span, so T equals the single-view value.
@@ -38,7 +41,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torchstereo.stats.threads import one_thread, threads_available
+from torchstereo.stats.threads import Beside, one_thread
 
 __all__ = [
     "EPS",
@@ -186,7 +189,10 @@ def as_covariance(covariance, p: int, name: str = "covariance") -> Tensor:
             f"{name} must be a real ({p}, {p}) matrix; got shape {tuple(covariance.shape)}"
         )
     covariance = covariance.to(torch.float64)
-    scale = float(covariance.abs().amax()) if p else 0.0  # NaN propagates into the maximum
+    scale = 0.0
+    if p:
+        low, high = torch.aminmax(covariance)  # (a NaN propagates into both)
+        scale = max(float(high), -float(low))
     if not math.isfinite(scale):
         raise ValueError(f"{name} contains NaN or infinite values")
     asymmetry = _asymmetry(covariance)
@@ -277,7 +283,7 @@ def _scaled_form(delta: Tensor, covariance: Tensor, rule: PinvRule, second_momen
         reference = torch.as_tensor(second_moment, dtype=torch.float64).to(variance.device)
         zero |= variance <= ZERO_VARIANCE_RTOL**2 * reference
     scale = torch.where(zero, torch.ones_like(variance), variance.sqrt())
-    scaled = covariance / scale[:, None] / scale[None, :]
+    scaled = torch.div(covariance, scale[:, None]).div_(scale[None, :])
     scaled[zero, :] = 0.0
     scaled[:, zero] = 0.0
     if bool(zero.all()):
@@ -287,60 +293,113 @@ def _scaled_form(delta: Tensor, covariance: Tensor, rule: PinvRule, second_momen
 
 
 #: From this side on, a CPU covariance that is factorised on one thread has its Cholesky factor
-#: computed on a second thread while the eigenvalues are computed on the first
-#: (:class:`CholeskyBeside`).
-CHOLESKY_BESIDE_P = 512
+#: computed on a second thread while the eigenvalues are computed on the first, or its λmax
+#: while the first shows that every eigenvalue is kept (:func:`_cut_if_all_kept`).
+BESIDE_P = 512
+
+#: From this side on, a CPU covariance whose eigenvalues are all kept is shown to be so without
+#: its eigenvalues (:func:`_cut_if_all_kept`): at p = 2048 two factorisations with λmax by
+#: Lanczos iteration beside them take half the time of ``eigvalsh`` with its factor beside it
+#: (docs/RESULTS.md, "Measurements behind the code's choices").
+ALL_KEPT_PROOF_P = 512
+
+#: The shifted factorisation of :func:`_cut_if_all_kept` moves the spectrum down by the cut plus
+#: this many times λ̄·p·eps (λ̄ ≥ λmax), the order of a Cholesky factorisation's backward error.
+ALL_KEPT_ROOM = 4.0
 
 
-class CholeskyBeside:
-    """``torch.linalg.cholesky_ex(covariance)``, started on a second thread when it is made.
+#: ARPACK restarts (about ten matrix-vector products each) before :func:`_largest_eigenvalue`
+#: gives up: the sample covariance of white-noise stereo views at p = 2048 needs 81 products.
+LANCZOS_RESTARTS = 30
 
-    The eigenvalues decide whether the factor is used (every eigenvalue kept); on one thread
-    (:data:`SMALL_FACTOR_P`) they leave the second core idle, so the factor is computed there
-    at the same time, on one thread as well: the same bits as when it follows them, and its
-    time (a quarter of the eigenvalues' at p = 2048) leaves the critical path. It starts only
-    for a CPU matrix of side :data:`CHOLESKY_BESIDE_P` or more, when the caller runs on one
-    thread that :func:`~torchstereo.stats.threads.one_thread` lowered from two or more (a
-    process limited to one thread, ``OMP_NUM_THREADS=1``, keeps to one); otherwise
-    :meth:`result` computes it then.
+#: The relative residual at which :func:`_largest_eigenvalue` stops.
+LANCZOS_TOL = 1e-10
+
+
+class _Cancelled(Exception):
+    """Raised inside a Lanczos iteration that nobody waits for any more."""
+
+
+def _largest_eigenvalue(covariance: Tensor, stop: threading.Event | None = None) -> float | None:
+    """λmax of a symmetric CPU matrix by Lanczos iteration (ARPACK through
+    ``scipy.sparse.linalg.eigsh``), from a fixed pseudo-random start so that the value does
+    not change between runs; ``None`` if ARPACK does not converge within
+    :data:`LANCZOS_RESTARTS` restarts (a top of eigenvalues clustered closer than its
+    residual can resolve) or ``stop`` is set.
+
+    ARPACK stops at a residual ``|Kx − θx| ≤ 1e-10·θ``. The Ritz value θ is then within that
+    of an eigenvalue, and within about residual²/gap of it (Kato–Temple), round-off wherever the
+    top is apart from the next eigenvalue by more than 1e-4·θ; ``tol=0`` (a residual of eps)
+    needs twice the products for the same value."""
+    import numpy as np
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+
+    p = covariance.shape[0]
+
+    def product(vector):
+        if stop is not None and stop.is_set():
+            raise _Cancelled
+        return (covariance @ torch.from_numpy(np.ascontiguousarray(vector).reshape(p))).numpy()
+
+    operator = LinearOperator((p, p), matvec=product, dtype=np.float64)
+    start = np.random.default_rng(0).standard_normal(p)
+    try:
+        (top,) = eigsh(
+            operator, k=1, which="LA", tol=LANCZOS_TOL, maxiter=LANCZOS_RESTARTS, v0=start,
+            return_eigenvectors=False,
+        )  # fmt: skip
+    except (ArpackNoConvergence, _Cancelled):
+        return None
+    return float(top)
+
+
+def _beside(covariance: Tensor, function) -> Beside:
+    """``function()`` on a second core (:class:`~torchstereo.stats.threads.Beside`) for a CPU
+    matrix of side :data:`BESIDE_P` or more."""
+    start = covariance.device.type == "cpu" and covariance.shape[-1] >= BESIDE_P
+    return Beside(function, start=start)
+
+
+def _cut_if_all_kept(covariance: Tensor, rule: PinvRule) -> tuple[float, Tensor] | None:
+    """The cut of ``rule`` and the Cholesky factor of ``covariance`` when every eigenvalue is
+    shown to lie above the cut without computing the eigenvalues; ``None`` when not shown
+    (the eigenvalues then decide).
+
+    With λ̄ = max row sum of |K| ≥ λmax (Gershgorin), every eigenvalue is above the cut when
+    ``K − (cut(λ̄) + ALL_KEPT_ROOM·λ̄·p·eps)·I`` has a Cholesky factor: the cut grows with
+    λmax, and the factorisation's backward error is of order λmax·p·eps (Higham, Accuracy and
+    Stability of Numerical Algorithms, Thm. 10.3), the size of the structural cut itself, which
+    the room leaves for. A smallest eigenvalue near the cut, a zero-variance pixel or any exact
+    deficiency makes the factorisation fail, and ``eigvalsh`` decides as it always did. The cut
+    returned is that of λmax (:func:`_largest_eigenvalue`, computed beside the two
+    factorisations), the eigenvalues' own to round-off.
     """
-
-    def __init__(self, covariance: Tensor) -> None:
-        self.covariance = covariance
-        self._factor: tuple[Tensor, Tensor] | None = None
-        self._thread: threading.Thread | None = None
-        if (
-            covariance.device.type == "cpu"
-            and covariance.shape[-1] >= CHOLESKY_BESIDE_P
-            and torch.get_num_threads() == 1
-            and threads_available() > 1
-        ):
-            self._thread = threading.Thread(target=self._factorise, daemon=True)
-            self._thread.start()
-
-    def _factorise(self) -> None:
-        with one_thread():  # (a new thread starts with torch's default count)
-            self._factor = tuple(torch.linalg.cholesky_ex(self.covariance))
-
-    def wait(self) -> None:
-        """Wait for the second thread, if one started (the factor is not computed here)."""
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
-
-    def result(self) -> tuple[Tensor, Tensor]:
-        """``(factor, info)`` as ``cholesky_ex`` returns them."""
-        self.wait()
-        if self._factor is None:  # not started, or it failed there: here, with its error
-            self._factor = tuple(torch.linalg.cholesky_ex(self.covariance))
-        return self._factor
+    p = covariance.shape[0]
+    bound = float(torch.linalg.matrix_norm(covariance, ord=math.inf))
+    if not bound > 0.0:
+        return None
+    stop = threading.Event()
+    largest = _beside(covariance, lambda: _largest_eigenvalue(covariance, stop))
+    shifted = covariance.clone()
+    shifted.diagonal().sub_(rule.threshold(bound, p) + ALL_KEPT_ROOM * EPS * p * bound)
+    shown = int(torch.linalg.cholesky_ex(shifted).info) == 0
+    del shifted
+    factor, info = torch.linalg.cholesky_ex(covariance) if shown else (None, 1)
+    if not shown or int(info) != 0:
+        stop.set()
+        largest.wait()
+        return None
+    top = largest.result()
+    if top is None or not 0.0 < top <= bound * (1.0 + 1e-8):
+        return None
+    return rule.threshold(top, p), factor
 
 
-def _eigen_form(delta: Tensor, covariance: Tensor, rule: PinvRule) -> HotellingForm:
-    """:func:`hotelling_form` on one matrix: Cholesky when every eigenvalue is kept, else the
-    eigendecomposition."""
-    p = delta.numel()
-    cholesky = CholeskyBeside(covariance)
+def _cut_from_eigenvalues(covariance: Tensor, rule: PinvRule) -> tuple[float, bool]:
+    """The cut of ``rule`` and whether every eigenvalue lies above it, from ``eigvalsh``
+    (``ValueError`` for no positive eigenvalue or a matrix that is not positive
+    semi-definite)."""
+    p = covariance.shape[0]
     eigenvalues = torch.linalg.eigvalsh(covariance)
     top, bottom = float(eigenvalues[-1]), float(eigenvalues[0])
     if top <= 0.0:
@@ -351,16 +410,34 @@ def _eigen_form(delta: Tensor, covariance: Tensor, rule: PinvRule) -> HotellingF
             f"covariance is not positive semi-definite: eigenvalue {bottom:.3g} "
             f"against largest {top:.3g}"
         )
-    if bottom > cut:
-        # every eigenvalue kept: K⁺ = K⁻¹, and a Cholesky solve gives it to round-off (relative
-        # error about κ·eps, as by eigh) at a fraction of the cost of the eigenvectors
+    return cut, bottom > cut
+
+
+def _solved(delta: Tensor, cut: float, factor: Tensor) -> HotellingForm:
+    """T and w of a matrix that keeps every eigenvalue, from its Cholesky factor."""
+    template = torch.cholesky_solve(delta[:, None], factor)[:, 0]
+    return HotellingForm(
+        t=float(delta @ template), template=template, rank=delta.numel(),
+        rank_structural=delta.numel(), threshold=cut,
+    )  # fmt: skip
+
+
+def _eigen_form(delta: Tensor, covariance: Tensor, rule: PinvRule) -> HotellingForm:
+    """:func:`hotelling_form` on one matrix: Cholesky when every eigenvalue is kept, else the
+    eigendecomposition."""
+    p = delta.numel()
+    proof = covariance.device.type == "cpu" and p >= ALL_KEPT_PROOF_P
+    shown = _cut_if_all_kept(covariance, rule) if proof else None
+    if shown is not None:
+        return _solved(delta, *shown)
+    cholesky = _beside(covariance, lambda: tuple(torch.linalg.cholesky_ex(covariance)))
+    cut, all_kept = _cut_from_eigenvalues(covariance, rule)
+    if all_kept:
+        # K⁺ = K⁻¹, and a Cholesky solve gives it to round-off (relative error about κ·eps, as
+        # by eigh) at a fraction of the cost of the eigenvectors
         factor, info = cholesky.result()
         if int(info) == 0:
-            template = torch.cholesky_solve(delta[:, None], factor)[:, 0]
-            return HotellingForm(
-                t=float(delta @ template), template=template, rank=p, rank_structural=p,
-                threshold=cut,
-            )  # fmt: skip
+            return _solved(delta, cut, factor)
     cholesky.wait()  # (its thread done before eigh takes the cores)
     eigenvalues, vectors = torch.linalg.eigh(covariance)
     top = float(eigenvalues[-1])

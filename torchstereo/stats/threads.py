@@ -14,13 +14,16 @@ import contextlib
 import importlib
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import TypeVar
 
 import torch
 
-__all__ = ["import_beside", "one_thread", "threads_available"]
+__all__ = ["Beside", "import_beside", "one_thread", "threads_available"]
 
 _STATE = threading.local()
+
+T = TypeVar("T")
 
 
 @contextlib.contextmanager
@@ -51,9 +54,11 @@ class import_beside:  # noqa: N801 (used as a call: ``import_beside("scipy.optim
     """Import the module ``name`` on a second thread, started now, while the calling thread
     computes something that releases the interpreter (a factorisation on one core).
 
-    :meth:`join` waits for it; call it before the calling thread imports anything, so that two
-    threads never import at once. A module already imported starts no thread, and an import
-    that fails there is left to the calling thread's own import, which raises where it is.
+    :meth:`join` waits for it; call it before the module is used. Another thread may import
+    at the same time (the import system locks each module, so a module both need is imported
+    once, and the other waits for it). A module already imported starts no thread, and an
+    import that fails there is left to the calling thread's own import, which raises where it
+    is.
     """
 
     def __init__(self, name: str) -> None:
@@ -73,3 +78,49 @@ class import_beside:  # noqa: N801 (used as a call: ``import_beside("scipy.optim
         if self._thread is not None:
             self._thread.join()
             self._thread = None
+
+
+class Beside:
+    """``function()`` computed on a second thread, started when it is made, while the calling
+    thread computes something else on one core.
+
+    It starts only when ``start`` holds and the caller runs on one thread that
+    :func:`one_thread` lowered from two or more (a process limited to one thread,
+    ``OMP_NUM_THREADS=1``, keeps to one); the second thread runs ``function`` on one thread as
+    well, so that its value is the same bit for bit as when :meth:`result` computes it where it
+    is needed, which it does when no thread started or ``function`` raised there (so that
+    the error is raised here).
+    """
+
+    def __init__(self, function: Callable[[], T], *, start: bool = True) -> None:
+        self._function = function
+        self._value: T | None = None
+        self._done = False
+        self._thread: threading.Thread | None = None
+        if start and torch.get_num_threads() == 1 and threads_available() > 1:
+            self._thread = threading.Thread(target=self._run, daemon=True)
+            self._thread.start()
+
+    @property
+    def started(self) -> bool:
+        """Whether a second thread is computing it (or did)."""
+        return self._thread is not None
+
+    def _run(self) -> None:
+        with one_thread():  # (a new thread starts with torch's default count)
+            try:
+                self._value, self._done = self._function(), True
+            except Exception:  # noqa: BLE001 (result() computes it again, and raises, here)
+                pass
+
+    def wait(self) -> None:
+        """Wait for the second thread, if one started (nothing is computed here)."""
+        if self._thread is not None:
+            self._thread.join()
+
+    def result(self) -> T:
+        """The value of ``function()``."""
+        self.wait()
+        if not self._done:
+            self._value, self._done = self._function(), True
+        return self._value
