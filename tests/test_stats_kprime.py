@@ -49,6 +49,16 @@ def test_vectorized_matches_loop_reference_on_a_general_matrix():
     assert out[3, 1] == pytest.approx(sum(float(k[i, j]) for i, j in pairs) / 4, rel=1e-13)
 
 
+@pytest.mark.parametrize("width, height", [(1, 5), (6, 1), (5, 14)])
+def test_the_block_diagonal_sums_match_the_loop_reference(width, height):
+    """Thin and stacked shapes (a stereo pair of 5 × 7 views is 5 × 14)."""
+    g = torch.Generator().manual_seed(width * 100 + height)
+    a = torch.randn(width * height, width * height + 3, generator=g, dtype=torch.float64)
+    k = a @ a.T
+    reference = kprime_reference(k, width=width, height=height)
+    assert torch.allclose(kprime(k, width, height), reference, rtol=1e-13, atol=1e-12)
+
+
 def test_stereo_white_noise_at_beta_zero_has_three_spots():
     w, h = 5, 4
     view = torch.eye(w * h, dtype=torch.float64)

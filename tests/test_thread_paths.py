@@ -41,6 +41,9 @@ def test_symmetric_from_upper_mirrors_entry_by_entry(p):
     want = np.where(i <= j, a, a.T)  # element (i, j) is m[min, max]
     assert np.array_equal(got, want)
     assert np.array_equal(got, got.T)
+    mirrored = m.clone()
+    assert symmetric_from_upper(mirrored, in_place=True) is mirrored
+    assert np.array_equal(mirrored.numpy(), want)
 
 
 def test_projection_in_blocks_equals_exact_sums(monkeypatch):
@@ -88,6 +91,22 @@ def test_as_covariance_refuses_non_finite_values(bad):
     k[2, 1] = bad
     with pytest.raises(ValueError, match="NaN or infinite"):
         as_covariance(k, 4)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        as_covariance(k, 4, check_symmetry=False)  # only the symmetry is vouched for
+
+
+def test_a_matrix_vouched_symmetric_skips_only_the_symmetry_check():
+    from torchstereo.stats import hotelling_form
+
+    lopsided = torch.eye(3, dtype=torch.float64)
+    lopsided[0, 2] = 0.5
+    with pytest.raises(ValueError, match="must be symmetric"):
+        as_covariance(lopsided, 3)
+    assert torch.equal(as_covariance(lopsided, 3, check_symmetry=False), lopsided)
+    k = _spd(40, 4)
+    delta = k[:, 0]
+    checked, vouched = (hotelling_form(delta, k, assume_symmetric=a) for a in (False, True))
+    assert checked.t == vouched.t and torch.equal(checked.template, vouched.template)
 
 
 def _spd(p: int, seed: int, *, deficient: int = 0) -> torch.Tensor:
@@ -139,9 +158,7 @@ def test_a_factor_computed_beside_is_the_one_computed_where_it_is_needed():
 
 
 @pytest.mark.parametrize("deficient", [0, 7], ids=["full-rank", "rank-deficient"])
-def test_the_hotelling_form_is_the_same_with_and_without_a_second_thread(
-    monkeypatch, deficient
-):
+def test_the_hotelling_form_is_the_same_with_and_without_a_second_thread(monkeypatch, deficient):
     import torchstereo.stats.hotelling as hotelling
 
     k = _spd(530, 2, deficient=deficient)
@@ -169,6 +186,22 @@ def test_the_pooled_scatter_mirrors_once_and_gives_the_two_scatters_summed():
         (c - c.mean(0)).T @ (c - c.mean(0)) for c in (np.concatenate(rows[k]) for k in "ab")
     )
     np.testing.assert_allclose(summed.numpy(), reference, rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("p", [3, MIRROR_BLOCK, MIRROR_BLOCK + 5, 2 * MIRROR_BLOCK + 17])
+def test_the_scatter_form_from_the_upper_triangle_is_the_sum_of_squared_projections(p):
+    """wᵀ M w equals Σ_k (wᵀ(x_k − x̄))² over the images, summed exactly (math.fsum)."""
+    g = torch.Generator().manual_seed(p)
+    x = 3.0 + torch.randn(2 * p + 7, p, dtype=torch.float64, generator=g)
+    acc = CovarianceAccumulator(p)
+    for part in x.split(p // 2 + 1):
+        acc.update(part)
+    w = torch.randn(p, dtype=torch.float64, generator=g)
+    rows = (x - x.mean(0)).numpy() @ w.numpy()
+    exact = math.fsum(float(v) ** 2 for v in rows)
+    assert acc.scatter_form(w) == pytest.approx(exact, rel=1e-12)
+    with pytest.raises(ValueError, match="w must have shape"):
+        acc.scatter_form(torch.ones(p + 1, dtype=torch.float64))
 
 
 def test_import_beside_imports_on_a_second_thread_and_leaves_errors_to_the_caller():

@@ -296,7 +296,7 @@ def snr_known_difference(
         covariance.add_(torch.outer(error, error), alpha=m * n / count).div_(count - 1)
     k = count - 1
     scale = _second_moment(covariance, absent, present)
-    form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale)
+    form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale, assume_symmetric=True)
     r, structural = form.rank, form.rank_structural
     if k - structural <= 0:
         raise ValueError(
@@ -340,8 +340,8 @@ def snr_unknown_means(
     delta = mean_difference(absent, present)
     covariance = pooled_covariance(absent, present)
     scale = _second_moment(covariance, absent, present)
-    root_finder = import_beside("scipy.optimize")  # ncf_interval's, loaded beside the eigenvalues
-    form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale)
+    root_finder = import_beside("scipy.optimize")  # ncf_interval's, loaded beside the form
+    form = hotelling_form(delta, covariance, pinv=rule, second_moment=scale, assume_symmetric=True)
     root_finder.join()
     r, structural = form.rank, form.rank_structural
     if total - structural - 3 <= 0:
@@ -438,8 +438,7 @@ def _decisions(result: SNRResult, acc: CovarianceAccumulator, sample, name: str)
         raise ValueError(
             f"{name}_sample must have shape (k, {w.numel()}); got {tuple(sample.shape)}"
         )
-    w_here = w.to(acc.device)
-    variance = float(w_here @ (acc.scatter @ w_here)) / (acc.n - 1)
+    variance = acc.scatter_form(w) / (acc.n - 1)
     return acc.centre(sample.to(w.device)) @ w, variance
 
 

@@ -181,8 +181,11 @@ def as_vector(delta, name: str = "delta") -> Tensor:
     return delta
 
 
-def as_covariance(covariance, p: int, name: str = "covariance") -> Tensor:
-    """``covariance`` as a finite symmetric float64 ``(p, p)`` tensor (else ``ValueError``)."""
+def as_covariance(
+    covariance, p: int, name: str = "covariance", *, check_symmetry: bool = True
+) -> Tensor:
+    """``covariance`` as a finite symmetric float64 ``(p, p)`` tensor (else ``ValueError``;
+    without ``check_symmetry`` the caller vouches for the symmetry)."""
     covariance = torch.as_tensor(covariance)
     if covariance.is_complex() or covariance.shape != (p, p):
         raise ValueError(
@@ -195,7 +198,7 @@ def as_covariance(covariance, p: int, name: str = "covariance") -> Tensor:
         scale = max(float(high), -float(low))
     if not math.isfinite(scale):
         raise ValueError(f"{name} contains NaN or infinite values")
-    asymmetry = _asymmetry(covariance)
+    asymmetry = _asymmetry(covariance) if check_symmetry else 0.0
     if asymmetry > 1e-8 * scale:
         raise ValueError(
             f"{name} must be symmetric; max |K - Kᵀ| = {asymmetry:.3g} (max |K| = {scale:.3g})"
@@ -224,6 +227,7 @@ def hotelling_form(
     atol: float | None = None,
     pinv=None,
     second_moment=None,
+    assume_symmetric: bool = False,
 ) -> HotellingForm:
     """``Δᵀ K⁺ Δ``, ``K⁺Δ`` and the ranks of ``covariance`` (Eq. 4), by ``eigh``.
 
@@ -244,6 +248,8 @@ def hotelling_form(
     is a zero-variance pixel: it is left out of the scaled matrix, and Δ on it makes the SNR
     infinite. The truncating rules (``atol``, ``rtol``) cut the eigenvalues of K itself, in
     data units², as Matlab's ``pinv`` does. ``threshold`` is the cut in the matrix decided on.
+    ``assume_symmetric`` skips the symmetry check for a matrix symmetric by construction (the
+    estimators' mirrored scatters); the other checks stay.
 
     Example:
         >>> form = hotelling_form(torch.tensor([1.0, 2.0]), torch.diag(torch.tensor([1.0, 4.0])))
@@ -256,7 +262,8 @@ def hotelling_form(
     delta = as_vector(delta)
     p = delta.numel()
     with one_thread(delta.device.type == "cpu" and p <= SMALL_FACTOR_P):
-        return _scaled_form(delta, as_covariance(covariance, p), rule, second_moment)
+        covariance = as_covariance(covariance, p, check_symmetry=not assume_symmetric)
+        return _scaled_form(delta, covariance, rule, second_moment)
 
 
 #: Covariances up to this side are checked and factorised on one CPU thread

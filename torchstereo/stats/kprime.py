@@ -43,8 +43,10 @@ def _check(covariance, width: int, height: int) -> Tensor:
 def kprime(covariance, width: int, height: int) -> Tensor:
     """K′ of one ``height × width`` image (Eq. 25–27): float64 ``(2·height − 1, 2·width − 1)``.
 
-    Vectorized: the offset bin of pair (a, b) is ``f(b) − f(a) + c`` with
-    ``f(y, x) = y·(2·width − 1) + x``, so one ``index_add_`` over the p² entries sums every bin.
+    With K seen as ``K[y, x, y′, x′]``, the pairs of a vertical offset dy are the dy-th block
+    diagonal, ``B_dy[x, x′] = Σ_y K[y, x, y + dy, x′]`` (one strided sum), and K′[dy, dx] sums
+    the entries of ``B_dy`` with ``x′ − x = dx`` (an ``index_add_`` over width² entries): one
+    pass over the p² entries, without the p² bin indices of a single ``index_add_``.
 
     Example:
         >>> kprime(torch.eye(6), width=3, height=2)
@@ -54,18 +56,17 @@ def kprime(covariance, width: int, height: int) -> Tensor:
     """
     covariance = _check(covariance, width, height)
     device = covariance.device
-    cols = 2 * width - 1
-    y = torch.arange(height, device=device).repeat_interleave(width)
-    x = torch.arange(width, device=device).repeat(height)
-    f = y * cols + x
-    centre = (height - 1) * cols + (width - 1)
-    bins = (f[None, :] - f[:, None] + centre).reshape(-1)
-    sums = torch.zeros((2 * height - 1) * cols, dtype=torch.float64, device=device)
-    sums.index_add_(0, bins, covariance.reshape(-1))
+    blocks = covariance.reshape(height, width, height, width)
+    x = torch.arange(width, device=device)
+    bins = (x[None, :] - x[:, None] + width - 1).reshape(-1)  # x′ − x, from 0
+    sums = torch.zeros(2 * height - 1, 2 * width - 1, dtype=torch.float64, device=device)
+    for dy in range(-(height - 1), height):
+        block = blocks.diagonal(offset=dy, dim1=0, dim2=2).sum(-1)  # (x, x′) summed over y
+        sums[dy + height - 1].index_add_(0, bins, block.reshape(-1))
     dy = torch.arange(-(height - 1), height, device=device)
     dx = torch.arange(-(width - 1), width, device=device)
     counts = (height - dy.abs())[:, None] * (width - dx.abs())[None, :]
-    return sums.reshape(2 * height - 1, cols) / counts
+    return sums / counts
 
 
 def kprime_stereo(covariance, width: int, height: int, n_views: int = 2) -> Tensor:

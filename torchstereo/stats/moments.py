@@ -383,22 +383,25 @@ def _merge_means(
 MIRROR_BLOCK = 256
 
 
-def symmetric_from_upper(m: Tensor) -> Tensor:
+def symmetric_from_upper(m: Tensor, *, in_place: bool = False) -> Tensor:
     """The symmetric matrix whose upper triangle (diagonal included) is that of ``m``.
 
-    A copy, block row by block row: the upper part of the row, the transposed upper column
-    below the diagonal block, and the diagonal block by a broadcast comparison (not
-    torch.triu, which costs milliseconds even on tiny matrices when the cores are
-    oversubscribed). Reading ``m.T`` a block at a time keeps the strided reads in the cache
-    (docs/RESULTS.md, "Measurements behind the code's choices"); on the CPU it runs on one
-    thread, a pass over memory that a second thread hardly speeds up.
+    A copy (or ``m`` itself, mirrored ``in_place``), block row by block row: the upper part of
+    the row, the transposed upper column below the diagonal block, and the diagonal block by a
+    broadcast comparison (not torch.triu, which costs milliseconds even on tiny matrices when
+    the cores are oversubscribed). Reading ``m.T`` a block at a time keeps the strided reads in
+    the cache (docs/RESULTS.md, "Measurements behind the code's choices"); on the CPU it runs
+    on one thread, a pass over memory that a second thread hardly speeds up. In place, each
+    block below the diagonal is written from the upper triangle, which no write touches, and
+    each diagonal block from a copy of itself.
     """
     p = m.shape[0]
-    out = torch.empty_like(m)
+    out = m if in_place else torch.empty_like(m)
     with one_thread(m.device.type == "cpu"):
         for start in range(0, p, MIRROR_BLOCK):
             stop = min(start + MIRROR_BLOCK, p)
-            out[start:stop, stop:] = m[start:stop, stop:]
+            if not in_place:
+                out[start:stop, stop:] = m[start:stop, stop:]
             out[start:stop, :start] = m[:start, start:stop].T
             block = m[start:stop, start:stop]
             index = torch.arange(stop - start, device=m.device)
@@ -533,7 +536,28 @@ class CovarianceAccumulator:
         entry, at half the passes over memory)."""
         self._check_usable()
         other._check_usable()
-        return symmetric_from_upper(self._m + other._m.to(self.device))
+        return symmetric_from_upper(self._m + other._m.to(self.device), in_place=True)
+
+    def scatter_form(self, w: Tensor) -> float:
+        """``wᵀ M w`` from the upper triangle the accumulator keeps, without the mirrored copy
+        that :attr:`scatter` makes: over block rows b, ``w_bᵀ M_bb w_b + 2·w_bᵀ M_b,>b w_>b``
+        (the diagonal blocks mirrored as in :func:`symmetric_from_upper`)."""
+        self._check_usable()
+        w = torch.as_tensor(w).to(self.device, torch.float64)
+        if w.shape != (self.p,):
+            raise ValueError(f"w must have shape ({self.p},); got {tuple(w.shape)}")
+        total = torch.zeros((), dtype=torch.float64, device=self.device)
+        with one_thread(self.device.type == "cpu"):
+            for start in range(0, self.p, MIRROR_BLOCK):
+                stop = min(start + MIRROR_BLOCK, self.p)
+                block = self._m[start:stop, start:stop]
+                index = torch.arange(stop - start, device=self.device)
+                block = torch.where(index[:, None] <= index[None, :], block, block.T)
+                part = w[start:stop]
+                total += part @ (block @ part)
+                if stop < self.p:
+                    total += 2.0 * (part @ (self._m[start:stop, stop:] @ w[stop:]))
+        return float(total)
 
     @property
     def covariance(self) -> Tensor:
