@@ -204,6 +204,25 @@ def test_the_scatter_form_from_the_upper_triangle_is_the_sum_of_squared_projecti
         acc.scatter_form(torch.ones(p + 1, dtype=torch.float64))
 
 
+def test_the_centred_dot_in_row_blocks_is_each_row_less_the_mean_summed_exactly(monkeypatch):
+    """(x_k − x̄)ᵀw for rows far from zero (offset 1e6), against math.fsum of the exact
+    products; blocks of 3 rows, with a short last block."""
+    from torchstereo.stats import moments
+
+    monkeypatch.setattr(moments, "CENTRE_BLOCK_ROWS", 3)
+    g = torch.Generator().manual_seed(11)
+    x = (1e6 + torch.randn(40, 7, dtype=torch.float64, generator=g)).float()
+    acc = CovarianceAccumulator(7).update(x)
+    w = torch.randn(7, dtype=torch.float64, generator=g)
+    rows = x.double().numpy()
+    mean = [math.fsum(rows[:, j]) / len(rows) for j in range(7)]
+    got = acc.centred_dot(x[:11], w)
+    for k in range(11):
+        exact = math.fsum((float(rows[k, j]) - mean[j]) * float(w[j]) for j in range(7))
+        assert abs(float(got[k]) - exact) <= 1e-9 * (1.0 + abs(exact))
+    torch.testing.assert_close(got, acc.centre(x[:11]) @ w, rtol=1e-13, atol=1e-13)
+
+
 def test_import_beside_imports_on_a_second_thread_and_leaves_errors_to_the_caller():
     import sys
 
@@ -254,3 +273,13 @@ def test_a_split_inside_a_split_runs_in_its_worker_instead_of_waiting_for_the_lo
     thread.join(timeout=30)
     assert not thread.is_alive(), "the nested split waited for the outer split's lock"
     assert sum(done[0]) == 8 * len(done[0])
+
+
+def test_a_call_in_a_thread_gives_its_value_or_raises_its_error_where_it_is_asked_for():
+    from torchstereo.engine.worker import _in_thread
+
+    assert _in_thread(lambda a, *, b: a + b, 2, b=3).result() == 5
+    failing = _in_thread(lambda: 1 / 0)
+    failing.join()
+    with pytest.raises(ZeroDivisionError):
+        failing.result()

@@ -439,7 +439,7 @@ def _decisions(result: SNRResult, acc: CovarianceAccumulator, sample, name: str)
             f"{name}_sample must have shape (k, {w.numel()}); got {tuple(sample.shape)}"
         )
     variance = acc.scatter_form(w) / (acc.n - 1)
-    return acc.centre(sample.to(w.device)) @ w, variance
+    return acc.centred_dot(sample.to(w.device), w), variance
 
 
 def influence_per_image(

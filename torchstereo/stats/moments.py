@@ -379,6 +379,10 @@ def _merge_means(
     return n, mean_a + delta * (n_b / n), delta, n_a * n_b / n
 
 
+#: Rows that :meth:`CovarianceAccumulator.centred_dot` centres at a time (2 MiB of float64 at
+#: p = 2048).
+CENTRE_BLOCK_ROWS = 128
+
 #: Side of the blocks :func:`symmetric_from_upper` mirrors at a time (512 KiB of float64).
 MIRROR_BLOCK = 256
 
@@ -516,6 +520,17 @@ class CovarianceAccumulator:
         self._check_usable()
         shift = self._shift.to(x.device)
         return (x.to(torch.float64) - shift) - self._mean.to(x.device)
+
+    def centred_dot(self, x: Tensor, w: Tensor) -> Tensor:
+        """``centre(x) @ w`` for rows ``x`` ``(k, p)`` and a vector ``w`` ``(p,)``, float64
+        ``(k,)``, centred :data:`CENTRE_BLOCK_ROWS` rows at a time, so that each block stays in
+        the cache instead of three passes over a float64 copy of all of ``x``."""
+        w = w.to(x.device, torch.float64)
+        out = torch.empty(x.shape[0], dtype=torch.float64, device=x.device)
+        for start in range(0, x.shape[0], CENTRE_BLOCK_ROWS):
+            stop = start + CENTRE_BLOCK_ROWS
+            out[start:stop] = self.centre(x[start:stop]) @ w
+        return out
 
     def mean_about(self, origin: Tensor) -> Tensor:
         """``mean − origin`` without forming the mean itself: ``(shift − origin) + (mean about
