@@ -72,6 +72,23 @@ def test_typed_stages_give_the_numbers_of_the_composed_configuration(keys):
         assert typed.study["snr"]["mean"] == composed.study["snr"]["mean"]
 
 
+@pytest.mark.parametrize("keys", CASES.values(), ids=CASES.keys())
+def test_the_chain_reads_the_given_arrays_in_place_and_never_writes_them(keys):
+    """On the CPU the passes read views of the user's arrays (no copy into a buffer), so every
+    stage must leave its input as it was: the arrays are the same, bit for bit, afterwards."""
+    rng = np.random.default_rng(23)
+    keys = dict(keys)
+    shape = (3, 6, 6) if keys.get("layout") == "volumes" else (8, 8)
+    arrays = list(classes(rng, shape))
+    if keys.get("test") == "given":
+        keys["test"] = classes(rng, shape, n=80)
+        arrays += list(keys["test"])
+    before = [a.copy() for a in arrays]
+    observe(arrays[0], arrays[1], **keys)
+    for got, want in zip(arrays, before, strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_in_memory_composes_nothing(monkeypatch):
     import torchstereo.config
     from torchstereo.images.observe import _composed_bytes

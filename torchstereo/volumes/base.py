@@ -95,10 +95,11 @@ class Part:
     def sample(self, indices, *, device=None, out: torch.Tensor | None = None) -> torch.Tensor:
         """Images ``indices`` of the part, ``(B, *shape)`` of :attr:`dtype`.
 
-        ``out``: a contiguous buffer of :attr:`dtype` and that shape to fill and return (one of
-        another type, such as the loop's float32 buffer for float64 images, is not used: it
-        would round them). Without a usable ``out`` on the CPU the items are returned as read,
-        without a copy where they are a view of the user's array.
+        ``out``: a contiguous buffer of :attr:`dtype` and that shape to fill and return on a
+        device (one of another type, such as the loop's float32 buffer for float64 images, is
+        not used: it would round them). On the CPU the items are returned as read, without a
+        copy where they are a view of the user's array: a buffer there would only cost a pass
+        over the batch (the chain reads its input and writes new tensors).
         """
         index = as_indices(indices)
         if index.numel() and int(index.max()) >= self.size:
@@ -106,6 +107,9 @@ class Part:
                 f"index {int(index.max())} is beyond the {self.size} {self.cls} images of the "
                 f"{self.name} part; indices must lie in [0, {self.size - 1}]"
             )
+        device = torch.device("cpu") if device is None else torch.device(device)
+        if device.type == "cpu" and index.numel():
+            out = None
         out = self._output(index.numel(), device, out)
         if index.numel() == 0:
             return out
