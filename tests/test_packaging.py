@@ -83,11 +83,11 @@ def test_missing_config_package_is_a_config_error(monkeypatch):
 
 
 def test_console_script_is_declared_and_installed():
-    assert _pyproject()["project"]["scripts"] == {"torchstereo": "torchstereo.__main__:main"}
+    assert _pyproject()["project"]["scripts"] == {"torchstereo": "torchstereo.__main__:cli"}
     (script,) = entry_points(group="console_scripts", name="torchstereo")
-    from torchstereo.__main__ import main
+    from torchstereo.__main__ import cli
 
-    assert script.load() is main
+    assert script.load() is cli
 
 
 def test_pyproject_ships_every_subpackage_and_config_file():

@@ -18,6 +18,7 @@ Help and a refused configuration do not load torch, so that they answer at once.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import errno
 import os
@@ -265,5 +266,43 @@ def checkpoint_advice(folder: str | os.PathLike) -> str:
     return "; no checkpoint was saved, so the same command starts again from the first image"
 
 
+#: The exit status :func:`cli` ends the process with (``None``: the interpreter's own exit).
+_EXIT_STATUS: dict[str, int | None] = {"code": None}
+
+
+def cli() -> None:
+    """The command line's entry (the ``torchstereo`` script, ``python -m torchstereo``):
+    :func:`main`, after which the process ends without the interpreter's teardown
+    (:func:`_end_without_teardown`). Called in a Python process of one's own, :func:`main`
+    exits as any function does."""
+    atexit.register(_end_without_teardown)  # the last handler to run (they run in reverse)
+    try:
+        main()
+    except SystemExit as stop:
+        if stop.code is None or isinstance(stop.code, int):
+            _EXIT_STATUS["code"] = stop.code or 0
+        raise
+    _EXIT_STATUS["code"] = 0
+
+
+def _end_without_teardown() -> None:
+    """The last exit handler: after Python has joined its threads and run every other handler,
+    close the logs, flush the standard streams and end the process with the command's status,
+    skipping the teardown of the interpreter's modules and objects. That teardown writes
+    nothing (every file of a run is closed and synced before :func:`main` returns) and took
+    0.5–1 s after a run that loaded torch and scipy (docs/RESULTS.md, "One core under both
+    front doors"). An exit with a message or a traceback keeps the interpreter's own exit."""
+    code = _EXIT_STATUS["code"]
+    if code is None:
+        return
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # (a reader that left: nothing more to flush)
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    cli()
