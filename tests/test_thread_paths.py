@@ -273,13 +273,3 @@ def test_a_split_inside_a_split_runs_in_its_worker_instead_of_waiting_for_the_lo
     thread.join(timeout=30)
     assert not thread.is_alive(), "the nested split waited for the outer split's lock"
     assert sum(done[0]) == 8 * len(done[0])
-
-
-def test_a_call_in_a_thread_gives_its_value_or_raises_its_error_where_it_is_asked_for():
-    from torchstereo.engine.worker import _in_thread
-
-    assert _in_thread(lambda a, *, b: a + b, 2, b=3).result() == 5
-    failing = _in_thread(lambda: 1 / 0)
-    failing.join()
-    with pytest.raises(ZeroDivisionError):
-        failing.result()

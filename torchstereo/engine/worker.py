@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import logging
-import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -165,18 +165,19 @@ def finish_point(
     verify_inputs([point])  # the inputs read are those the fingerprint names, or nothing is written
     # results.h5 is written on a second thread while TensorBoard is logged (its write and
     # digests leave the interpreter free), except where TensorBoard reads it back (test images)
-    writing = _in_thread(
-        outputs.write_point, point, result, datasets=datasets, timing=timing, groups=groups
-    )
-    if "decision" in groups:
-        writing.join()
-    if single:
-        outputs.log_tensorboard(streamed.logger, point, result, datasets)
-    else:
-        with RunLogger(point.out / "tensorboard", enabled=bool(settings.tensorboard)) as own:
-            own.snr(result, settings.n_images)
-            outputs.log_tensorboard(own, point, result, datasets)
-    path = writing.result()
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        writing = writer.submit(
+            outputs.write_point, point, result, datasets=datasets, timing=timing, groups=groups
+        )
+        if "decision" in groups:
+            writing.result()
+        if single:
+            outputs.log_tensorboard(streamed.logger, point, result, datasets)
+        else:
+            with RunLogger(point.out / "tensorboard", enabled=bool(settings.tensorboard)) as own:
+                own.snr(result, settings.n_images)
+                outputs.log_tensorboard(own, point, result, datasets)
+        path = writing.result()
     label = outputs.point_label(point.cfg, swept)
     outputs.log_result(
         label,
@@ -189,33 +190,6 @@ def finish_point(
     if "decision" in groups:
         log_decision(label, groups["decision"], result)
     return outputs.RunResult(path=path, snr=outputs.snr_attrs(result), timing=timing)
-
-
-class _in_thread:  # noqa: N801 (used as a call)
-    """``function(*args, **kwargs)`` on a thread started now; :meth:`result` joins it and
-    returns its value or raises its error."""
-
-    def __init__(self, function, *args, **kwargs) -> None:
-        self._value = self._error = None
-        self._thread = threading.Thread(
-            target=self._run, args=(function, args, kwargs), daemon=True
-        )
-        self._thread.start()
-
-    def _run(self, function, args, kwargs) -> None:
-        try:
-            self._value = function(*args, **kwargs)
-        except BaseException as error:  # noqa: BLE001 (raised again by result())
-            self._error = error
-
-    def join(self) -> None:
-        self._thread.join()
-
-    def result(self):
-        self.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
 
 
 def influence_group(result, influence: tuple | None) -> dict | None:

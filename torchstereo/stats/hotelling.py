@@ -305,9 +305,9 @@ def _scaled_form(delta: Tensor, covariance: Tensor, rule: PinvRule, second_momen
 BESIDE_P = 512
 
 #: From this side on, a CPU covariance whose eigenvalues are all kept is shown to be so without
-#: its eigenvalues (:func:`_cut_if_all_kept`): at p = 2048 two factorisations with λmax by
-#: Lanczos iteration beside them take half the time of ``eigvalsh`` with its factor beside it
-#: (docs/RESULTS.md, "Measurements behind the code's choices").
+#: its eigenvalues (:func:`_cut_if_all_kept`): from p = 512 to 4096 two factorisations with
+#: λmax by Lanczos iteration beside them take 0.54–0.71 of the time of ``eigvalsh`` with its
+#: factor beside it (docs/RESULTS.md, "Measurements behind the code's choices").
 ALL_KEPT_PROOF_P = 512
 
 #: The shifted factorisation of :func:`_cut_if_all_kept` moves the spectrum down by the cut plus
@@ -383,12 +383,13 @@ def _cut_if_all_kept(covariance: Tensor, rule: PinvRule) -> tuple[float, Tensor]
     """
     p = covariance.shape[0]
     bound = float(torch.linalg.matrix_norm(covariance, ord=math.inf))
-    if not bound > 0.0:
-        return None
+    shift = rule.threshold(bound, p) + ALL_KEPT_ROOM * EPS * p * bound
+    if not (bound > 0.0 and float(covariance.diagonal().min()) > shift):
+        return None  # (a diagonal entry at or below the shift: no factor, known at once)
     stop = threading.Event()
     largest = _beside(covariance, lambda: _largest_eigenvalue(covariance, stop))
     shifted = covariance.clone()
-    shifted.diagonal().sub_(rule.threshold(bound, p) + ALL_KEPT_ROOM * EPS * p * bound)
+    shifted.diagonal().sub_(shift)
     shown = int(torch.linalg.cholesky_ex(shifted).info) == 0
     del shifted
     factor, info = torch.linalg.cholesky_ex(covariance) if shown else (None, 1)
