@@ -292,7 +292,7 @@ def snr_known_difference(
             )
         count = m + n
         error = mean_difference(absent, present) - delta
-        covariance = absent.scatter.add_(present.scatter)
+        covariance = absent.scatter_plus(present)
         covariance.add_(torch.outer(error, error), alpha=m * n / count).div_(count - 1)
     k = count - 1
     scale = _second_moment(covariance, absent, present)

@@ -407,12 +407,16 @@ def symmetric_from_upper(m: Tensor, *, in_place: bool = False) -> Tensor:
             if not in_place:
                 out[start:stop, stop:] = m[start:stop, stop:]
             out[start:stop, :start] = m[:start, start:stop].T
-            block = m[start:stop, start:stop]
-            index = torch.arange(stop - start, device=m.device)
-            out[start:stop, start:stop] = torch.where(
-                index[:, None] <= index[None, :], block, block.T
-            )
+            out[start:stop, start:stop] = _diagonal_block(m, start, stop)
     return out
+
+
+def _diagonal_block(m: Tensor, start: int, stop: int) -> Tensor:
+    """The symmetric diagonal block ``[start:stop, start:stop]`` of the matrix whose upper
+    triangle is that of ``m`` (a new tensor, by a broadcast comparison)."""
+    block = m[start:stop, start:stop]
+    index = torch.arange(stop - start, device=m.device)
+    return torch.where(index[:, None] <= index[None, :], block, block.T)
 
 
 def mean_difference(absent: CovarianceAccumulator, present: CovarianceAccumulator) -> Tensor:
@@ -565,11 +569,8 @@ class CovarianceAccumulator:
         with one_thread(self.device.type == "cpu"):
             for start in range(0, self.p, MIRROR_BLOCK):
                 stop = min(start + MIRROR_BLOCK, self.p)
-                block = self._m[start:stop, start:stop]
-                index = torch.arange(stop - start, device=self.device)
-                block = torch.where(index[:, None] <= index[None, :], block, block.T)
                 part = w[start:stop]
-                total += part @ (block @ part)
+                total += part @ (_diagonal_block(self._m, start, stop) @ part)
                 if stop < self.p:
                     total += 2.0 * (part @ (self._m[start:stop, stop:] @ w[stop:]))
         return float(total)
